@@ -1,0 +1,171 @@
+"""The finger interface, its commands and its errors.
+
+Commands are motor-level, close to the wire protocol, so that the host owns the
+control law and a log of commands says exactly what the motors were told.
+Positions are in motor steps from home; speeds in steps per second. Closing a
+gripper pair is a positive switch-motor move; the pull is a positive move of
+A-switch and A-pull together at the same angular velocity (the paper, 2.2.1).
+"""
+from __future__ import annotations
+
+import dataclasses
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, Callable, ClassVar
+
+from teapluck.runtime.events import MOTORS, Event
+
+
+class FingerError(Exception):
+    """Base of every finger driver error."""
+
+
+class FingerConnectError(FingerError):
+    """The finger could not be reached or did not answer as expected."""
+
+
+class FingerCommandError(FingerError):
+    """A command was refused or could not be sent."""
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    name: ClassVar[str] = "command"
+
+    def to_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"name": self.name}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            d[f.name] = list(v) if isinstance(v, tuple) else v
+        return d
+
+
+@dataclass(frozen=True, slots=True)
+class MoveTo(Command):
+    """Move one motor to an absolute position at a speed (trapezoidal)."""
+
+    motor: str
+    position: int
+    speed: float
+    name: ClassVar[str] = "move_to"
+
+    def __post_init__(self) -> None:
+        _check_motor(self.motor)
+
+
+@dataclass(frozen=True, slots=True)
+class Velocity(Command):
+    """Run motors at a signed speed until stopped or at a limit."""
+
+    motors: tuple[str, ...]
+    speed: float
+    name: ClassVar[str] = "velocity"
+
+    def __post_init__(self) -> None:
+        for m in self.motors:
+            _check_motor(m)
+
+
+@dataclass(frozen=True, slots=True)
+class SyncPull(Command):
+    """Move A-switch and A-pull together by ``steps`` at one angular velocity:
+    the upper pair rises while keeping its clamping angle."""
+
+    steps: int
+    speed: float
+    name: ClassVar[str] = "sync_pull"
+
+
+@dataclass(frozen=True, slots=True)
+class Stop(Command):
+    """Stop the named motors (hold position)."""
+
+    motors: tuple[str, ...] = MOTORS
+    name: ClassVar[str] = "stop"
+
+    def __post_init__(self) -> None:
+        for m in self.motors:
+            _check_motor(m)
+
+
+@dataclass(frozen=True, slots=True)
+class EmergencyStop(Command):
+    """Stop everything at once and open the grippers."""
+
+    name: ClassVar[str] = "estop"
+
+
+@dataclass(frozen=True, slots=True)
+class Home(Command):
+    """Return every motor to its home (open, lowered) position."""
+
+    speed: float
+    name: ClassVar[str] = "home"
+
+
+@dataclass(frozen=True, slots=True)
+class Tare(Command):
+    """Zero the force reading (only meaningful with nothing clamped)."""
+
+    name: ClassVar[str] = "tare"
+
+
+COMMAND_TYPES: dict[str, type[Command]] = {
+    c.name: c for c in (MoveTo, Velocity, SyncPull, Stop, EmergencyStop, Home, Tare)
+}
+
+
+def command_from_dict(d: dict[str, Any]) -> Command:
+    """Inverse of :meth:`Command.to_dict`."""
+    cls = COMMAND_TYPES[d["name"]]
+    kw = {}
+    for f in dataclasses.fields(cls):
+        v = d[f.name]
+        kw[f.name] = tuple(v) if isinstance(v, list) else v
+    return cls(**kw)
+
+
+def _check_motor(m: str) -> None:
+    if m not in MOTORS:
+        raise ValueError(f"unknown motor {m!r}; the motors are {', '.join(MOTORS)}")
+
+
+EventSink = Callable[[Event], None]
+
+
+class Finger(ABC):
+    """A plucking finger: takes commands, produces force and motor events.
+
+    Lifecycle: ``connect(sink)`` starts the flow of events into ``sink`` (live
+    drivers call it from their reader thread); ``send(cmd)`` commands the
+    motors; ``close()`` stops the motors, opens the grippers and releases the
+    device. ``close`` is idempotent and safe to call from any state; the
+    context manager calls it.
+    """
+
+    info: dict[str, Any]
+
+    def __init__(self) -> None:
+        self.info = {}
+
+    @abstractmethod
+    def connect(self, sink: EventSink) -> None:
+        """Open the device and start delivering events to ``sink``."""
+
+    @abstractmethod
+    def send(self, cmd: Command) -> None:
+        """Send one command. Raises :class:`FingerCommandError` on failure."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Make safe (stop, open) and release. Idempotent."""
+
+    def counters(self) -> dict[str, int]:
+        """Link health counters (CRC errors, sequence gaps, ...)."""
+        return {}
+
+    def __enter__(self) -> "Finger":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

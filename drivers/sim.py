@@ -1,0 +1,271 @@
+"""The simulated rig: finger, camera and positioner in one simulated world,
+stepped in virtual time.
+
+:class:`SimWorld` owns the scene, the stems of its shoots and the finger's
+physics (:mod:`.physics`). :class:`SimFinger` and :class:`SimPositioner`
+implement the same interfaces as the real drivers; :class:`SimSource` is the
+core's event source for a simulated run: it advances the world to the next
+event (a force sample every 1 ms of device time, motor status every 10 ms,
+camera frames at the camera's rate, positioner arrivals) and hands it over.
+Nothing here sleeps or reads the wall clock; a paced run wraps the source in
+:class:`PacedSource`.
+"""
+from __future__ import annotations
+
+import heapq
+import math
+import time
+from typing import Callable
+
+import numpy as np
+
+from teapluck.drivers.camera import Frame, SyntheticCamera
+from teapluck.drivers.finger import (
+    Command, EmergencyStop, Finger, FingerCommandError, Home, MoveTo, Stop, SyncPull, Tare, Velocity,
+)
+from teapluck.drivers.physics import FingerParams, FingerPhysics, Stem, StemDistribution
+from teapluck.drivers.positioner import Positioner
+from teapluck.drivers.scenes import Scene
+from teapluck.runtime.core import EventSource
+from teapluck.runtime.events import (
+    MOTORS, Detections, Event, ForceSample, MotorStatus, PositionerArrived,
+)
+
+NS_PER_S = 1_000_000_000
+
+
+class SimWorld:
+    """The ground truth of a simulated run.
+
+    ``px_to_mm`` is the true camera-to-positioner mapping (a uniform scale
+    here); the runtime only knows its calibrated estimate.
+    """
+
+    def __init__(self, rng: np.random.Generator, scene: Scene, params: FingerParams,
+                 stems: StemDistribution | None = None, mm_per_px: float = 0.25,
+                 grip_tolerance_mm: float = 3.0) -> None:
+        self.rng = rng
+        self.scene = scene
+        self.mm_per_px = mm_per_px
+        self.grip_tolerance_mm = grip_tolerance_mm
+        dist = stems or StemDistribution()
+        self.stems: dict[int, Stem] = {s.id: dist.draw(rng) for s in scene.shoots}
+        self.physics = FingerPhysics(params, np.random.default_rng(rng.integers(2**63)))
+        self.shoot_at_finger: int | None = None
+        self.history: list[dict] = []
+        self._scene_listeners: list[Callable[[Scene], None]] = []
+
+    def on_scene_change(self, fn: Callable[[Scene], None]) -> None:
+        self._scene_listeners.append(fn)
+
+    def place_finger(self, x_mm: float, y_mm: float) -> None:
+        """The finger arrives at (x, y): the nearest shoot's stem within the
+        grip tolerance is between the jaws, placed with the error the
+        positioning made along the stem plus the stem's own."""
+        self.settle()
+        px, py = x_mm / self.mm_per_px, y_mm / self.mm_per_px
+        best, best_d = None, float("inf")
+        for s in self.scene.shoots:
+            if s.remnant:
+                continue
+            d = math.hypot(s.pick[0] - px, s.pick[1] - py) * self.mm_per_px
+            if d < best_d:
+                best, best_d = s, d
+        if best is None or best_d > self.grip_tolerance_mm:
+            self.shoot_at_finger = None
+            self.physics.load_stem(None)
+            return
+        stem = self.stems[best.id]
+        along = (py - best.pick[1]) * self.mm_per_px  # image y ~ along the stem
+        stem = type(stem)(**{**stem.__dict__,
+                             "placement_error_mm": stem.placement_error_mm + along})
+        self.shoot_at_finger = best.id
+        self.physics.load_stem(stem)
+
+    def settle(self) -> None:
+        """Apply what happened to the last shoot to the scene (plucked shoots
+        leave the canopy; a torn one leaves a remnant)."""
+        sid = self.shoot_at_finger
+        if sid is None:
+            return
+        st = self.physics.state
+        self.history.append({"shoot": sid, "outcome": st.outcome,
+                             "diameter_mm": self.stems[sid].diameter_mm})
+        if st.separated:
+            self.scene = self.scene.without(sid, remnant=st.torn_tissue)
+            for fn in self._scene_listeners:
+                fn(self.scene)
+        self.shoot_at_finger = None
+
+    def finish(self) -> None:
+        self.settle()
+
+
+class SimFinger(Finger):
+    """The finger of a :class:`SimWorld`: commands act on its physics at once;
+    samples come out through :class:`SimSource`.
+
+    Validates commands like the device would (refuses moves beyond soft limits
+    and speeds beyond the motors' maximum), so the host path is the real one.
+    """
+
+    def __init__(self, world: SimWorld, force_rate_hz: int = 1000, status_rate_hz: int = 100) -> None:
+        super().__init__()
+        self.world = world
+        self.phys = world.physics
+        self.sample_period_ns = NS_PER_S // force_rate_hz
+        self.status_period_ns = NS_PER_S // status_rate_hz
+        self.info = {"firmware": "sim", "protocol": 1, "force_rate_hz": force_rate_hz}
+        self.connected = False
+        self.closed = False
+        self.sent: list[Command] = []
+
+    def connect(self, sink: Callable[[Event], None] | None = None) -> None:
+        self.connected = True
+
+    def send(self, cmd: Command) -> None:
+        if self.closed:
+            raise FingerCommandError("simulated finger is closed")
+        p = self.phys
+        vmax = p.p.max_speed
+        speed = getattr(cmd, "speed", 0.0)
+        if abs(speed) > vmax + 1e-9:
+            raise FingerCommandError(f"{cmd.name}: speed {speed} steps/s exceeds {vmax}")
+        self.sent.append(cmd)
+        if isinstance(cmd, Velocity):
+            for m in cmd.motors:
+                p.set_velocity(MOTORS.index(m), cmd.speed)
+        elif isinstance(cmd, MoveTo):
+            p.move_to(MOTORS.index(cmd.motor), cmd.position, cmd.speed)
+        elif isinstance(cmd, SyncPull):
+            p.sync_pull(cmd.steps, cmd.speed)
+        elif isinstance(cmd, Stop):
+            p.stop(tuple(MOTORS.index(m) for m in cmd.motors))
+        elif isinstance(cmd, EmergencyStop):
+            p.estop()
+        elif isinstance(cmd, Home):
+            self.world.settle()  # the shoot left with the upper pair (or stays)
+            p.home(cmd.speed)
+        elif isinstance(cmd, Tare):
+            p.tare()
+        else:  # pragma: no cover - every command type is handled above
+            raise FingerCommandError(f"unsupported command {cmd.name}")
+
+    def close(self) -> None:
+        if not self.closed:
+            self.phys.estop()
+            self.closed = True
+
+
+class SimPositioner(Positioner):
+    """Travels in straight lines at ``speed_mm_s`` and reports arrival."""
+
+    def __init__(self, world: SimWorld, speed_mm_s: float = 100.0) -> None:
+        self.world = world
+        self.speed = speed_mm_s
+        self.pos = (0.0, 0.0)
+        self.pending: tuple[int, float, float] | None = None
+
+    def move_to(self, x_mm: float, y_mm: float, t_ns: int) -> None:
+        d = math.hypot(x_mm - self.pos[0], y_mm - self.pos[1])
+        travel = int(round(d / self.speed * NS_PER_S)) + 50_000_000  # + settle
+        self.pending = (t_ns + travel, x_mm, y_mm)
+
+    def close(self) -> None:
+        self.pending = None
+
+
+class SimSource(EventSource):
+    """Event source of a simulated run, in virtual time.
+
+    ``on_frame(frame) -> Detections`` is the vision pipeline (it also records
+    the frame); the source calls it at the camera's rate.
+    """
+
+    def __init__(self, world: SimWorld, finger: SimFinger, positioner: SimPositioner,
+                 camera: SyntheticCamera, fps: float,
+                 on_frame: Callable[[Frame], Detections], clock=None) -> None:
+        self.world, self.finger, self.positioner, self.camera = world, finger, positioner, camera
+        self.on_frame = on_frame
+        self.clock = clock
+        self.frame_period_ns = int(round(NS_PER_S / fps))
+        self.t_ns = 0  # physics time
+        self.next_sample = finger.sample_period_ns
+        self.next_status = 0
+        self.next_frame = 0
+        self._injected: list[tuple[int, int, Event]] = []
+        self._n = 0
+        self.interrupt: Event | None = None
+        world.on_scene_change(camera.set_scene)
+
+    def inject(self, ev: Event) -> None:
+        self._n += 1
+        heapq.heappush(self._injected, (ev.t_ns, self._n, ev))
+
+    def _advance_physics(self, t_ns: int) -> None:
+        dt = self.finger.sample_period_ns
+        while self.t_ns + dt <= t_ns:
+            self.world.physics.step(dt / NS_PER_S)
+            self.t_ns += dt
+
+    def next_event(self, until_ns: int | None) -> Event | None:
+        if self.interrupt is not None:
+            ev, self.interrupt = self.interrupt, None
+            return ev
+        cands = [(self.next_sample, 1), (self.next_status, 2), (self.next_frame, 3)]
+        if self.positioner.pending is not None:
+            cands.append((self.positioner.pending[0], 0))
+        if self._injected:
+            cands.append((self._injected[0][0], -1))
+        t, which = min(cands)
+        if until_ns is not None and until_ns < t:
+            self._advance_physics(until_ns)
+            self._set_clock(until_ns)
+            return None
+        self._advance_physics(t)
+        self._set_clock(t)
+        ph = self.world.physics
+        if which == -1:
+            return heapq.heappop(self._injected)[2]
+        if which == 0:
+            _, x, y = self.positioner.pending  # type: ignore[misc]
+            self.positioner.pending = None
+            self.positioner.pos = (x, y)
+            self.world.place_finger(x, y)
+            return PositionerArrived(t, x, y)
+        if which == 1:
+            self.next_sample += self.finger.sample_period_ns
+            raw = ph.read_raw()
+            return ForceSample(t, t // 1000, raw, round(ph.newtons(raw), 6))
+        if which == 2:
+            self.next_status += self.finger.status_period_ns
+            return MotorStatus(t, t // 1000, ph.motor_states())
+        self.next_frame += self.frame_period_ns
+        return self.on_frame(self.camera.read(t))
+
+    def _set_clock(self, t: int) -> None:
+        if self.clock is not None:
+            self.clock.advance_to(t)
+
+
+class PacedSource(EventSource):
+    """Paces another source to the wall clock (``--realtime``): an event with
+    time t is handed over no earlier than t after the start. Pacing is the
+    only place a simulated run waits on real time."""
+
+    def __init__(self, inner: EventSource, sleep: Callable[[float], None] = time.sleep,
+                 monotonic: Callable[[], float] = time.monotonic) -> None:
+        self.inner, self._sleep, self._mono = inner, sleep, monotonic
+        self._t0 = monotonic()
+
+    def inject(self, ev: Event) -> None:
+        self.inner.inject(ev)
+
+    def next_event(self, until_ns: int | None) -> Event | None:
+        ev = self.inner.next_event(until_ns)
+        t = ev.t_ns if ev is not None else until_ns
+        if t is not None:
+            wait = t / NS_PER_S - (self._mono() - self._t0)
+            if wait > 0:
+                self._sleep(wait)
+        return ev

@@ -1,0 +1,292 @@
+"""Configuration: every threshold, speed, timeout, vision parameter, camera and
+port in one validated tree.
+
+Read from ``teapluck.toml`` (``tomllib``), overridden by CLI flags, recorded
+in every log's metadata, so a replay rebuilds exactly the machine that ran.
+Bad input names the key: ``control.clamp_force_n: must be within 3.0..4.0 N
+(the paper's window), got 5``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown or out of range."""
+
+
+@dataclass
+class ControlConfig:
+    """The control law (paper, 2.2.3) and what a real rig adds to it."""
+
+    clamp_force_n: float = 4.0  # stop closing here; the paper's 3..4 N window
+    contact_force_n: float = 0.3  # switch from fast travel to slow closing
+    release_force_n: float = 0.1  # |F| at or below this is "0 N"
+    release_samples: int = 20  # ... for this many consecutive samples
+    overforce_n: float = 7.0  # fault above this, any phase
+    separation_drop_n: float = 0.25  # force drop from the pull peak = separated
+    separation_min_rise_n: float = 0.15
+    gap_open_mm: float = 6.0  # jaw gap at home (the finger's geometry)
+    slow_gap_mm: float = 3.0  # close fast down to this gap, then slowly (> thickest stem)
+    fast_close_mm_s: float = 20.0
+    slow_close_mm_s: float = 2.0
+    pull_mm: float = 8.0
+    pull_mm_s: float = 10.0
+    open_mm_s: float = 20.0
+    home_mm_s: float = 20.0
+    steps_per_mm: float = 200.0
+    tare_on_start: bool = True
+
+    def check(self) -> None:
+        _range("control.clamp_force_n", self.clamp_force_n, 3.0, 4.0, "N (the paper's window)")
+        _positive("control.contact_force_n", self.contact_force_n)
+        if self.contact_force_n >= self.clamp_force_n:
+            raise ConfigError("control.contact_force_n: must be below control.clamp_force_n")
+        _positive("control.release_force_n", self.release_force_n)
+        _range("control.release_samples", self.release_samples, 1, 10_000, "samples")
+        if self.overforce_n <= self.clamp_force_n:
+            raise ConfigError("control.overforce_n: must be above control.clamp_force_n")
+        if not 0 < self.slow_gap_mm < self.gap_open_mm:
+            raise ConfigError("control.slow_gap_mm: must be between 0 and control.gap_open_mm")
+        for k in ("separation_drop_n", "separation_min_rise_n", "fast_close_mm_s",
+                  "slow_close_mm_s", "pull_mm", "pull_mm_s", "open_mm_s", "home_mm_s",
+                  "steps_per_mm"):
+            _positive(f"control.{k}", getattr(self, k))
+        if self.slow_close_mm_s > self.fast_close_mm_s:
+            raise ConfigError("control.slow_close_mm_s: must not exceed control.fast_close_mm_s")
+
+
+@dataclass
+class TimeoutConfig:
+    """Per-phase deadlines, seconds (sensor_stale in milliseconds)."""
+
+    detect_s: float = 5.0
+    approach_s: float = 10.0
+    clamp_s: float = 3.0
+    pull_s: float = 3.0
+    open_s: float = 2.0
+    reset_s: float = 3.0
+    sensor_stale_ms: float = 20.0
+
+    def check(self) -> None:
+        for f in dataclasses.fields(self):
+            _positive(f"timeouts.{f.name}", getattr(self, f.name))
+
+
+@dataclass
+class VisionConfig:
+    """Segmentation (Eq. 4 by default) and detection."""
+
+    model: str = "linear"
+    x: float = 0.764
+    y: float = 0.392
+    z: float = -1.157
+    t: float = 90.3
+    min_area: int = 40
+    max_area: int = 200_000
+    model_file: str = ""
+
+    def check(self) -> None:
+        if self.model not in ("linear", "file"):
+            raise ConfigError(f"vision.model: must be 'linear' or 'file', got {self.model!r}")
+        if self.model == "file" and not self.model_file:
+            raise ConfigError("vision.model_file: required when vision.model = 'file'")
+        if self.min_area < 1 or self.max_area < self.min_area:
+            raise ConfigError("vision.min_area/max_area: need 1 <= min_area <= max_area")
+
+
+@dataclass
+class CameraConfig:
+    kind: str = "synthetic"  # synthetic | opencv | folder
+    source: str = ""  # device index, file, URL or folder
+    width: int = 640
+    height: int = 480
+    fps: float = 10.0
+    encoding: str = "jpeg"  # how frames are logged: jpeg | png (lossless)
+    jpeg_quality: int = 90
+
+    def check(self) -> None:
+        if self.kind not in ("synthetic", "opencv", "folder"):
+            raise ConfigError(f"camera.kind: must be synthetic, opencv or folder, got {self.kind!r}")
+        _range("camera.width", self.width, 16, 8192, "px")
+        _range("camera.height", self.height, 16, 8192, "px")
+        _range("camera.fps", self.fps, 0.1, 240, "frames/s")
+        if self.encoding not in ("jpeg", "png"):
+            raise ConfigError(f"camera.encoding: must be jpeg or png, got {self.encoding!r}")
+        _range("camera.jpeg_quality", self.jpeg_quality, 1, 100, "")
+
+
+@dataclass
+class FingerConfig:
+    port: str = ""  # device path or pyserial URL; empty = simulated finger
+    baudrate: int = 921_600
+    force_rate_hz: int = 1000
+
+    def check(self) -> None:
+        _range("finger.force_rate_hz", self.force_rate_hz, 10, 2000, "Hz")
+
+
+@dataclass
+class PositionerConfig:
+    kind: str = "sim"  # sim | manual
+    speed_mm_s: float = 100.0
+    # camera pixel -> positioner mm, a planar homography (row-major 3x3)
+    homography: list[list[float]] = field(
+        default_factory=lambda: [[0.25, 0.0, 0.0], [0.0, 0.25, 0.0], [0.0, 0.0, 1.0]])
+
+    def check(self) -> None:
+        if self.kind not in ("sim", "manual"):
+            raise ConfigError(f"positioner.kind: must be sim or manual, got {self.kind!r}")
+        _positive("positioner.speed_mm_s", self.speed_mm_s)
+        h = self.homography
+        if len(h) != 3 or any(len(r) != 3 for r in h):
+            raise ConfigError("positioner.homography: must be a 3x3 list of lists")
+
+
+@dataclass
+class SimConfig:
+    seed: int = 1
+    shoots: int = 12  # tender shoots in the synthetic scene
+    force_noise_n: float = 0.01
+    lighting: str = "normal"  # normal | strong | shade
+
+    def check(self) -> None:
+        _range("sim.shoots", self.shoots, 1, 500, "")
+        if self.force_noise_n < 0:
+            raise ConfigError("sim.force_noise_n: must be >= 0")
+        if self.lighting not in ("normal", "strong", "shade"):
+            raise ConfigError(f"sim.lighting: must be normal, strong or shade, got {self.lighting!r}")
+
+
+@dataclass
+class RunConfig:
+    plucks: int = 5
+
+    def check(self) -> None:
+        _range("run.plucks", self.plucks, 1, 10_000_000, "")
+
+
+@dataclass
+class Config:
+    control: ControlConfig = field(default_factory=ControlConfig)
+    timeouts: TimeoutConfig = field(default_factory=TimeoutConfig)
+    vision: VisionConfig = field(default_factory=VisionConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    finger: FingerConfig = field(default_factory=FingerConfig)
+    positioner: PositionerConfig = field(default_factory=PositionerConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+
+    def check(self) -> "Config":
+        for f in dataclasses.fields(self):
+            getattr(self, f.name).check()
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], where: str = "config") -> "Config":
+        cfg = cls()
+        cfg.update(d, where)
+        return cfg.check()
+
+    def update(self, d: dict[str, Any], where: str = "config") -> None:
+        """Merge a (partial) nested dict in, checking names and types."""
+        sections = {f.name: f for f in dataclasses.fields(self)}
+        for sec, values in d.items():
+            if sec not in sections:
+                raise ConfigError(f"{where}: unknown section [{sec}] "
+                                  f"(known: {', '.join(sections)})")
+            if not isinstance(values, dict):
+                raise ConfigError(f"{where}: [{sec}] must be a table")
+            obj = getattr(self, sec)
+            fields = {f.name: f for f in dataclasses.fields(obj)}
+            for key, v in values.items():
+                if key not in fields:
+                    raise ConfigError(f"{where}: unknown key {sec}.{key} "
+                                      f"(known: {', '.join(fields)})")
+                setattr(obj, key, _coerce(f"{sec}.{key}", getattr(obj, key), v))
+
+    def set(self, dotted: str, value: Any) -> None:
+        sec, _, key = dotted.partition(".")
+        self.update({sec: {key: value}}, "command line")
+
+    def to_toml(self) -> str:
+        lines: list[str] = []
+        for sec, values in self.to_dict().items():
+            lines.append(f"[{sec}]")
+            for k, v in values.items():
+                lines.append(f"{k} = {_toml_value(v)}")
+            lines.append("")
+        return "\n".join(lines)
+
+
+def load_config(path: str | Path | None) -> Config:
+    """Defaults, overlaid with the TOML file at ``path`` if given."""
+    if path is None:
+        return Config().check()
+    p = Path(path)
+    try:
+        with open(p, "rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError as e:
+        raise ConfigError(f"{p}: no such configuration file") from e
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{p}: not valid TOML: {e}") from e
+    return Config.from_dict(data, str(p))
+
+
+def _coerce(key: str, current: Any, v: Any) -> Any:
+    if isinstance(current, bool):
+        if not isinstance(v, bool):
+            raise ConfigError(f"{key}: must be true or false, got {v!r}")
+        return v
+    if isinstance(current, int):
+        if isinstance(v, bool) or not isinstance(v, int):
+            if isinstance(v, float) and v.is_integer():
+                return int(v)
+            raise ConfigError(f"{key}: must be an integer, got {v!r}")
+        return v
+    if isinstance(current, float):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ConfigError(f"{key}: must be a number, got {v!r}")
+        return float(v)
+    if isinstance(current, str):
+        if not isinstance(v, str):
+            raise ConfigError(f"{key}: must be a string, got {v!r}")
+        return v
+    if isinstance(current, list):
+        if not isinstance(v, list):
+            raise ConfigError(f"{key}: must be a list, got {v!r}")
+        return v
+    return v
+
+
+def _positive(key: str, v: float) -> None:
+    if not v > 0:
+        raise ConfigError(f"{key}: must be > 0, got {v}")
+
+
+def _range(key: str, v: float, lo: float, hi: float, unit: str) -> None:
+    if not lo <= v <= hi:
+        raise ConfigError(f"{key}: must be within {lo}..{hi} {unit}, got {v}".rstrip())
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(v)

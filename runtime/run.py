@@ -1,0 +1,129 @@
+"""Assembling a run: drivers, vision, recorder, core and machine.
+
+``run_sim`` is the whole main job on the simulated rig; the CLI
+(:mod:`teapluck.runtime.cli`) is a thin layer over it. A run always finishes
+its log and leaves the finger safe, whatever ends it.
+"""
+from __future__ import annotations
+
+import platform
+from dataclasses import dataclass, field
+from importlib import metadata as _md
+from pathlib import Path
+from typing import Any, Callable
+
+import cv2
+import numpy as np
+
+from teapluck.drivers.camera import Frame
+from teapluck.runtime.clock import VirtualClock, ms
+from teapluck.runtime.config import Config
+from teapluck.runtime.core import Core, EventSource
+from teapluck.runtime.events import Detections, Start
+from teapluck.runtime.machine import Plucker
+from teapluck.runtime.recorder import McapRecorder, NullRecorder, Recorder
+from teapluck.vision.stage import VisionStage
+
+
+def software_version() -> str:
+    try:
+        return _md.version("teapluck")
+    except _md.PackageNotFoundError:  # pragma: no cover - running from a checkout
+        return "0+unknown"
+
+
+@dataclass
+class RunResult:
+    exit_reason: str
+    attempts: list[dict[str, Any]]
+    summary: dict[str, Any]
+    log_path: Path | None = None
+    counters: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def faulted(self) -> bool:
+        return self.exit_reason.startswith("fault")
+
+
+class FramePipeline:
+    """Frame -> (record the encoded frame) -> vision -> Detections event.
+
+    Runs on whichever thread delivers frames (the camera's own in a live run),
+    so the core only ever sees detections.
+    """
+
+    def __init__(self, stage: VisionStage, recorder: Recorder, encoding: str = "jpeg",
+                 jpeg_quality: int = 90) -> None:
+        self.stage, self.recorder = stage, recorder
+        self.encoding, self.quality = encoding, jpeg_quality
+
+    def __call__(self, frame: Frame) -> Detections:
+        ext = ".png" if self.encoding == "png" else ".jpg"
+        params = [cv2.IMWRITE_JPEG_QUALITY, self.quality] if ext == ".jpg" else []
+        ok, buf = cv2.imencode(ext, frame.image, params)
+        if ok:
+            self.recorder.frame(frame.index, frame.t_ns, buf.tobytes(), self.encoding)
+        targets = self.stage(frame.image)
+        return Detections(frame.t_ns, frame.index, frame.t_ns, targets)
+
+
+def run_metadata(cfg: Config, mode: str, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    return {"config": cfg.to_dict(), "seed": cfg.sim.seed, "mode": mode,
+            "software_version": software_version(), "python": platform.python_version(),
+            **(extra or {})}
+
+
+def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None):
+    """The simulated rig wired to a core and a machine. Returns
+    (core, machine, source, world); the caller runs ``core.run()``."""
+    from teapluck.drivers.physics import FingerParams
+    from teapluck.drivers.scenes import Scene
+    from teapluck.drivers.camera import SyntheticCamera
+    from teapluck.drivers.sim import SimFinger, SimPositioner, SimSource, SimWorld
+
+    rng = np.random.default_rng(cfg.sim.seed)
+    cam = cfg.camera
+    scene = Scene.random(rng, cam.width, cam.height, cfg.sim.shoots, cfg.sim.lighting)
+    params = FingerParams(steps_per_mm=cfg.control.steps_per_mm,
+                          noise_counts=cfg.sim.force_noise_n * FingerParams.counts_per_newton)
+    world = SimWorld(rng, scene, params)
+    finger = SimFinger(world, cfg.finger.force_rate_hz)
+    positioner = SimPositioner(world, cfg.positioner.speed_mm_s)
+    camera = SyntheticCamera(scene, np.random.default_rng(rng.integers(2**63)))
+    pipeline = FramePipeline(VisionStage.from_config(cfg.vision), recorder,
+                             cam.encoding, cam.jpeg_quality)
+    source = SimSource(world, finger, positioner, camera, cam.fps, pipeline, clock)
+    core = Core(source, finger, positioner, recorder, stale_after_ns=ms(cfg.timeouts.sensor_stale_ms))
+    machine = Plucker(core, cfg)
+    finger.connect(None)
+    return core, machine, source, world
+
+
+def run_sim(cfg: Config, log_path: str | Path | None, *, realtime: bool = False,
+            on_source: Callable[[EventSource], None] | None = None,
+            metadata: dict[str, Any] | None = None) -> RunResult:
+    """Run the plucking machine on the simulated rig until ``run.plucks``
+    attempts are done, a fault, or a stop. Virtual time unless ``realtime``."""
+    from teapluck.drivers.sim import PacedSource
+
+    recorder: Recorder = (McapRecorder(log_path, run_metadata(cfg, "sim", metadata), threaded=realtime)
+                          if log_path else NullRecorder())
+    clock = VirtualClock()
+    try:
+        core, machine, source, world = build_sim(cfg, recorder, clock)
+        if realtime:
+            core.source = PacedSource(source)
+        if on_source is not None:
+            on_source(source)
+        source.inject(Start(0))
+        try:
+            reason = core.run()
+        finally:
+            core.finger.close()
+            world.finish()
+        summary = {**machine.summary(), "exit_reason": reason, "t_ns": core.now_ns,
+                   "true_outcomes": [h["outcome"] for h in world.history]}
+        recorder.summary(summary)
+    finally:
+        recorder.close()
+    return RunResult(reason, machine.attempts, summary, Path(log_path) if log_path else None)
