@@ -110,8 +110,28 @@ class Tare(Command):
     name: ClassVar[str] = "tare"
 
 
+@dataclass(frozen=True, slots=True)
+class SetCalibration(Command):
+    """Set the device's raw -> newtons conversion: newtons = (raw -
+    zero_counts) / counts_per_newton (the host's calibration of the gauge)."""
+
+    counts_per_newton: float
+    zero_counts: float
+    name: ClassVar[str] = "set_calibration"
+
+
+@dataclass(frozen=True, slots=True)
+class SetRate(Command):
+    """Set the force sample rate (10..2000 Hz) and motor status rate (1..200 Hz)."""
+
+    force_hz: int
+    status_hz: int = 100
+    name: ClassVar[str] = "set_rate"
+
+
 COMMAND_TYPES: dict[str, type[Command]] = {
-    c.name: c for c in (MoveTo, Velocity, SyncPull, Stop, EmergencyStop, Home, Tare)
+    c.name: c for c in (MoveTo, Velocity, SyncPull, Stop, EmergencyStop, Home, Tare,
+                        SetCalibration, SetRate)
 }
 
 

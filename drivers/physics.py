@@ -58,6 +58,8 @@ class FingerParams:
     counts_per_newton: float = 200.0
     noise_counts: float = 2.0  # 1 sigma white noise (0.01 N)
     drift_counts_per_s: float = 0.0
+    # bridge/amplifier nonlinearity, counts per N^2 (0: linear; for calibration tests)
+    nonlinearity_counts_per_n2: float = 0.0
     cross_sensitivity: float = 0.35  # fraction of pull tension seen by the gauge
     # fault injection
     stuck_sensor_at_s: float | None = None
@@ -165,6 +167,7 @@ class FingerPhysics:
         self._lift_at_grip: float | None = None
         self._stuck_raw: int | None = None
         self.tare_counts = params.adc_offset
+        self.cal_gain = params.counts_per_newton  # device calibration (SET_CALIBRATION)
         self.force_true = 0.0
         if stem is not None:
             self.load_stem(stem)
@@ -231,6 +234,10 @@ class FingerPhysics:
 
     def tare(self) -> None:
         self.tare_counts = float(self._raw_mean())
+
+    def set_calibration(self, counts_per_newton: float, zero_counts: float) -> None:
+        """The device's raw -> newtons conversion, as the host calibrated it."""
+        self.cal_gain, self.tare_counts = float(counts_per_newton), float(zero_counts)
 
     # -- integration -----------------------------------------------------
     def step(self, dt: float) -> None:
@@ -334,7 +341,10 @@ class FingerPhysics:
     # -- sensing ---------------------------------------------------------
     def _raw_mean(self) -> float:
         p = self.p
-        return p.adc_offset + p.drift_counts_per_s * self.t + p.counts_per_newton * self.force_true
+        v = p.adc_offset + p.drift_counts_per_s * self.t + p.counts_per_newton * self.force_true
+        if p.nonlinearity_counts_per_n2:
+            v += p.nonlinearity_counts_per_n2 * self.force_true * self.force_true
+        return v
 
     def read_raw(self) -> int:
         """One ADC conversion of the bridge (noise, quantisation, clipping)."""
@@ -348,7 +358,7 @@ class FingerPhysics:
 
     def newtons(self, raw: int) -> float:
         """Device-side conversion with the device's tare and calibration."""
-        return (raw - self.tare_counts) / self.p.counts_per_newton
+        return (raw - self.tare_counts) / self.cal_gain
 
     def motor_states(self) -> tuple[MotorState, MotorState, MotorState]:
         return tuple(  # type: ignore[return-value]

@@ -33,8 +33,8 @@ class ControlConfig:
     release_force_n: float = 0.1  # |F| at or below this is "0 N"
     release_samples: int = 20  # ... for this many consecutive samples
     overforce_n: float = 7.0  # fault above this, any phase
-    separation_drop_n: float = 0.25  # force drop from the pull peak = separated
-    separation_min_rise_n: float = 0.15
+    separation_keep_fraction: float = 0.35  # separated once the pull's force rise shrinks to this
+    separation_min_rise_n: float = 0.15  # ... of a rise at least this large
     gap_open_mm: float = 6.0  # jaw gap at home (the finger's geometry)
     slow_gap_mm: float = 3.0  # close fast down to this gap, then slowly (> thickest stem)
     fast_close_mm_s: float = 20.0
@@ -57,7 +57,8 @@ class ControlConfig:
             raise ConfigError("control.overforce_n: must be above control.clamp_force_n")
         if not 0 < self.slow_gap_mm < self.gap_open_mm:
             raise ConfigError("control.slow_gap_mm: must be between 0 and control.gap_open_mm")
-        for k in ("separation_drop_n", "separation_min_rise_n", "fast_close_mm_s",
+        _range("control.separation_keep_fraction", self.separation_keep_fraction, 0.0, 0.95, "")
+        for k in ("separation_min_rise_n", "fast_close_mm_s",
                   "slow_close_mm_s", "pull_mm", "pull_mm_s", "open_mm_s", "home_mm_s",
                   "steps_per_mm"):
             _positive(f"control.{k}", getattr(self, k))

@@ -69,21 +69,24 @@ class SettledBelow(Detector):
 
 
 class DropFromPeak(Detector):
-    """Fires when the force falls ``drop`` below its running peak, the peak
-    being at least ``min_rise`` above the level at arming.
+    """Fires when the force has lost most of its rise since arming.
 
     While the upper pair pulls, the gauge sees part of the stem's tension on
-    top of the clamping force; when the shoot separates the tension vanishes
-    and the force drops. A short moving average (``window`` samples) keeps
-    sensor noise from firing it.
+    top of the clamping force. When the shoot separates the tension vanishes
+    and the force falls back to the clamping level; when the jaws merely slip,
+    kinetic friction keeps most of the tension and the force stays up. So the
+    detector fires once the rise above the level at arming (``base``) has
+    shrunk to ``keep_fraction`` of its peak, the peak rise being at least
+    ``min_rise``. A short moving average (``window`` samples) keeps sensor
+    noise from firing it.
     """
 
-    def __init__(self, trigger: str, drop: float, min_rise: float, window: int = 5) -> None:
+    def __init__(self, trigger: str, keep_fraction: float, min_rise: float, window: int = 5) -> None:
         super().__init__(trigger)
-        self.drop, self.min_rise, self.window = drop, min_rise, window
+        self.keep_fraction, self.min_rise, self.window = keep_fraction, min_rise, window
         self._buf: list[float] = []
         self._sum = 0.0
-        self._base: float | None = None
+        self.base: float | None = None
         self.peak = float("-inf")
 
     def update(self, ev: Event) -> bool:
@@ -95,16 +98,17 @@ class DropFromPeak(Detector):
         if len(self._buf) < self.window:
             return False
         avg = self._sum / self.window
-        if self._base is None:
-            self._base = avg
+        if self.base is None:
+            self.base = avg
         self.peak = max(self.peak, avg)
-        if self.peak - self._base >= self.min_rise and avg <= self.peak - self.drop:
+        rise = self.peak - self.base
+        if rise >= self.min_rise and avg - self.base <= self.keep_fraction * rise:
             self.value = avg
             return True
         return False
 
     def describe(self) -> dict:
-        return {**super().describe(), "drop": self.drop, "min_rise": self.min_rise}
+        return {**super().describe(), "keep_fraction": self.keep_fraction, "min_rise": self.min_rise}
 
 
 class MotorsAt(Detector):

@@ -113,7 +113,8 @@ class Plucker:
         if trigger == "stalled":
             self._fire("fail", "motor stalled")
             return
-        self._fire(trigger, f"{name} detector")
+        det = self.core.last_force
+        self._fire(trigger, f"{name} detector at {det_value:.3f} N" if det else f"{name} detector")
 
     def on_timeout(self, name: str) -> None:
         if name == "detect":
@@ -228,7 +229,7 @@ class Plucker:
         steps = int(round(c.pull_mm * self.spm))
         ms_ = self.core.last_motors
         a_pull = ms_.motor("a_pull").position if ms_ else 0
-        self._sep = DropFromPeak("separated", c.separation_drop_n, c.separation_min_rise_n)
+        self._sep = DropFromPeak("separated", c.separation_keep_fraction, c.separation_min_rise_n)
         self.core.arm_detector("separation", self._sep)
         self.core.arm_detector("pull_end", MotorsAt("pull_done", {"a_pull": a_pull + steps}))
         self.core.arm_detector("overforce", RisingThreshold("overforce", c.overforce_n))
@@ -247,6 +248,7 @@ class Plucker:
     def on_enter_cycle_open(self, event: Any) -> None:
         c = self.cfg.control
         trig = event.event.name
+        self._pending_detail = self._why
         self._pending = {"separated": "success", "pull_done": "slipping",
                          "crushed": "clamp_broken", "closed_empty": "no_target"}.get(trig, "fault")
         self._phase_timeout("open")
@@ -260,7 +262,7 @@ class Plucker:
         self._end_phase(event)
 
     def on_enter_cycle_reset(self, event: Any) -> None:
-        self._close_attempt(self._pending, self._why)
+        self._close_attempt(self._pending, self._pending_detail)
         self._phase_timeout("reset")
         self.core.arm_detector("home", MotorsAt("homed", {"a_switch": 0, "a_pull": 0, "b_switch": 0}))
         self.core.command(Home(self._sps(self.cfg.control.home_mm_s)))

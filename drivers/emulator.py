@@ -1,0 +1,505 @@
+"""The finger's firmware, emulated behind a real serial link.
+
+No hardware is here, so the STM32 firmware runs in this process instead:
+:class:`Firmware` is its behaviour (protocol, watchdog, ADC sampling, motor
+commands) over the shared physical model :mod:`.physics`, with no I/O and
+driven by device time, so it can be unit-tested exactly. :class:`Emulator`
+puts it on one end of a pseudo-terminal pair, on a thread of its own that runs
+in real time like a firmware does, with fault injection on the link
+(corruption, dropped frames, latency and jitter, a disconnect) and on the
+device (stuck sensor, stalled motor, sensor drift, via :class:`FingerParams`).
+The host driver opens the other end (:attr:`Emulator.port`) exactly as it
+would open ``/dev/ttyACM0``.
+
+The emulated world has one stem at a time between the jaws: a fresh one is
+drawn (seeded) each time the grippers open fully after having been closed, so
+the host's plucking cycle finds a stem every time, as on a real bush.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import os
+import select
+import signal
+import threading
+import time
+import tty
+from collections import deque
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from teapluck.drivers import protocol as P
+from teapluck.drivers.physics import FingerParams, FingerPhysics, Stem, StemDistribution
+from teapluck.runtime.events import MOTORS
+
+FIRMWARE_NAME = "teapluck-emu"
+FIRMWARE_VERSION = (1, 0, 0)
+WATCHDOG_US = 250_000
+MAX_RATE_HZ = 2000
+
+
+@dataclass(frozen=True)
+class LinkFaults:
+    """Faults of the wire between host and device.
+
+    ``corrupt_rate``: probability that a byte has one bit flipped (both
+    directions). ``drop_rate``: probability that a device frame is lost
+    (the host sees a sequence gap). ``latency_ms`` + ``jitter_ms`` (1 sigma,
+    in-order): delay of every frame each way. ``disconnect_at_s``: the cable
+    is pulled at that device time (the pty closes; the firmware runs on and
+    its watchdog makes it safe)."""
+
+    corrupt_rate: float = 0.0
+    drop_rate: float = 0.0
+    latency_ms: float = 0.0
+    jitter_ms: float = 0.0
+    disconnect_at_s: float | None = None
+
+
+class Firmware:
+    """The device's behaviour, stepped by :meth:`advance` to a device time
+    (µs) and fed host packets by :meth:`receive`; frames to send collect in
+    :attr:`outbox` as (message, time_us). Not thread-safe (one owner)."""
+
+    def __init__(self, params: FingerParams, rng: np.random.Generator, *,
+                 stem: Stem | None = None, stems: StemDistribution | None = StemDistribution(),
+                 no_stem: bool = False) -> None:
+        self.params = params
+        self.rng = rng
+        self.physics = FingerPhysics(params, np.random.default_rng(rng.integers(2**63)))
+        self._fixed_stem, self._stems, self._no_stem = stem, stems, no_stem
+        self.outbox: deque[tuple[P.Message, int]] = deque()
+        self.session = False
+        self.latched: str | None = None
+        self.watchdog_trips = 0
+        self.last_rx_us = 0
+        self.now_us = 0
+        self.history: list[dict] = []  # what happened to each stem (ground truth)
+        self.rx_crc_errors = 0
+        self._last_cmd: tuple[int, P.Message] | None = None
+        self._was_closed = False
+        self.set_rate(1000, 100)
+        self._load_stem()
+
+    # -- configuration -------------------------------------------------------
+    def set_rate(self, force_hz: int, status_hz: int) -> None:
+        self.force_hz, self.status_hz = force_hz, status_hz
+        self.period_us = max(1, round(1e6 / force_hz))
+        self.substeps = max(1, math.ceil(self.period_us / 1000))  # physics dt <= 1 ms
+        self.batch = max(1, math.ceil(force_hz / 1000))  # <= 1000 force frames/s
+        self.status_period_us = round(1e6 / status_hz)
+        self.next_sample_us = self.now_us + self.period_us
+        self.next_status_us = self.now_us
+        self._batch: list[tuple[int, float]] = []
+        self._batch_t0 = 0
+
+    def _load_stem(self) -> None:
+        if self._no_stem:
+            stem = None
+        elif self._fixed_stem is not None:
+            stem = self._fixed_stem
+        else:
+            stem = self._stems.draw(self.rng) if self._stems is not None else None
+        self.physics.load_stem(stem)
+
+    # -- time ------------------------------------------------------------------
+    def advance(self, now_us: int) -> None:
+        """Run ADC ticks (physics, sampling, status, watchdog) up to ``now_us``."""
+        ph = self.physics
+        dt = self.period_us / self.substeps / 1e6
+        while self.next_sample_us <= now_us:
+            t = self.next_sample_us
+            for _ in range(self.substeps):
+                ph.step(dt)
+            self.now_us = t
+            if self.session and self.latched is None and t - self.last_rx_us > WATCHDOG_US:
+                self._trip_watchdog(t)
+            raw = ph.read_raw()
+            if not self._batch:
+                self._batch_t0 = t
+            self._batch.append((raw, ph.newtons(raw)))
+            if len(self._batch) >= self.batch:
+                if self.session:
+                    self.outbox.append((P.Force(self.period_us, tuple(self._batch)), self._batch_t0))
+                self._batch = []
+            if t >= self.next_status_us:
+                self.next_status_us += self.status_period_us
+                if self.session:
+                    self.outbox.append((self.status(), t))
+            self._stem_policy()
+            self.next_sample_us += self.period_us
+        self.now_us = max(self.now_us, now_us)
+
+    def _stem_policy(self) -> None:
+        open_mm = self.params.gap_open_mm
+        up, low = self.physics.gaps_mm()
+        if min(up, low) < open_mm - 0.5:
+            self._was_closed = True
+        elif self._was_closed and up >= open_mm - 0.01 and low >= open_mm - 0.01:
+            self._was_closed = False
+            if self.physics.stem is not None:
+                self.history.append({"outcome": self.physics.state.outcome,
+                                     "diameter_mm": self.physics.stem.diameter_mm,
+                                     "t_us": self.now_us})
+            self._load_stem()
+
+    def _trip_watchdog(self, t: int) -> None:
+        self.physics.estop()
+        self.latched = "watchdog"
+        self.watchdog_trips += 1
+        self.outbox.append((P.Fault(P.FLT["watchdog"], 0,
+                                    f"no host frame for {WATCHDOG_US // 1000} ms: motors stopped, grippers open"), t))
+
+    def status(self) -> P.Status:
+        return P.Status(tuple(
+            (m.position, (P.MOVING if m.moving else 0) | (P.STALLED if m.stalled else 0)
+             | (P.LIMIT if m.limit else 0))
+            for m in self.physics.motor_states()))
+
+    # -- the host --------------------------------------------------------------
+    def receive(self, pkt: P.Packet) -> None:
+        """Act on one host packet (already CRC-checked)."""
+        self.last_rx_us = self.now_us
+        msg = pkt.msg
+        if isinstance(msg, P.Hello):
+            self.outbox.append((P.HelloReply(P.PROTOCOL_VERSION, *FIRMWARE_VERSION, MAX_RATE_HZ,
+                                             int(self.params.max_speed), self.params.adc_bits,
+                                             FIRMWARE_NAME), self.now_us))
+            if msg.protocol == P.PROTOCOL_VERSION:
+                self.session, self.latched, self._last_cmd = True, None, None
+                self.physics.stop()
+            return
+        if isinstance(msg, (P.Heartbeat,)):
+            return
+        if isinstance(msg, P.Ping):
+            self.outbox.append((P.Pong(msg.token), self.now_us))
+            return
+        if not msg.ACKED:  # a device->host type sent to the device
+            self.outbox.append((P.Nak(pkt.seq, msg.TYPE, P.ERR["unknown_type"]), self.now_us))
+            return
+        if self._last_cmd is not None and self._last_cmd[0] == pkt.seq:
+            self.outbox.append((self._last_cmd[1], self.now_us))  # a retransmission: answer again
+            return
+        err = self._execute(msg) if self.session else "no_session"
+        reply: P.Message = (P.Ack(pkt.seq, msg.TYPE) if err is None
+                            else P.Nak(pkt.seq, msg.TYPE, P.ERR[err]))
+        self._last_cmd = (pkt.seq, reply)
+        self.outbox.append((reply, self.now_us))
+
+    def _execute(self, msg: P.Message) -> str | None:
+        ph, vmax = self.physics, self.params.max_speed
+        speed = getattr(msg, "speed", 0.0)
+        if not all(math.isfinite(v) for v in dataclasses.astuple(msg) if isinstance(v, float)):
+            return "bad_value"
+        if abs(speed) > vmax + 1e-3:
+            return "speed_range"
+        motion = isinstance(msg, (P.MoveToMsg, P.VelocityMsg, P.SyncPullMsg, P.HomeMsg))
+        if motion and self.latched:
+            return "fault_latched"
+        if isinstance(msg, P.MoveToMsg):
+            if msg.motor > 2:
+                return "bad_motor"
+            if not 0 <= msg.position <= (self.params.gap_open_mm + self.params.max_lift_mm) * self.params.steps_per_mm:
+                return "position_range"
+            ph.move_to(msg.motor, msg.position, msg.speed)
+        elif isinstance(msg, P.VelocityMsg):
+            if msg.mask & ~0b111:
+                return "bad_motor"
+            for i in range(3):
+                if msg.mask >> i & 1:
+                    ph.set_velocity(i, msg.speed)
+        elif isinstance(msg, P.SyncPullMsg):
+            ph.sync_pull(msg.steps, msg.speed)
+        elif isinstance(msg, P.StopMsg):
+            if msg.mask & ~0b111:
+                return "bad_motor"
+            ph.stop(tuple(i for i in range(3) if msg.mask >> i & 1))
+        elif isinstance(msg, P.EStopMsg):
+            ph.estop()
+        elif isinstance(msg, P.HomeMsg):
+            ph.home(msg.speed)
+        elif isinstance(msg, P.TareMsg):
+            ph.tare()
+        elif isinstance(msg, P.SetCalibration):
+            if msg.counts_per_newton <= 0:
+                return "bad_value"
+            ph.set_calibration(msg.counts_per_newton, msg.zero_counts)
+        elif isinstance(msg, P.SetRate):
+            if not (10 <= msg.force_hz <= MAX_RATE_HZ and 1 <= msg.status_hz <= 200):
+                return "rate_range"
+            self.set_rate(msg.force_hz, msg.status_hz)
+        else:  # pragma: no cover - every ACKED type is handled above
+            return "unknown_type"
+        return None
+
+
+class Emulator:
+    """The firmware on a pseudo-terminal, in real time, on its own thread.
+
+    ``with Emulator(seed=1) as emu: SerialFinger(emu.port, clock)`` -- the
+    context manager starts and stops it. :meth:`wait_for` waits (on a
+    condition, not a sleep) until a predicate on the firmware holds.
+    """
+
+    def __init__(self, params: FingerParams | None = None, stem: Stem | None = None, seed: int = 0,
+                 faults: LinkFaults | None = None, *, stems: StemDistribution | None = StemDistribution(),
+                 no_stem: bool = False) -> None:
+        rng = np.random.default_rng(seed)
+        self.params = params or FingerParams()
+        self.faults = faults or LinkFaults()
+        self.firmware = Firmware(self.params, np.random.default_rng(rng.integers(2**63)),
+                                 stem=stem, stems=stems, no_stem=no_stem)
+        self._frng = np.random.default_rng(rng.integers(2**63))  # link faults
+        self.cond = threading.Condition()
+        self._decoder = P.Decoder()
+        self._seq = 0
+        self._tx: deque[tuple[int, bytes]] = deque()  # (release ns, bytes)
+        self._rx: deque[tuple[int, bytes]] = deque()
+        self._tx_last = self._rx_last = 0
+        self._pending_out = b""
+        self._master: int | None = None
+        self._slave: int | None = None
+        self.port: str | None = None
+        self.disconnected = False
+        self._disconnect_req = False
+        self.counters = {"frames_out": 0, "frames_dropped": 0, "bytes_corrupted": 0,
+                         "tx_overflow_bytes": 0, "frames_in": 0}
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._t0 = 0
+        self.error: BaseException | None = None
+
+    @property
+    def physics(self) -> FingerPhysics:
+        return self.firmware.physics
+
+    # -- lifecycle ---------------------------------------------------------------
+    def open_pty(self) -> str:
+        """Open the pseudo-terminal pair; returns the device path for the host."""
+        if self.port is None:
+            self._master, self._slave = os.openpty()
+            tty.setraw(self._slave)  # no echo, no line discipline until the host opens it
+            os.set_blocking(self._master, False)
+            self.port = os.ttyname(self._slave)
+        return self.port
+
+    def start(self) -> "Emulator":
+        self.open_pty()
+        if self._thread is None:
+            self._t0 = time.monotonic_ns()
+            self._thread = threading.Thread(target=self._run, name="teapluck-emulator", daemon=True)
+            self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop the firmware thread and close the pty. Idempotent."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        self._close_pty()
+
+    def disconnect(self) -> None:
+        """Pull the cable now: the emulator's thread closes the pty (only that
+        thread touches its descriptors, so a closed number is never reused
+        under it)."""
+        self._disconnect_req = True
+
+    def __enter__(self) -> "Emulator":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def device_us(self) -> int:
+        return (time.monotonic_ns() - self._t0) // 1000
+
+    def wait_for(self, pred: Callable[[Firmware], bool], timeout: float = 5.0) -> bool:
+        """Wait until ``pred(firmware)`` holds (checked under the lock after
+        every firmware tick); False on timeout."""
+        with self.cond:
+            return self.cond.wait_for(lambda: pred(self.firmware), timeout)
+
+    def _close_pty(self) -> None:
+        for fd in (self._master, self._slave):
+            if fd is not None:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        if self._master is not None:
+            self.disconnected = True
+        self._master = self._slave = None
+
+    # -- the loop -------------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                self._cycle()
+        except BaseException as e:  # pragma: no cover - surfaced through .error
+            self.error = e
+            raise
+
+    def _cycle(self) -> None:
+        fw, fl = self.firmware, self.faults
+        now_ns = time.monotonic_ns()
+        now_us = (now_ns - self._t0) // 1000
+        with self.cond:
+            if not self.disconnected and (self._disconnect_req or (
+                    fl.disconnect_at_s is not None and now_us >= fl.disconnect_at_s * 1e6)):
+                self._close_pty()
+            while self._rx and self._rx[0][0] <= now_ns:
+                for pkt in self._decoder.feed(self._rx.popleft()[1]):
+                    self.counters["frames_in"] += 1
+                    fw.receive(pkt)
+            fw.rx_crc_errors = self._decoder.crc_errors
+            fw.advance(now_us)
+            while fw.outbox:
+                msg, t_us = fw.outbox.popleft()
+                self._queue_frame(msg, t_us, now_ns)
+            self.cond.notify_all()
+        master = self._master
+        if master is None:
+            self._stop.wait(0.0005)
+            return
+        self._flush(master, now_ns)
+        wake = (fw.next_sample_us * 1000 + self._t0) - time.monotonic_ns()
+        for q in (self._tx, self._rx):
+            if q:
+                wake = min(wake, q[0][0] - time.monotonic_ns())
+        try:
+            r, _, _ = select.select([master], [], [], max(0.0, min(wake / 1e9, 0.002)))
+            if r:
+                data = os.read(master, 4096)
+                if data:
+                    self._rx.append((self._release(now_ns, "rx"), self._corrupt(data)))
+        except OSError:  # the host side hung up: a pty master reads EIO; keep running
+            self._stop.wait(0.001)
+
+    def _release(self, now_ns: int, way: str) -> int:
+        fl = self.faults
+        if fl.latency_ms <= 0 and fl.jitter_ms <= 0:
+            return now_ns
+        d = max(0.0, fl.latency_ms + fl.jitter_ms * float(self._frng.normal())) * 1e6
+        last = self._tx_last if way == "tx" else self._rx_last
+        t = max(last, now_ns + int(d))
+        if way == "tx":
+            self._tx_last = t
+        else:
+            self._rx_last = t
+        return t
+
+    def _corrupt(self, data: bytes) -> bytes:
+        rate = self.faults.corrupt_rate
+        if rate <= 0:
+            return data
+        hits = np.nonzero(self._frng.random(len(data)) < rate)[0]
+        if not len(hits):
+            return data
+        b = bytearray(data)
+        for i in hits:
+            b[i] ^= 1 << int(self._frng.integers(8))
+        self.counters["bytes_corrupted"] += len(hits)
+        return bytes(b)
+
+    def _queue_frame(self, msg: P.Message, t_us: int, now_ns: int) -> None:
+        frame = P.encode(msg, self._seq, t_us)
+        self._seq = (self._seq + 1) & 0xFFFF
+        if self.faults.drop_rate > 0 and self._frng.random() < self.faults.drop_rate:
+            self.counters["frames_dropped"] += 1
+            return
+        self.counters["frames_out"] += 1
+        self._tx.append((self._release(now_ns, "tx"), self._corrupt(frame)))
+
+    def _flush(self, master: int, now_ns: int) -> None:
+        out = bytearray(self._pending_out)
+        while self._tx and self._tx[0][0] <= now_ns:
+            out += self._tx.popleft()[1]
+        if not out:
+            return
+        try:
+            n = os.write(master, out)
+        except BlockingIOError:
+            n = 0
+        except OSError:
+            n = len(out)  # nobody at the other end: the bytes are lost, as on a real link
+        rest = bytes(out[n:])
+        if len(rest) > 65536:  # host not reading: a real USB CDC drops too
+            self.counters["tx_overflow_bytes"] += len(rest)
+            rest = b""
+        self._pending_out = rest
+
+
+# -- command line -----------------------------------------------------------------
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="teapluck-device-sim",
+        description="Emulate the finger's firmware on a pseudo-terminal; connect with "
+                    "teapluck-run --port <printed path>.")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--link", metavar="PATH", help="also make a symlink PATH -> the pty")
+    ap.add_argument("--no-stem", action="store_true", help="nothing between the jaws")
+    ap.add_argument("--stem-diameter", type=float, metavar="MM", help="always this stem diameter")
+    g = ap.add_argument_group("link faults")
+    g.add_argument("--corrupt", type=float, default=0.0, metavar="P", help="per-byte corruption probability")
+    g.add_argument("--drop", type=float, default=0.0, metavar="P", help="per-frame drop probability")
+    g.add_argument("--latency-ms", type=float, default=0.0)
+    g.add_argument("--jitter-ms", type=float, default=0.0)
+    g.add_argument("--disconnect-at", type=float, metavar="S", help="pull the cable at S seconds")
+    g = ap.add_argument_group("device faults")
+    g.add_argument("--stuck-sensor-at", type=float, metavar="S")
+    g.add_argument("--stall-motor", choices=MOTORS)
+    g.add_argument("--stall-at", type=float, default=0.0, metavar="S")
+    g.add_argument("--drift", type=float, default=0.0, metavar="COUNTS_PER_S", help="sensor offset drift")
+    g.add_argument("--noise", type=float, default=FingerParams.noise_counts, metavar="COUNTS")
+    return ap
+
+
+def emulator_from_args(args: argparse.Namespace) -> Emulator:
+    params = FingerParams(stuck_sensor_at_s=args.stuck_sensor_at, stalled_motor=args.stall_motor,
+                          stall_at_s=args.stall_at, drift_counts_per_s=args.drift,
+                          noise_counts=args.noise)
+    faults = LinkFaults(args.corrupt, args.drop, args.latency_ms, args.jitter_ms, args.disconnect_at)
+    stem = Stem(diameter_mm=args.stem_diameter) if args.stem_diameter else None
+    return Emulator(params, stem, args.seed, faults, no_stem=args.no_stem)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    emu = emulator_from_args(args)
+    port = emu.open_pty()
+    if args.link:
+        try:
+            os.unlink(args.link)
+        except FileNotFoundError:
+            pass
+        os.symlink(port, args.link)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    emu.start()
+    print(port, flush=True)
+    try:
+        while not stop.wait(0.5):
+            if emu.error is not None:
+                return 1
+    except KeyboardInterrupt:
+        pass
+    finally:
+        emu.stop()
+        if args.link:
+            try:
+                os.unlink(args.link)
+            except OSError:
+                pass
+    fw = emu.firmware
+    print(f"stopped: {len(fw.history)} stems, watchdog trips {fw.watchdog_trips}, "
+          f"{emu.counters}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,176 @@
+"""``teapluck-run``: run the plucking machine on the simulated rig or a real finger.
+
+A thin layer over :mod:`teapluck.runtime.run`: parse flags, build the
+configuration, run, print the outcome table. Exit status: 0 when the run
+completed, 1 when it ended in a fault, 2 for bad input, 130/143 when stopped
+by SIGINT/SIGTERM.
+"""
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from teapluck.runtime.config import ConfigError, load_config
+
+EXIT_OK, EXIT_FAULT, EXIT_USAGE = 0, 1, 2
+SIGNAL_EXIT = {signal.SIGINT: 130, signal.SIGTERM: 143}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="teapluck-run",
+        description="Run the tea-plucking machine: detect -> approach -> clamp to 4 N -> pull -> "
+                    "open -> 0 N reset, logging every event, command and transition to MCAP.")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--sim", action="store_true",
+                       help="run on the simulated rig (physical finger model, synthetic camera), "
+                            "in virtual time as fast as the CPU allows")
+    where.add_argument("--port", metavar="PORT",
+                       help="serial port of the finger: a device path (/dev/ttyACM0) or a pyserial URL "
+                            "(socket://host:port, rfc2217://..., loop://)")
+    where.add_argument("--list-ports", action="store_true", help="list candidate serial ports and exit")
+    p.add_argument("--plucks", type=int, metavar="N", help="attempts to make (run.plucks; default 5)")
+    p.add_argument("--seed", type=int, metavar="S", help="seed of the simulated world (sim.seed; default 1)")
+    p.add_argument("--log", metavar="PATH", help="MCAP log to write (default teapluck-<date>-<time>.mcap)")
+    p.add_argument("--no-log", action="store_true", help="do not write a log")
+    p.add_argument("--realtime", action="store_true",
+                   help="with --sim: pace the simulation to the wall clock")
+    p.add_argument("--config", metavar="FILE", help="teapluck.toml with any settings")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one setting, e.g. --set control.clamp_force_n=3.5 (repeatable)")
+    p.add_argument("--print-config", action="store_true", help="print the effective configuration and exit")
+    p.add_argument("--quiet", action="store_true", help="print only errors")
+    return p
+
+
+def parse_value(text: str) -> Any:
+    """A --set value: TOML syntax for one value (numbers, true/false,
+    quoted strings); a bare word is taken as a string."""
+    from teapluck.runtime.config import tomllib
+
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except Exception:
+        return text
+
+
+def make_config(args: argparse.Namespace):
+    cfg = load_config(args.config)
+    if args.plucks is not None:
+        cfg.run.plucks = args.plucks
+    if args.seed is not None:
+        cfg.sim.seed = args.seed
+    if args.port:
+        cfg.finger.port = args.port
+    for item in args.set:
+        key, eq, val = item.partition("=")
+        if not eq or "." not in key:
+            raise ConfigError(f"--set {item!r}: expected SECTION.KEY=VALUE")
+        cfg.set(key.strip(), parse_value(val.strip()))
+    return cfg.check()
+
+
+def format_table(attempts: list[dict[str, Any]], summary: dict[str, Any]) -> str:
+    rows = [f"{'#':>3}  {'outcome':<13} {'clamp N':>8} {'peak N':>7} {'pull mm':>8}  detail"]
+    for a in attempts:
+        rows.append(f"{a['attempt']:>3}  {a['outcome']:<13} {a.get('clamp_force_n', 0):>8.3f} "
+                    f"{a.get('peak_force_n', 0):>7.3f} {a.get('pull_mm', 0):>8.2f}  {a.get('detail', '')}")
+    c = summary["counts"]
+    n = summary["attempts"]
+    rows.append("")
+    rows.append("Table 5 | sample size | clips broken | slipping | incomplete | successful | success rate")
+    rows.append(f"  run   | {n:>11} | {c['clamp_broken']:>12} | {c['slipping']:>8} | {c['incomplete']:>10} | "
+                f"{c['success']:>10} | {100 * summary['success_rate']:>11.1f}%")
+    extra = [f"{k.replace('_', ' ')}: {c[k]}" for k in ("no_target", "fault") if c.get(k)]
+    if extra:
+        rows.append("  also: " + ", ".join(extra))
+    return "\n".join(rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    err = sys.stderr
+    if args.list_ports:
+        return _list_ports()
+    try:
+        cfg = make_config(args)
+    except ConfigError as e:
+        print(f"teapluck-run: configuration error: {e}", file=err)
+        return EXIT_USAGE
+    if args.print_config:
+        print(cfg.to_toml())
+        return EXIT_OK
+    if not args.sim and not args.port:
+        print("teapluck-run: say where to run: --sim (simulated rig) or --port PORT (real finger); "
+              "see --help", file=err)
+        return EXIT_USAGE
+    log = None if args.no_log else Path(args.log or time.strftime("teapluck-%Y%m%d-%H%M%S.mcap"))
+    if args.port:
+        return _run_port(cfg, log, args)
+    return _run_sim(cfg, log, args)
+
+
+def _run_sim(cfg, log: Path | None, args: argparse.Namespace) -> int:
+    from teapluck.runtime.events import StopRequest
+    from teapluck.runtime.recorder import RecorderError
+    from teapluck.runtime.run import run_sim
+
+    got_signal: list[int] = []
+    holder: dict[str, Any] = {}
+
+    def on_signal(signum: int, frame: Any) -> None:
+        got_signal.append(signum)
+        src = holder.get("source")
+        if src is not None:
+            src.interrupt = StopRequest(src.t_ns, signal.Signals(signum).name)
+
+    old = {s: signal.signal(s, on_signal) for s in SIGNAL_EXIT}
+    try:
+        result = run_sim(cfg, log, realtime=args.realtime,
+                         on_source=lambda s: holder.__setitem__("source", s))
+    except RecorderError as e:
+        print(f"teapluck-run: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    if not args.quiet:
+        print(format_table(result.attempts, result.summary))
+        print(f"\nended: {result.exit_reason}")
+        if log:
+            print(f"log: {log}")
+    if got_signal:
+        return SIGNAL_EXIT[got_signal[0]]
+    return EXIT_FAULT if result.faulted else EXIT_OK
+
+
+def _run_port(cfg, log: Path | None, args: argparse.Namespace) -> int:
+    try:
+        from teapluck.runtime.live import run_live
+    except ImportError:
+        print(f"teapluck-run: cannot drive {args.port}: the serial finger driver is not part of this "
+              "build yet; use --sim for the simulated rig", file=sys.stderr)
+        return EXIT_USAGE
+    return run_live(cfg, log, quiet=args.quiet)
+
+
+def _list_ports() -> int:
+    try:
+        from serial.tools import list_ports
+    except ImportError:  # pragma: no cover - pyserial is a dependency
+        print("teapluck-run: pyserial is not installed", file=sys.stderr)
+        return EXIT_USAGE
+    ports = sorted(list_ports.comports(), key=lambda p: p.device)
+    if not ports:
+        print("no serial ports found (is the finger plugged in? is this user in the dialout group?)")
+    for p in ports:
+        print(f"{p.device}\t{p.description}\t{p.hwid}")
+    return EXIT_OK
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,19 @@
+"""Shared fixtures."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
+
+import pytest
+
+from simhelpers import small_config
+from teapluck.runtime.config import Config
+from teapluck.runtime.run import RunResult, run_sim
+
+
+@pytest.fixture
+def sim_log(tmp_path: Path) -> Callable[..., tuple[Path, RunResult]]:
+    def make(name: str = "run.mcap", cfg: Config | None = None) -> tuple[Path, RunResult]:
+        path = tmp_path / name
+        return path, run_sim(cfg or small_config(), path)
+    return make

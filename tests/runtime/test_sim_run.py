@@ -1,0 +1,109 @@
+"""End to end on the simulated rig: run -> log -> replay check."""
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+from simhelpers import rewrite_log, small_config
+from teapluck.replays.check import check_log
+from teapluck.replays.logfile import LogReader
+from teapluck.runtime.recorder import IMAGE_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS, SUMMARY_TOPIC
+from teapluck.runtime.run import run_sim
+
+DOC = Path(__file__).resolve().parents[2] / "docs" / "log-format.md"
+
+
+def test_run_completes_and_plucks(sim_log):
+    path, res = sim_log()
+    assert res.exit_reason == "completed 3 attempts"
+    assert [a["attempt"] for a in res.attempts] == [1, 2, 3]
+    assert res.summary["counts"]["success"] >= 2
+    # the host's classification agrees with the physical model's ground truth
+    truth = res.summary["true_outcomes"]
+    assert [a["outcome"] for a in res.attempts] == truth
+    for a in res.attempts:
+        if a["outcome"] == "success":
+            assert 4.0 <= a["clamp_force_n"] <= 4.2  # stops at 4 N with a small overshoot
+
+
+def test_replay_check_passes(sim_log):
+    path, _ = sim_log()
+    r = check_log(path)
+    assert r.ok, r.divergence and r.divergence.describe()
+    assert r.inputs > 1000 and r.outputs > 30
+    assert r.problems == []
+
+
+def test_every_documented_channel_has_messages(sim_log):
+    path, _ = sim_log()
+    doc_topics = set(re.findall(r"`(/[a-z_/]+)`", DOC.read_text()))
+    counts: dict[str, int] = {}
+    for m in LogReader(path).messages():
+        counts[m.topic] = counts.get(m.topic, 0) + 1
+    expected = set(INPUT_TOPICS.values()) | set(OUTPUT_TOPICS.values()) | {IMAGE_TOPIC, SUMMARY_TOPIC,
+                                                                             "/core/input"}
+    assert expected <= doc_topics, "log-format.md must document every channel"
+    # /core/error only carries I/O errors, which a healthy run has none of
+    missing = [t for t in expected - {"/core/error"} if not counts.get(t)]
+    assert missing == []
+
+
+def test_same_seed_same_payloads(tmp_path):
+    cfg = small_config()
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    run_sim(cfg, a)
+    run_sim(small_config(), b)
+    ma = [(m.topic, m.log_time, m.data) for m in LogReader(a).messages()]
+    mb = [(m.topic, m.log_time, m.data) for m in LogReader(b).messages()]
+    assert len(ma) == len(mb) and ma == mb
+    other = small_config(sim={"seed": 2})
+    c = tmp_path / "c.mcap"
+    run_sim(other, c)
+    assert [m.data for m in LogReader(c).messages()] != [d for _, _, d in ma]
+
+
+def test_altered_force_sample_diverges(sim_log, tmp_path):
+    path, _ = sim_log()
+    # find the sample at which the first clamp stopped, and make an earlier one read 4.5 N
+    clamp = next(m.data for m in LogReader(path).messages()
+                 if m.topic == "/core/detector" and m.data["trigger"] == "force_reached")
+    target_seq = clamp["seq"] - 5
+    bad = tmp_path / "bad.mcap"
+
+    def edit(topic: str, obj: dict) -> dict:
+        if topic == "/finger/force" and obj["seq"] == target_seq:
+            obj = {**obj, "newtons": 4.5}
+        return obj
+
+    assert rewrite_log(path, bad, edit) == 1
+    r = check_log(bad)
+    assert not r.ok
+    d = r.divergence
+    assert d is not None
+    assert d.expected[0] == "detector" and d.got[0] == "detector"
+    assert d.got[1]["seq"] == target_seq and d.expected[1]["seq"] == clamp["seq"]
+    text = d.describe()
+    assert "first divergence" in text and "expected" in text and "got" in text
+
+
+def test_short_clamp_timeout_faults_and_makes_safe(tmp_path):
+    cfg = small_config(timeouts={"clamp_s": 0.05})
+    res = run_sim(cfg, tmp_path / "t.mcap")
+    assert res.faulted and "clamp timed out" in res.exit_reason
+    msgs = list(LogReader(tmp_path / "t.mcap").messages())
+    cmds = [m.data["name"] for m in msgs if m.topic == "/finger/command"]
+    assert cmds[-1] == "estop"  # motors stop, grippers open
+    trans = [m.data for m in msgs if m.topic == "/machine/transition"]
+    assert trans[-1]["dest"] == "fault" and trans[-1]["trigger"] == "timeout"
+    assert res.attempts[-1]["outcome"] == "fault"
+    assert check_log(tmp_path / "t.mcap").ok
+
+
+def test_summary_written(sim_log):
+    path, res = sim_log()
+    summ = [m.data for m in LogReader(path).messages() if m.topic == SUMMARY_TOPIC]
+    assert len(summ) == 1 and summ[0]["counts"] == res.summary["counts"]
+    meta = LogReader(path).read_metadata()
+    assert meta["seed"] == 1 and meta["config"]["control"]["clamp_force_n"] == 4.0
+    assert json.dumps(meta["config"])  # plain data
