@@ -13,6 +13,7 @@ Nothing here sleeps or reads the wall clock; a paced run wraps the source in
 from __future__ import annotations
 
 import heapq
+from collections import Counter, deque
 import math
 import time
 from typing import Callable
@@ -43,16 +44,20 @@ class SimWorld:
 
     def __init__(self, rng: np.random.Generator, scene: Scene, params: FingerParams,
                  stems: StemDistribution | None = None, mm_per_px: float = 0.25,
-                 grip_tolerance_mm: float = 3.0) -> None:
+                 grip_tolerance_mm: float = 3.0, new_bush_below: int = 0) -> None:
         self.rng = rng
         self.scene = scene
         self.mm_per_px = mm_per_px
         self.grip_tolerance_mm = grip_tolerance_mm
-        dist = stems or StemDistribution()
+        self.new_bush_below = new_bush_below
+        self._dist = dist = stems or StemDistribution()
         self.stems: dict[int, Stem] = {s.id: dist.draw(rng) for s in scene.shoots}
+        self.bushes = 1
+        self._shoots_per_bush = max(len(scene.shoots), 1)
+        self.true_counts: Counter[str] = Counter()
         self.physics = FingerPhysics(params, np.random.default_rng(rng.integers(2**63)))
         self.shoot_at_finger: int | None = None
-        self.history: list[dict] = []
+        self.history: deque[dict] = deque(maxlen=1000)  # recent ground truth; counts for all
         self._scene_listeners: list[Callable[[Scene], None]] = []
 
     def on_scene_change(self, fn: Callable[[Scene], None]) -> None:
@@ -91,25 +96,40 @@ class SimWorld:
         st = self.physics.state
         self.history.append({"shoot": sid, "outcome": st.outcome,
                              "diameter_mm": self.stems[sid].diameter_mm})
+        self.true_counts[st.outcome] += 1
         if st.separated:
             self.scene = self.scene.without(sid, remnant=st.torn_tissue)
+            if sum(not s.remnant for s in self.scene.shoots) < self.new_bush_below:
+                self._next_bush()
             for fn in self._scene_listeners:
                 fn(self.scene)
         self.shoot_at_finger = None
+
+    def _next_bush(self) -> None:
+        """The positioner has moved on to a fresh bush: a new scene and stems."""
+        sc = self.scene
+        self.scene = Scene.random(self.rng, sc.width, sc.height, self._shoots_per_bush,
+                                  sc.lighting, sc.variety_hue)
+        self.stems = {s.id: self._dist.draw(self.rng) for s in self.scene.shoots}
+        self.bushes += 1
 
     def finish(self) -> None:
         self.settle()
 
 
 class SimFinger(Finger):
-    """The finger of a :class:`SimWorld`: commands act on its physics at once;
-    samples come out through :class:`SimSource`.
+    """The finger of a :class:`SimWorld`: commands act on its physics at once
+    (or, with ``command_latency_ns``, that much virtual time after they are
+    sent: the link and firmware delay of a real rig, applied by
+    :class:`SimSource` at 1 ms physics-step resolution); samples come out
+    through :class:`SimSource`.
 
     Validates commands like the device would (refuses moves beyond soft limits
     and speeds beyond the motors' maximum), so the host path is the real one.
     """
 
-    def __init__(self, world: SimWorld, force_rate_hz: int = 1000, status_rate_hz: int = 100) -> None:
+    def __init__(self, world: SimWorld, force_rate_hz: int = 1000, status_rate_hz: int = 100,
+                 command_latency_ns: int = 0) -> None:
         super().__init__()
         self.world = world
         self.phys = world.physics
@@ -119,6 +139,9 @@ class SimFinger(Finger):
         self.connected = False
         self.closed = False
         self.sent: list[Command] = []
+        self.command_latency_ns = int(command_latency_ns)
+        self.now_ns = 0  # virtual time, kept by SimSource (for the latency)
+        self.pending: list[tuple[int, int, Command]] = []  # (due, n, cmd), due order
 
     def connect(self, sink: Callable[[Event], None] | None = None) -> None:
         self.connected = True
@@ -132,6 +155,19 @@ class SimFinger(Finger):
         if abs(speed) > vmax + 1e-9:
             raise FingerCommandError(f"{cmd.name}: speed {speed} steps/s exceeds {vmax}")
         self.sent.append(cmd)
+        if self.command_latency_ns > 0:
+            heapq.heappush(self.pending, (self.now_ns + self.command_latency_ns, len(self.sent), cmd))
+        else:
+            self.apply(cmd)
+
+    def apply_due(self, t_ns: int) -> None:
+        """Carry out the delayed commands due at or before ``t_ns``."""
+        while self.pending and self.pending[0][0] <= t_ns:
+            self.apply(heapq.heappop(self.pending)[2])
+
+    def apply(self, cmd: Command) -> None:
+        """Act on the physics (the device executing a received command)."""
+        p = self.phys
         if isinstance(cmd, Velocity):
             for m in cmd.motors:
                 p.set_velocity(MOTORS.index(m), cmd.speed)
@@ -153,6 +189,7 @@ class SimFinger(Finger):
 
     def close(self) -> None:
         if not self.closed:
+            self.pending.clear()
             self.phys.estop()
             self.closed = True
 
@@ -204,9 +241,13 @@ class SimSource(EventSource):
 
     def _advance_physics(self, t_ns: int) -> None:
         dt = self.finger.sample_period_ns
+        f = self.finger
         while self.t_ns + dt <= t_ns:
+            if f.pending:
+                f.apply_due(self.t_ns)
             self.world.physics.step(dt / NS_PER_S)
             self.t_ns += dt
+        f.now_ns = self.t_ns
 
     def next_event(self, until_ns: int | None) -> Event | None:
         if self.interrupt is not None:

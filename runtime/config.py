@@ -28,6 +28,9 @@ class ConfigError(ValueError):
 class ControlConfig:
     """The control law (paper, 2.2.3) and what a real rig adds to it."""
 
+    clamp_mode: str = "force"  # "force": stop at clamp_force_n (this paper); "stroke": close to
+    # stroke_gap_mm whatever the force (the preset-stroke clamp of the authors' earlier design)
+    stroke_gap_mm: float = 1.2
     clamp_force_n: float = 4.0  # stop closing here; the paper's 3..4 N window
     contact_force_n: float = 0.3  # switch from fast travel to slow closing
     release_force_n: float = 0.1  # |F| at or below this is "0 N"
@@ -44,9 +47,12 @@ class ControlConfig:
     open_mm_s: float = 20.0
     home_mm_s: float = 20.0
     steps_per_mm: float = 200.0
-    tare_on_start: bool = True
+    tare_when_idle: bool = True  # zero the gauge at start and after every reset (jaws open)
 
     def check(self) -> None:
+        if self.clamp_mode not in ("force", "stroke"):
+            raise ConfigError(f"control.clamp_mode: must be 'force' or 'stroke', got {self.clamp_mode!r}")
+        _range("control.stroke_gap_mm", self.stroke_gap_mm, 0.0, self.gap_open_mm, "mm")
         _range("control.clamp_force_n", self.clamp_force_n, 3.0, 4.0, "N (the paper's window)")
         _positive("control.contact_force_n", self.contact_force_n)
         if self.contact_force_n >= self.clamp_force_n:
@@ -81,6 +87,43 @@ class TimeoutConfig:
     def check(self) -> None:
         for f in dataclasses.fields(self):
             _positive(f"timeouts.{f.name}", getattr(self, f.name))
+
+
+FAULTS = ("overforce", "slip", "stem_lost", "link_lost", "sensor_stale", "timeout",
+          "motor_stall", "device")
+POLICIES = ("retry", "next", "halt")
+
+
+@dataclass
+class RecoveryConfig:
+    """What the machine does after each fault, once the finger is safe.
+
+    ``retry``: home, then try the same target again (at most ``max_retries``
+    times, then as ``next``); ``next``: home and move on to another target;
+    ``halt``: stay safe and end the run for the operator.
+    """
+
+    max_retries: int = 2
+    overforce: str = "next"
+    slip: str = "retry"
+    stem_lost: str = "retry"
+    timeout: str = "retry"
+    link_lost: str = "halt"
+    sensor_stale: str = "halt"
+    motor_stall: str = "halt"
+    device: str = "halt"
+    verify_radius_px: float = 12.0  # a target this close to a plucked one means "still there"
+
+    def check(self) -> None:
+        _range("recovery.max_retries", self.max_retries, 0, 100, "")
+        for f in FAULTS:
+            v = getattr(self, f)
+            if v not in POLICIES:
+                raise ConfigError(f"recovery.{f}: must be one of {', '.join(POLICIES)}, got {v!r}")
+        for f in ("link_lost", "sensor_stale", "motor_stall", "device"):
+            if getattr(self, f) != "halt":
+                raise ConfigError(f"recovery.{f}: only 'halt' is safe: the finger's state is unknown")
+        _positive("recovery.verify_radius_px", self.verify_radius_px)
 
 
 @dataclass
@@ -153,14 +196,27 @@ class PositionerConfig:
             raise ConfigError("positioner.homography: must be a 3x3 list of lists")
 
 
+SIM_FAULTS = ("none", "overforce", "slip", "stem_lost", "link_lost", "sensor_stale",
+              "motor_stall", "stuck_sensor", "offset_drift", "crush")
+
+
 @dataclass
 class SimConfig:
+    """The simulated world, and faults to inject into it."""
+
     seed: int = 1
     shoots: int = 12  # tender shoots in the synthetic scene
+    new_bush_below: int = 2  # draw a new scene when fewer shoots than this remain
     force_noise_n: float = 0.01
     lighting: str = "normal"  # normal | strong | shade
+    fault: str = "none"  # one of SIM_FAULTS
+    fault_at_s: float = 0.0  # when the fault starts (device time)
 
     def check(self) -> None:
+        if self.fault not in SIM_FAULTS:
+            raise ConfigError(f"sim.fault: must be one of {', '.join(SIM_FAULTS)}, got {self.fault!r}")
+        if self.fault_at_s < 0:
+            raise ConfigError("sim.fault_at_s: must be >= 0")
         _range("sim.shoots", self.shoots, 1, 500, "")
         if self.force_noise_n < 0:
             raise ConfigError("sim.force_noise_n: must be >= 0")
@@ -184,6 +240,7 @@ class Config:
     camera: CameraConfig = field(default_factory=CameraConfig)
     finger: FingerConfig = field(default_factory=FingerConfig)
     positioner: PositionerConfig = field(default_factory=PositionerConfig)
+    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     run: RunConfig = field(default_factory=RunConfig)
 

@@ -1,30 +1,46 @@
 """The plucking machine: a hierarchical state machine over the core.
 
-States (``transitions.extensions.HierarchicalMachine``)::
+States (``transitions.extensions.HierarchicalMachine``; the README's diagram is
+drawn from :data:`STATES` and :data:`TRANSITIONS`)::
 
     idle -> cycle { detect -> approach -> clamp -> pull -> open -> reset } -> stopped
-                                                                  \\-> fault
+            fault { overforce, slip, stem_lost, link_lost, sensor_stale, timeout,
+                    motor_stall, device }
 
 The control law is the paper's (2.2.3): close both gripper pairs until the
-clamping force reaches 4 N (fast travel, slow once the jaws touch), hold the
-lower pair, pull the upper pair up with A-switch and A-pull at the same angular
+clamping force reaches 4 N (fast travel down to a slow-down gap, then slowly,
+so the overshoot stays small whatever the stem's diameter), hold the lower
+pair, pull the upper pair up with A-switch and A-pull at the same angular
 velocity until the shoot separates, open, wait until the force reads ~0 N,
 reset (home), detect the next target.
 
+Faults: every fault state first makes the finger safe (emergency stop: motors
+stop, grippers open), then follows its recovery policy
+(:class:`~teapluck.runtime.config.RecoveryConfig`): ``retry`` the same target,
+move to the ``next`` one, or ``halt`` for the operator. A stop request
+(Ctrl-C, SIGTERM, operator) is reachable from every state.
+
+Outcomes (Table 5 plus two): ``success`` and ``incomplete`` are told apart by
+the camera -- after the pluck, the first fresh frame is searched for a target
+where the plucked one was; ``clamp_broken`` is a collapse of the force while
+closing (the stem gave way); ``slipping`` is a pull that ran its full travel
+without the separation signature, or lost the stem; ``no_target``; ``fault``.
+
 The machine never touches a device, a clock or a thread: it reacts to the
-core's calls (:meth:`on_event`, :meth:`on_detector`, :meth:`on_timeout`) and
-acts through the core (commands, positioner moves, deadlines, detectors), so
-everything it does is recorded and replayable.
+core's calls (:meth:`Plucker.on_event`, :meth:`~Plucker.on_detector`,
+:meth:`~Plucker.on_timeout`) and acts through the core, so everything it does
+is recorded and replayable.
 """
 from __future__ import annotations
 
-from collections import Counter
+import math
+from collections import Counter, deque
 from typing import Any
 
 from transitions.extensions import HierarchicalMachine
 
 from teapluck.drivers.finger import EmergencyStop, Home, MoveTo, Stop, SyncPull, Tare, Velocity
-from teapluck.runtime.clock import ms, s
+from teapluck.runtime.clock import s
 from teapluck.runtime.config import Config
 from teapluck.runtime.core import Core
 from teapluck.runtime.detectors import DropFromPeak, MotorFlag, MotorsAt, RisingThreshold, SettledBelow
@@ -35,28 +51,39 @@ from teapluck.runtime.geometry import Homography
 from teapluck.vision.targets import Target
 
 PHASES = ["detect", "approach", "clamp", "pull", "open", "reset"]
-STATES: list[Any] = ["idle", {"name": "cycle", "children": PHASES}, "fault", "stopped"]
+FAULTS = ["overforce", "slip", "stem_lost", "link_lost", "sensor_stale", "timeout", "motor_stall", "device"]
+STATES: list[Any] = ["idle", {"name": "cycle", "children": PHASES},
+                     {"name": "fault", "children": FAULTS}, "stopped"]
+_ACTIVE = ["idle", "cycle", "fault"]
 TRANSITIONS: list[dict[str, Any]] = [
     {"trigger": "start", "source": "idle", "dest": "cycle_detect"},
     {"trigger": "target_found", "source": "cycle_detect", "dest": "cycle_approach"},
+    {"trigger": "done", "source": "cycle_detect", "dest": "stopped"},
     {"trigger": "no_target", "source": "cycle_detect", "dest": "stopped"},
     {"trigger": "arrived", "source": "cycle_approach", "dest": "cycle_clamp"},
     {"trigger": "near", "source": "cycle_clamp", "dest": None, "after": "_close_slowly"},
     {"trigger": "force_reached", "source": "cycle_clamp", "dest": "cycle_pull"},
-    {"trigger": "closed_empty", "source": "cycle_clamp", "dest": "cycle_open"},
     {"trigger": "crushed", "source": "cycle_clamp", "dest": "cycle_open"},
     {"trigger": "separated", "source": "cycle_pull", "dest": "cycle_open"},
-    {"trigger": "pull_done", "source": "cycle_pull", "dest": "cycle_open"},
     {"trigger": "released", "source": "cycle_open", "dest": "cycle_reset"},
-    {"trigger": "homed", "source": "cycle_reset", "dest": "cycle_detect", "unless": "done"},
-    {"trigger": "homed", "source": "cycle_reset", "dest": "stopped", "conditions": "done"},
-    {"trigger": "timeout", "source": "cycle", "dest": "fault"},
-    {"trigger": "fail", "source": ["idle", "cycle"], "dest": "fault"},
-    {"trigger": "stop", "source": ["idle", "cycle", "fault"], "dest": "stopped"},
+    {"trigger": "homed", "source": "cycle_reset", "dest": "cycle_detect"},
+    # faults: each names its state
+    {"trigger": "overforce", "source": "cycle", "dest": "fault_overforce"},
+    {"trigger": "slipped", "source": "cycle_pull", "dest": "fault_slip"},
+    {"trigger": "stem_lost", "source": ["cycle_clamp", "cycle_pull"], "dest": "fault_stem_lost"},
+    {"trigger": "timeout", "source": "cycle", "dest": "fault_timeout"},
+    {"trigger": "stalled", "source": "cycle", "dest": "fault_motor_stall"},
+    {"trigger": "link_lost", "source": _ACTIVE, "dest": "fault_link_lost"},
+    {"trigger": "sensor_stale", "source": ["cycle", "fault"], "dest": "fault_sensor_stale"},
+    {"trigger": "device_fault", "source": _ACTIVE, "dest": "fault_device"},
+    {"trigger": "recover", "source": "fault", "dest": "cycle_reset"},
+    {"trigger": "stop", "source": _ACTIVE, "dest": "stopped"},
 ]
 OUTCOMES = ("success", "clamp_broken", "slipping", "incomplete", "no_target", "fault")
 """Table 5's categories (success, clips broken, slipping, incomplete) plus the
 two a run adds: no target found, and an attempt ended by a fault."""
+FAULT_OUTCOME = {"slip": "slipping", "stem_lost_pull": "slipping"}
+RECENT = 200  # attempts kept in memory for the final table; counts are kept for all
 
 
 def build_machine(model: Any, initial: str = "idle") -> HierarchicalMachine:
@@ -77,15 +104,28 @@ class Plucker:
     def __init__(self, core: Core, config: Config) -> None:
         self.core = core
         self.cfg = config
-        c = config.control
-        self.spm = c.steps_per_mm
+        self.spm = config.control.steps_per_mm
         self.homography = Homography(config.positioner.homography)
-        self.attempts: list[dict[str, Any]] = []
+        self.counts: Counter[str] = Counter()
+        self.n_attempts = 0
+        self.recent: deque[dict[str, Any]] = deque(maxlen=RECENT)
         self.target: Target | None = None
         self._attempt: dict[str, Any] | None = None
+        self._verify: dict[str, Any] | None = None  # a pluck waiting for the camera's look
+        self._retry: tuple[Target, int] | None = None
+        self._excluded: deque[tuple[float, float]] = deque(maxlen=64)
+        self._detect_since = 0
         self._why = ""
+        self._end_trigger = ""
+        self._end_why = ""
+        self._sep: DropFromPeak | None = None
         self.machine = build_machine(self)
         core.attach(self)
+
+    @property
+    def attempts(self) -> list[dict[str, Any]]:
+        """The most recent attempts (all of them for runs under ``RECENT``)."""
+        return list(self.recent)
 
     # -- inputs from the core ---------------------------------------------------
     def on_event(self, ev: Event) -> None:
@@ -94,35 +134,39 @@ class Plucker:
         elif isinstance(ev, Start):
             self._fire("start", "operator start")
         elif isinstance(ev, StopRequest):
-            self._fire("stop", ev.reason)
+            self._fire("stop", f"stop requested: {ev.reason}")
         elif isinstance(ev, PositionerArrived):
             self._fire("arrived", f"at ({ev.x_mm:.2f}, {ev.y_mm:.2f}) mm")
         elif isinstance(ev, LinkLost):
-            self._fire("fail", f"link lost: {ev.reason}")
+            self._fire("link_lost", f"link lost: {ev.reason}")
         elif isinstance(ev, DeviceFault):
-            self._fire("fail", f"device fault {ev.code}: {ev.message}".rstrip(": "))
+            self._fire("device_fault", f"device fault {ev.code}: {ev.message}".rstrip(": "))
 
     def on_detector(self, name: str, trigger: str) -> None:
-        det_value = self.core.last_force.newtons if self.core.last_force else 0.0
+        f = self.core.last_force.newtons if self.core.last_force is not None else 0.0
         if trigger == "contact":  # touched before the slow-down gap: slow now
-            self.core.disarm_detector("near")
             trigger = "near"
-        if trigger == "overforce":
-            self._fire("fail", f"overforce: {det_value:.2f} N > {self.cfg.control.overforce_n} N")
-            return
-        if trigger == "stalled":
-            self._fire("fail", "motor stalled")
-            return
-        det = self.core.last_force
-        self._fire(trigger, f"{name} detector at {det_value:.3f} N" if det else f"{name} detector")
+        why = {
+            "overforce": f"overforce: {f:.2f} N > {self.cfg.control.overforce_n} N",
+            "stalled": "a motor reports a stall",
+            "stem_lost": "stem lost: " + ("jaws closed on nothing" if self.state == "cycle_clamp"
+                                          else "force fell to 0 N while pulling"),
+            "slipped": "pull ran its full travel without separating",
+        }.get(trigger, f"{name} detector at {f:.3f} N")
+        self._fire(trigger, why)
 
     def on_timeout(self, name: str) -> None:
         if name == "detect":
             self._fire("no_target", "no target found in time")
         elif name == "sensor_stale":
-            self._fire("fail", f"force sensor stale (no sample for {self.cfg.timeouts.sensor_stale_ms} ms)")
+            self._fire("sensor_stale", f"force sensor stale: no sample for "
+                                       f"{self.cfg.timeouts.sensor_stale_ms} ms")
+        elif name == "recover":
+            self._halt("finger did not release in time after a fault")
         else:
-            self._fire("timeout", f"{name} timed out")
+            f = self.core.last_force
+            reading = f" (force reads {f.newtons:.2f} N)" if f is not None else ""
+            self._fire("timeout", f"{name} timed out{reading}")
 
     def _fire(self, trigger: str, why: str) -> None:
         self._why = why
@@ -135,17 +179,21 @@ class Plucker:
                                         "dest": t.dest or t.source, "internal": t.dest is None,
                                         "why": self._why})
 
-    def done(self, event: Any = None) -> bool:
-        return len(self.attempts) >= self.cfg.run.plucks
-
     def _sps(self, mm_s: float) -> float:
         return round(mm_s * self.spm, 6)
+
+    def _steps(self, mm: float) -> int:
+        return int(round(mm * self.spm))
+
+    def _motor(self, name: str) -> int:
+        ms = self.core.last_motors
+        return ms.motor(name).position if ms is not None else 0
 
     def _phase_timeout(self, phase: str) -> None:
         self.core.arm_timeout(phase, s(getattr(self.cfg.timeouts, f"{phase}_s")))
 
-    def _end_phase(self, event: Any) -> None:
-        for p in PHASES:
+    def _end_phase(self, event: Any = None) -> None:
+        for p in PHASES + ["recover"]:
             self.core.cancel_timeout(p)
         self.core.clear_detectors()
 
@@ -153,38 +201,89 @@ class Plucker:
         a = self._attempt
         if a is None:
             return
-        a.update(outcome=outcome, detail=detail or a.get("detail", ""))
-        self.attempts.append(a)
+        a.update(outcome=outcome, detail=detail)
+        self.n_attempts += 1
+        self.counts[outcome] += 1
+        self.recent.append(a)
         self.core.record("attempt", a)
         self._attempt = None
 
     def summary(self) -> dict[str, Any]:
-        counts = Counter(a["outcome"] for a in self.attempts)
-        n = len(self.attempts)
-        return {"attempts": n, "counts": {k: counts.get(k, 0) for k in OUTCOMES},
-                "success_rate": (counts.get("success", 0) / n) if n else 0.0}
+        n = self.n_attempts
+        return {"attempts": n, "counts": {k: self.counts.get(k, 0) for k in OUTCOMES},
+                "success_rate": (self.counts.get("success", 0) / n) if n else 0.0}
 
-    # -- states -----------------------------------------------------------
+    def _done(self) -> bool:
+        return self.n_attempts >= self.cfg.run.plucks
+
+    # -- idle and detect --------------------------------------------------
     def on_exit_idle(self, event: Any) -> None:
-        if self.cfg.control.tare_on_start:
-            self.core.command(Tare())
-        self.core.arm_stale_watch()
+        if event.event.name == "start":
+            if self.cfg.control.tare_when_idle:
+                self.core.command(Tare())  # nothing clamped yet: zero the gauge
+            self.core.arm_stale_watch()
 
     def on_enter_cycle_detect(self, event: Any) -> None:
+        if event.event.name == "homed" and self.cfg.control.tare_when_idle:
+            self.core.command(Tare())  # home, open, nothing clamped: re-zero the gauge
+        self._detect_since = self.core.now_ns
         self._phase_timeout("detect")
+        if self._verify is None and self._done():
+            self._fire("done", f"completed {self.n_attempts} attempts")
 
     def _on_detections(self, ev: Detections) -> None:
-        if self.state != "cycle_detect" or not ev.targets:
+        if self.state != "cycle_detect" or ev.frame_t_ns < self._detect_since:
+            return  # only frames taken after the finger was back home count
+        if self._verify is not None:
+            self._verify_pluck(ev)
+            if self._done():
+                self._fire("done", f"completed {self.n_attempts} attempts")
+                return
+        target = self._choose(ev.targets)
+        if target is None:
             return
-        self.target = choose_target(ev.targets)
-        self._attempt = {"attempt": len(self.attempts) + 1, "target": self.target.to_dict(),
+        self.target = target
+        self._attempt = {"attempt": self.n_attempts + 1, "target": target.to_dict(),
                          "frame_index": ev.frame_index, "clamp_force_n": 0.0,
-                         "peak_force_n": 0.0, "pull_mm": 0.0, "detail": ""}
+                         "peak_force_n": 0.0, "pull_mm": 0.0,
+                         "retry": self._retry[1] if self._retry else 0, "detail": ""}
         self._fire("target_found", f"{len(ev.targets)} targets in frame {ev.frame_index}")
 
-    def on_exit_cycle_detect(self, event: Any) -> None:
-        self._end_phase(event)
+    def _choose(self, targets: tuple[Target, ...]) -> Target | None:
+        r = self.cfg.recovery.verify_radius_px
+        if self._retry is not None:
+            near = [t for t in targets if _dist(t.picking_point, self._retry[0].picking_point) <= r]
+            if near:
+                return min(near, key=lambda t: _dist(t.picking_point, self._retry[0].picking_point))
+            self._retry = None  # it is gone: carry on with the others
+        free = tuple(t for t in targets
+                     if all(_dist(t.picking_point, p) > r for p in self._excluded))
+        return choose_target(free) if free else None
 
+    def _verify_pluck(self, ev: Detections) -> None:
+        """The camera's view after a separation: is the shoot gone?"""
+        v = self._verify
+        assert v is not None
+        self._verify = None
+        self._attempt = v["attempt"]
+        old = Target.from_dict(v["attempt"]["target"])
+        r = max(self.cfg.recovery.verify_radius_px, 0.5 * max(old.box[2], old.box[3]))
+        left = [t for t in ev.targets if _dist(t.centroid, old.centroid) <= r]
+        if left:
+            self._excluded.append(old.picking_point)
+            self._close_attempt("incomplete", f"separated, but the camera still sees "
+                                              f"{left[0].area} px of it in frame {ev.frame_index}")
+        else:
+            self._close_attempt("success", f"separated; gone in frame {ev.frame_index}")
+
+    def on_exit_cycle_detect(self, event: Any) -> None:
+        self._end_phase()
+        if self._verify is not None:  # stopped before the camera could look
+            self._attempt = self._verify["attempt"]
+            self._verify = None
+            self._close_attempt("success", "separated (not verified by the camera)")
+
+    # -- approach, clamp, pull ---------------------------------------------
     def on_enter_cycle_approach(self, event: Any) -> None:
         assert self.target is not None
         x, y = self.homography.apply(*self.target.picking_point)
@@ -192,108 +291,165 @@ class Plucker:
         self.core.move_positioner(round(x, 6), round(y, 6))
 
     def on_exit_cycle_approach(self, event: Any) -> None:
-        self._end_phase(event)
+        self._end_phase()
 
     def on_enter_cycle_clamp(self, event: Any) -> None:
         """Close both pairs: fast down to the slow-down gap, then slowly until
-        the clamping force reaches its target (a speed profile keeps the
-        overshoot bounded whatever the stem's diameter)."""
+        the clamping force reaches its target (force mode) or the jaws reach
+        the preset gap (stroke mode, the earlier design without feedback)."""
         c = self.cfg.control
         self._phase_timeout("clamp")
-        near = int(round((c.gap_open_mm - c.slow_gap_mm) * self.spm))
-        self.core.arm_detector("near", MotorsAt("near", {"a_switch": near, "b_switch": near}))
-        self.core.arm_detector("contact", RisingThreshold("contact", c.contact_force_n))
-        self.core.arm_detector("clamp", RisingThreshold("force_reached", c.clamp_force_n))
-        self.core.arm_detector("overforce", RisingThreshold("overforce", c.overforce_n))
-        self.core.arm_detector("closed", MotorFlag("closed_empty", ("a_switch", "b_switch"), "limit"))
-        self.core.arm_detector("stall", MotorFlag("stalled", ("a_switch", "b_switch"), "stalled"))
+        near = self._steps(c.gap_open_mm - c.slow_gap_mm)
+        arm = self.core.arm_detector
+        arm("near", MotorsAt("near", {"a_switch": near, "b_switch": near}))
+        arm("contact", RisingThreshold("contact", c.contact_force_n))
+        arm("crush", DropFromPeak("crushed", 0.6, 1.0))
+        arm("closed", MotorFlag("stem_lost", ("a_switch", "b_switch"), "limit"))
+        arm("stall", MotorFlag("stalled", ("a_switch", "b_switch"), "stalled"))
+        if c.clamp_mode == "force":
+            arm("clamp", RisingThreshold("force_reached", c.clamp_force_n))
+            arm("overforce", RisingThreshold("overforce", c.overforce_n))
         for m in ("a_switch", "b_switch"):
             self.core.command(MoveTo(m, near, self._sps(c.fast_close_mm_s)))
 
     def _close_slowly(self, event: Any) -> None:
+        c = self.cfg.control
         self.core.disarm_detector("contact")
         self.core.disarm_detector("near")
-        self.core.command(Velocity(("a_switch", "b_switch"), self._sps(self.cfg.control.slow_close_mm_s)))
+        if c.clamp_mode == "force":
+            self.core.command(Velocity(("a_switch", "b_switch"), self._sps(c.slow_close_mm_s)))
+            return
+        stroke = self._steps(c.gap_open_mm - c.stroke_gap_mm)
+        self.core.arm_detector("clamp", MotorsAt("force_reached", {"a_switch": stroke, "b_switch": stroke}))
+        for m in ("a_switch", "b_switch"):
+            self.core.command(MoveTo(m, stroke, self._sps(c.slow_close_mm_s)))
 
     def on_exit_cycle_clamp(self, event: Any) -> None:
         # Hold: both pairs stop where they are; the lower pair stays put from here on.
         self.core.command(Stop(("a_switch", "b_switch")))
-        f = self.core.last_force.newtons if self.core.last_force else 0.0
-        if self._attempt is not None:
-            self._attempt["clamp_force_n"] = round(f, 4)
-        self._end_phase(event)
+        if self._attempt is not None and self.core.last_force is not None:
+            self._attempt["clamp_force_n"] = round(self.core.last_force.newtons, 4)
+        self._end_phase()
 
     def on_enter_cycle_pull(self, event: Any) -> None:
         c = self.cfg.control
         self._phase_timeout("pull")
-        steps = int(round(c.pull_mm * self.spm))
-        ms_ = self.core.last_motors
-        a_pull = ms_.motor("a_pull").position if ms_ else 0
+        steps = self._steps(c.pull_mm)
+        arm = self.core.arm_detector
         self._sep = DropFromPeak("separated", c.separation_keep_fraction, c.separation_min_rise_n)
-        self.core.arm_detector("separation", self._sep)
-        self.core.arm_detector("pull_end", MotorsAt("pull_done", {"a_pull": a_pull + steps}))
-        self.core.arm_detector("overforce", RisingThreshold("overforce", c.overforce_n))
-        self.core.arm_detector("stall", MotorFlag("stalled", ("a_switch", "a_pull"), "stalled"))
+        arm("separation", self._sep)
+        arm("pull_end", MotorsAt("slipped", {"a_pull": self._motor("a_pull") + steps}))
+        arm("lost", SettledBelow("stem_lost", c.contact_force_n, 5))
+        if c.clamp_mode == "force":
+            arm("overforce", RisingThreshold("overforce", c.overforce_n))
+        arm("stall", MotorFlag("stalled", ("a_switch", "a_pull"), "stalled"))
         self.core.command(SyncPull(steps, self._sps(c.pull_mm_s)))
 
     def on_exit_cycle_pull(self, event: Any) -> None:
         self.core.command(Stop(("a_switch", "a_pull")))
-        ms_ = self.core.last_motors
         if self._attempt is not None:
-            self._attempt["peak_force_n"] = round(max(self._sep.peak, 0.0), 4)
-            if ms_:
-                self._attempt["pull_mm"] = round(ms_.motor("a_pull").position / self.spm, 4)
-        self._end_phase(event)
+            if self._sep is not None:
+                self._attempt["peak_force_n"] = round(max(self._sep.peak, 0.0), 4)
+            self._attempt["pull_mm"] = round(self._motor("a_pull") / self.spm, 4)
+        self._end_phase()
 
+    # -- open and reset ----------------------------------------------------
     def on_enter_cycle_open(self, event: Any) -> None:
         c = self.cfg.control
-        trig = event.event.name
-        self._pending_detail = self._why
-        self._pending = {"separated": "success", "pull_done": "slipping",
-                         "crushed": "clamp_broken", "closed_empty": "no_target"}.get(trig, "fault")
+        self._end_trigger, self._end_why = event.event.name, self._why
         self._phase_timeout("open")
-        ms_ = self.core.last_motors
-        a_pull = ms_.motor("a_pull").position if ms_ else 0
         self.core.arm_detector("release", SettledBelow("released", c.release_force_n, c.release_samples))
-        self.core.command(MoveTo("a_switch", a_pull, self._sps(c.open_mm_s)))
+        self.core.arm_detector("stall", MotorFlag("stalled", ("a_switch", "b_switch"), "stalled"))
+        self.core.command(MoveTo("a_switch", self._motor("a_pull"), self._sps(c.open_mm_s)))
         self.core.command(MoveTo("b_switch", 0, self._sps(c.open_mm_s)))
 
     def on_exit_cycle_open(self, event: Any) -> None:
-        self._end_phase(event)
+        self._end_phase()
 
     def on_enter_cycle_reset(self, event: Any) -> None:
-        self._close_attempt(self._pending, self._pending_detail)
+        if self._attempt is not None and self.target is not None:
+            if self._end_trigger == "separated":
+                self._verify = {"attempt": self._attempt}  # the camera decides at detect
+                self._attempt = None
+                self._retry = None
+            elif self._end_trigger == "crushed":
+                self._excluded.append(self.target.picking_point)
+                self._retry = None
+                self._close_attempt("clamp_broken", self._end_why)
+        self._end_trigger = ""
         self._phase_timeout("reset")
         self.core.arm_detector("home", MotorsAt("homed", {"a_switch": 0, "a_pull": 0, "b_switch": 0}))
+        self.core.arm_detector("stall", MotorFlag("stalled", ("a_switch", "a_pull", "b_switch"), "stalled"))
         self.core.command(Home(self._sps(self.cfg.control.home_mm_s)))
 
     def on_exit_cycle_reset(self, event: Any) -> None:
-        self._end_phase(event)
+        self._end_phase()
 
+    # -- faults -------------------------------------------------------------
     def on_enter_fault(self, event: Any) -> None:
-        # Safe action first: stop every motor and open the grippers.
-        self.core.command(EmergencyStop())
-        self._end_phase(event)
+        """Entering any fault from outside: safe action first."""
+        self.core.command(EmergencyStop())  # motors stop, grippers open
+
+    def _on_fault(self, event: Any) -> None:
+        """Entering one fault sub-state: record, then recover or halt."""
+        kind = self.state.split("_", 1)[1]
+        src = event.transition.source
+        self._end_phase()
+        had_attempt = self.target is not None and self._attempt is not None
+        outcome = "fault"
+        if had_attempt:
+            key = "stem_lost_pull" if kind == "stem_lost" and src == "cycle_pull" else kind
+            outcome = FAULT_OUTCOME.get(key, "fault")
+            sep = self._sep
+            rise = (sep.peak - sep.base) if sep is not None and sep.base is not None else 0.0
+            if key == "stem_lost_pull" and rise < self.cfg.control.separation_min_rise_n:
+                # the force collapsed as the pull began, before any tension: the
+                # clamp's overshoot crushed the stem
+                outcome, self._why = "clamp_broken", "force collapsed as the pull began: stem crushed"
+            self._close_attempt(outcome, self._why)
+        policy = getattr(self.cfg.recovery, kind)
+        if policy == "halt":
+            self._halt(self._why)
+            return
+        if had_attempt and self.target is not None:
+            tries = self._retry[1] + 1 if self._retry else 1
+            if outcome != "clamp_broken" and policy == "retry" and tries <= self.cfg.recovery.max_retries:
+                self._retry = (self.target, tries)
+            else:
+                self._retry = None
+                self._excluded.append(self.target.picking_point)
+        c = self.cfg.control
+        self.core.arm_timeout("recover", s(self.cfg.timeouts.open_s))
+        self.core.arm_detector("release", SettledBelow("recover", c.release_force_n, c.release_samples))
+
+    def on_exit_fault(self, event: Any) -> None:
+        self._end_phase()
+
+    def _halt(self, why: str) -> None:
+        self._end_phase()
         self.core.disarm_stale_watch()
-        self._close_attempt("fault", self._why)
-        self.core.finish(f"fault: {self._why}")
+        self.core.finish(f"fault: {why}")
 
     def on_enter_stopped(self, event: Any) -> None:
-        src = event.transition.source
-        if event.event.name == "stop" and src.startswith("cycle_") and src != "cycle_detect":
-            self.core.command(EmergencyStop())  # stopped mid-pluck: make safe
-        if event.event.name == "no_target" and self._attempt is None:
-            self._attempt = {"attempt": len(self.attempts) + 1, "target": None, "detail": ""}
-        if event.event.name in ("no_target",):
+        trig, src = event.event.name, event.transition.source
+        if trig == "stop" and src not in ("idle",) and not src.startswith("fault"):
+            self.core.command(EmergencyStop())  # stopped mid-run: make safe
+        if trig == "no_target" and self._attempt is None:
+            self._attempt = {"attempt": self.n_attempts + 1, "target": None, "detail": ""}
             self._close_attempt("no_target", self._why)
         elif self._attempt is not None:
             self._close_attempt("fault", self._why)
-        self._end_phase(event)
+        self._end_phase()
         self.core.disarm_stale_watch()
-        if event.event.name == "homed":
-            self.core.finish(f"completed {len(self.attempts)} attempts")
-        else:
-            self.core.finish(self._why or "stopped")
+        self.core.finish(self._why or "stopped")
+
+
+for _f in FAULTS:  # every fault sub-state runs the same entry logic
+    setattr(Plucker, f"on_enter_fault_{_f}", Plucker._on_fault)
+
+
+def _dist(a: tuple[float, float] | list[float], b: tuple[float, float] | list[float]) -> float:
+    return math.hypot(a[0] - b[0], a[1] - b[1])
 
 
 def choose_target(targets: tuple[Target, ...]) -> Target:

@@ -74,26 +74,36 @@ def run_metadata(cfg: Config, mode: str, extra: dict[str, Any] | None = None) ->
 
 
 def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None):
-    """The simulated rig wired to a core and a machine. Returns
-    (core, machine, source, world); the caller runs ``core.run()``."""
-    from teapluck.drivers.physics import FingerParams
-    from teapluck.drivers.scenes import Scene
+    """The simulated rig wired to a core and a machine, with the configured
+    fault injected (``sim.fault``). Returns (core, machine, source, world);
+    the caller runs ``core.run()``. ``source`` is the simulation's own source
+    (for interrupts); the core may see it through a fault wrapper."""
     from teapluck.drivers.camera import SyntheticCamera
+    from teapluck.drivers.physics import FingerParams, StemDistribution
+    from teapluck.drivers.scenes import Scene
     from teapluck.drivers.sim import SimFinger, SimPositioner, SimSource, SimWorld
+    from teapluck.drivers.sim_faults import LINK_FAULTS, FaultyLink, fault_params
 
     rng = np.random.default_rng(cfg.sim.seed)
-    cam = cfg.camera
-    scene = Scene.random(rng, cam.width, cam.height, cfg.sim.shoots, cfg.sim.lighting)
+    cam, sim = cfg.camera, cfg.sim
+    scene = Scene.random(rng, cam.width, cam.height, sim.shoots, sim.lighting)
     params = FingerParams(steps_per_mm=cfg.control.steps_per_mm,
-                          noise_counts=cfg.sim.force_noise_n * FingerParams.counts_per_newton)
-    world = SimWorld(rng, scene, params)
+                          noise_counts=sim.force_noise_n * FingerParams.counts_per_newton)
+    params, stems, tol = fault_params(sim.fault, sim.fault_at_s, params, StemDistribution())
+    world = SimWorld(rng, scene, params, stems, grip_tolerance_mm=tol, new_bush_below=sim.new_bush_below)
     finger = SimFinger(world, cfg.finger.force_rate_hz)
     positioner = SimPositioner(world, cfg.positioner.speed_mm_s)
     camera = SyntheticCamera(scene, np.random.default_rng(rng.integers(2**63)))
     pipeline = FramePipeline(VisionStage.from_config(cfg.vision), recorder,
                              cam.encoding, cam.jpeg_quality)
     source = SimSource(world, finger, positioner, camera, cam.fps, pipeline, clock)
-    core = Core(source, finger, positioner, recorder, stale_after_ns=ms(cfg.timeouts.sensor_stale_ms))
+    core_source: EventSource = source
+    core_finger: Any = finger
+    if sim.fault in LINK_FAULTS:
+        link = FaultyLink(sim.fault, sim.fault_at_s)
+        core_source, core_finger = link.source(source), link.finger(finger)
+    core = Core(core_source, core_finger, positioner, recorder,
+                stale_after_ns=ms(cfg.timeouts.sensor_stale_ms))
     machine = Plucker(core, cfg)
     finger.connect(None)
     return core, machine, source, world
@@ -122,7 +132,8 @@ def run_sim(cfg: Config, log_path: str | Path | None, *, realtime: bool = False,
             core.finger.close()
             world.finish()
         summary = {**machine.summary(), "exit_reason": reason, "t_ns": core.now_ns,
-                   "true_outcomes": [h["outcome"] for h in world.history]}
+                   "true_outcomes": [h["outcome"] for h in world.history],
+                   "true_counts": dict(sorted(world.true_counts.items()))}
         recorder.summary(summary)
     finally:
         recorder.close()

@@ -87,16 +87,20 @@ def test_altered_force_sample_diverges(sim_log, tmp_path):
     assert "first divergence" in text and "expected" in text and "got" in text
 
 
-def test_short_clamp_timeout_faults_and_makes_safe(tmp_path):
+def test_short_clamp_timeout_faults_makes_safe_and_retries(tmp_path):
     cfg = small_config(timeouts={"clamp_s": 0.05})
     res = run_sim(cfg, tmp_path / "t.mcap")
-    assert res.faulted and "clamp timed out" in res.exit_reason
+    assert res.exit_reason == "completed 3 attempts"
+    assert [a["outcome"] for a in res.attempts] == ["fault"] * 3
+    assert all("clamp timed out" in a["detail"] for a in res.attempts)
+    assert [a["retry"] for a in res.attempts] == [0, 1, 2]  # the same target, retried
     msgs = list(LogReader(tmp_path / "t.mcap").messages())
-    cmds = [m.data["name"] for m in msgs if m.topic == "/finger/command"]
-    assert cmds[-1] == "estop"  # motors stop, grippers open
     trans = [m.data for m in msgs if m.topic == "/machine/transition"]
-    assert trans[-1]["dest"] == "fault" and trans[-1]["trigger"] == "timeout"
-    assert res.attempts[-1]["outcome"] == "fault"
+    cmds = [(m.data["seq"], m.data["name"]) for m in msgs if m.topic == "/finger/command"]
+    faults = [t for t in trans if t["dest"] == "fault_timeout"]
+    assert len(faults) == 3
+    for t in faults:  # the safe action comes with the fault transition itself
+        assert (t["seq"], "estop") in cmds
     assert check_log(tmp_path / "t.mcap").ok
 
 
