@@ -43,7 +43,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one setting, e.g. --set control.clamp_force_n=3.5 (repeatable)")
     p.add_argument("--print-config", action="store_true", help="print the effective configuration and exit")
-    p.add_argument("--quiet", action="store_true", help="print only errors")
+    p.add_argument("--quiet", action="store_true", help="print only errors (no status line, no table)")
+    p.add_argument("--status", action="store_true",
+                   help="show the live status line even when stderr is not a terminal")
+    p.add_argument("--view", action="store_true",
+                   help="stream the run to a live Rerun viewer (spawned locally) while it runs")
     return p
 
 
@@ -76,6 +80,9 @@ def make_config(args: argparse.Namespace):
 
 def format_table(attempts: list[dict[str, Any]], summary: dict[str, Any]) -> str:
     rows = [f"{'#':>3}  {'outcome':<13} {'clamp N':>8} {'peak N':>7} {'pull mm':>8}  detail"]
+    if len(attempts) > 20:
+        rows.append(f"  ... {len(attempts) - 20} earlier attempts in the log")
+        attempts = attempts[-20:]
     for a in attempts:
         rows.append(f"{a['attempt']:>3}  {a['outcome']:<13} {a.get('clamp_force_n', 0):>8.3f} "
                     f"{a.get('peak_force_n', 0):>7.3f} {a.get('pull_mm', 0):>8.2f}  {a.get('detail', '')}")
@@ -114,6 +121,49 @@ def main(argv: list[str] | None = None) -> int:
     return _run_sim(cfg, log, args)
 
 
+class _Status:
+    """The status line on stderr: overwritten in place on a terminal."""
+
+    def __init__(self, args: argparse.Namespace, plucks: int) -> None:
+        self.on = not args.quiet and (args.status or sys.stderr.isatty())
+        self.tty = sys.stderr.isatty()
+        self.plucks = plucks
+        self.finger: Any = None
+        self.shown = False
+
+    def __call__(self, core: Any, machine: Any) -> None:
+        if not self.on:
+            return
+        from teapluck.runtime.status import status_line
+
+        line = status_line(core, machine, self.plucks, self.finger or core.finger)
+        sys.stderr.write(("\r" + line[:200] + "\x1b[K") if self.tty else line + "\n")
+        sys.stderr.flush()
+        self.shown = True
+
+    def done(self) -> None:
+        if self.on and self.tty and self.shown:
+            sys.stderr.write("\n")
+
+
+def _viewer_wrap(args: argparse.Namespace):
+    if not args.view:
+        return None
+    from teapluck.runtime.live_view import LiveViewer, TeeRecorder, spawn_viewer
+
+    rec = spawn_viewer()
+    return lambda r: TeeRecorder(r, LiveViewer(rec))
+
+
+def _report(result: Any, log: Path | None, args: argparse.Namespace) -> None:
+    if args.quiet:
+        return
+    print(format_table(result.attempts, result.summary))
+    print(f"\nended: {result.exit_reason}")
+    if log:
+        print(f"log: {log}")
+
+
 def _run_sim(cfg, log: Path | None, args: argparse.Namespace) -> int:
     from teapluck.runtime.events import StopRequest
     from teapluck.runtime.recorder import RecorderError
@@ -128,34 +178,54 @@ def _run_sim(cfg, log: Path | None, args: argparse.Namespace) -> int:
         if src is not None:
             src.interrupt = StopRequest(src.t_ns, signal.Signals(signum).name)
 
+    status = _Status(args, cfg.run.plucks)
     old = {s: signal.signal(s, on_signal) for s in SIGNAL_EXIT}
     try:
-        result = run_sim(cfg, log, realtime=args.realtime,
-                         on_source=lambda s: holder.__setitem__("source", s))
+        result = run_sim(cfg, log, realtime=args.realtime, recorder_wrap=_viewer_wrap(args),
+                         on_source=lambda s: holder.__setitem__("source", s), on_status=status)
     except RecorderError as e:
         print(f"teapluck-run: {e}", file=sys.stderr)
         return EXIT_USAGE
     finally:
         for s, h in old.items():
             signal.signal(s, h)
-    if not args.quiet:
-        print(format_table(result.attempts, result.summary))
-        print(f"\nended: {result.exit_reason}")
-        if log:
-            print(f"log: {log}")
+        status.done()
+    _report(result, log, args)
     if got_signal:
         return SIGNAL_EXIT[got_signal[0]]
     return EXIT_FAULT if result.faulted else EXIT_OK
 
 
+def _ask_operator(x_mm: float, y_mm: float, confirm: Any) -> None:
+    """Manual positioner: the operator places the finger and presses Enter."""
+    import threading
+
+    def wait() -> None:
+        sys.stderr.write(f"\nplace the finger at x={x_mm:.1f} mm, y={y_mm:.1f} mm, then press Enter: ")
+        sys.stderr.flush()
+        if sys.stdin.readline():
+            confirm()
+
+    threading.Thread(target=wait, name="operator", daemon=True).start()
+
+
 def _run_port(cfg, log: Path | None, args: argparse.Namespace) -> int:
+    from teapluck.runtime.live import LiveError, run_live
+
+    status = _Status(args, cfg.run.plucks)
     try:
-        from teapluck.runtime.live import run_live
-    except ImportError:
-        print(f"teapluck-run: cannot drive {args.port}: the serial finger driver is not part of this "
-              "build yet; use --sim for the simulated rig", file=sys.stderr)
+        result, code = run_live(cfg, log, positioner_ask=_ask_operator, on_status=status,
+                                recorder_wrap=_viewer_wrap(args))
+    except LiveError as e:
+        status.done()
+        print(f"teapluck-run: {e}", file=sys.stderr)
         return EXIT_USAGE
-    return run_live(cfg, log, quiet=args.quiet)
+    status.done()
+    _report(result, log, args)
+    c = result.counters
+    if not args.quiet and c:
+        print("link: " + ", ".join(f"{k} {v}" for k, v in sorted(c.items())))
+    return code
 
 
 def _list_ports() -> int:

@@ -47,6 +47,7 @@ class ControlConfig:
     open_mm_s: float = 20.0
     home_mm_s: float = 20.0
     steps_per_mm: float = 200.0
+    verify_with_camera: bool = True  # tell success from incomplete by looking after the pluck
     tare_when_idle: bool = True  # zero the gauge at start and after every reset (jaws open)
 
     def check(self) -> None:

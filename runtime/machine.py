@@ -369,9 +369,12 @@ class Plucker:
     def on_enter_cycle_reset(self, event: Any) -> None:
         if self._attempt is not None and self.target is not None:
             if self._end_trigger == "separated":
-                self._verify = {"attempt": self._attempt}  # the camera decides at detect
-                self._attempt = None
                 self._retry = None
+                if self.cfg.control.verify_with_camera:
+                    self._verify = {"attempt": self._attempt}  # the camera decides at detect
+                    self._attempt = None
+                else:
+                    self._close_attempt("success", self._end_why + " (not verified by camera)")
             elif self._end_trigger == "crushed":
                 self._excluded.append(self.target.picking_point)
                 self._retry = None

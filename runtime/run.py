@@ -111,20 +111,39 @@ def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None
 
 def run_sim(cfg: Config, log_path: str | Path | None, *, realtime: bool = False,
             on_source: Callable[[EventSource], None] | None = None,
-            metadata: dict[str, Any] | None = None) -> RunResult:
+            metadata: dict[str, Any] | None = None,
+            recorder_wrap: Callable[[Recorder], Recorder] | None = None,
+            on_status: Callable[[Core, Plucker], None] | None = None,
+            status_period_s: float = 0.25) -> RunResult:
     """Run the plucking machine on the simulated rig until ``run.plucks``
-    attempts are done, a fault, or a stop. Virtual time unless ``realtime``."""
+    attempts are done, a fault, or a stop. Virtual time unless ``realtime``.
+
+    ``on_status(core, machine)`` is called at most every ``status_period_s``
+    of wall time (display only: it must not change anything)."""
+    import time
+
     from teapluck.drivers.sim import PacedSource
 
     recorder: Recorder = (McapRecorder(log_path, run_metadata(cfg, "sim", metadata), threaded=realtime)
                           if log_path else NullRecorder())
+    if recorder_wrap is not None:
+        recorder = recorder_wrap(recorder)
     clock = VirtualClock()
     try:
         core, machine, source, world = build_sim(cfg, recorder, clock)
         if realtime:
-            core.source = PacedSource(source)
+            core.source = PacedSource(core.source)
         if on_source is not None:
             on_source(source)
+        if on_status is not None:
+            last = [0.0]
+
+            def tick(ev: Any) -> None:
+                now = time.monotonic()
+                if now - last[0] >= status_period_s:
+                    last[0] = now
+                    on_status(core, machine)
+            core.add_listener(tick)
         source.inject(Start(0))
         try:
             reason = core.run()

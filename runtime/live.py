@@ -1,0 +1,253 @@
+"""A live run: the real finger over its serial link, a camera, a positioner.
+
+Threads: the finger's reader and heartbeat (in the driver), the camera (grab
+-> record the frame -> vision -> detections event), the positioner, the
+recorder's writer, and **one** core thread that dispatches everything from
+one queue. The main thread only waits, prints status, and turns SIGINT and
+SIGTERM into a stop event, so the stop command leaves as soon as the core
+takes it -- well within 100 ms of the signal.
+"""
+from __future__ import annotations
+
+import math
+import signal
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+from teapluck.drivers.camera import Camera, CameraError
+from teapluck.drivers.finger import Finger, FingerError
+from teapluck.drivers.positioner import Positioner
+from teapluck.runtime.clock import Clock, MonotonicClock, ms
+from teapluck.runtime.config import Config
+from teapluck.runtime.core import Core, QueueSource
+from teapluck.runtime.events import PositionerArrived, Start, StopRequest
+from teapluck.runtime.machine import Plucker
+from teapluck.runtime.recorder import McapRecorder, NullRecorder, Recorder
+from teapluck.runtime.run import FramePipeline, RunResult, run_metadata
+from teapluck.vision.stage import VisionStage
+
+SIGNALS = {signal.SIGINT: 130, signal.SIGTERM: 143}
+
+
+class LiveError(Exception):
+    """A live run could not start (port, camera, log)."""
+
+
+class CameraThread:
+    """Grabs frames, records them, runs vision, queues detections."""
+
+    def __init__(self, camera: Camera, pipeline: FramePipeline, source: QueueSource) -> None:
+        self.camera, self.pipeline, self.source = camera, pipeline, source
+        self._stop = threading.Event()
+        self.frames = 0
+        self.error: str | None = None
+        self._t = threading.Thread(target=self._run, name="camera", daemon=True)
+
+    def start(self) -> "CameraThread":
+        self._t.start()
+        return self
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                frame = self.camera.read()
+            except CameraError as e:
+                self.error = str(e)
+                return
+            if frame is None:
+                continue
+            self.source.put(self.pipeline(frame))
+            self.frames += 1
+
+    def close(self) -> None:
+        self._stop.set()
+        self._t.join(timeout=2.0)
+        self.camera.close()
+
+
+class TravelPositioner(Positioner):
+    """A simulated positioner for live runs: travels in real time at a set
+    speed on a thread of its own and reports arrival as an event."""
+
+    def __init__(self, source: QueueSource, clock: Clock, speed_mm_s: float) -> None:
+        self.source, self.clock, self.speed = source, clock, speed_mm_s
+        self.pos = (0.0, 0.0)
+        self._gen = 0
+        self._cv = threading.Condition()
+        self._closed = False
+
+    def move_to(self, x_mm: float, y_mm: float, t_ns: int) -> None:
+        with self._cv:
+            self._gen += 1
+            gen = self._gen
+        travel = math.hypot(x_mm - self.pos[0], y_mm - self.pos[1]) / self.speed + 0.05
+        threading.Thread(target=self._arrive, args=(gen, x_mm, y_mm, travel), daemon=True).start()
+
+    def _arrive(self, gen: int, x: float, y: float, travel: float) -> None:
+        with self._cv:
+            self._cv.wait_for(lambda: self._closed or self._gen != gen, timeout=travel)
+            if self._closed or self._gen != gen:
+                return
+        self.pos = (x, y)
+        self.source.put(PositionerArrived(self.clock.now_ns(), x, y))
+
+    def close(self) -> None:
+        with self._cv:
+            self._closed = True
+            self._cv.notify_all()
+
+
+class ManualPositioner(Positioner):
+    """The operator places the finger (the paper's rig has no arm): ``ask``
+    shows where, and the confirmation becomes an arrival event.
+
+    ``ask(x_mm, y_mm, confirm)`` is supplied by the user interface; it must
+    call ``confirm()`` (from any thread) once the finger is in place.
+    """
+
+    def __init__(self, source: QueueSource, clock: Clock,
+                 ask: Callable[[float, float, Callable[[], None]], None]) -> None:
+        self.source, self.clock, self.ask = source, clock, ask
+
+    def move_to(self, x_mm: float, y_mm: float, t_ns: int) -> None:
+        self.ask(x_mm, y_mm, lambda: self.source.put(PositionerArrived(self.clock.now_ns(), x_mm, y_mm)))
+
+
+def open_camera(cfg: Config, clock: Clock) -> Camera:
+    from teapluck.drivers.camera import ImageFolderCamera, OpenCVCamera, SyntheticCamera
+    from teapluck.drivers.scenes import Scene
+    import numpy as np
+
+    c = cfg.camera
+    if c.kind == "opencv":
+        return OpenCVCamera(c.source or 0, clock, c.width, c.height, c.fps)
+    if c.kind == "folder":
+        return ImageFolderCamera(c.source, clock, fps=c.fps, loop=True)
+    rng = np.random.default_rng(cfg.sim.seed)
+    return _PacedSynthetic(SyntheticCamera(Scene.random(rng, c.width, c.height, cfg.sim.shoots,
+                                                        cfg.sim.lighting), rng), clock, c.fps)
+
+
+class _PacedSynthetic(Camera):
+    """The synthetic camera in real time (for rigs without a camera)."""
+
+    def __init__(self, cam: Any, clock: Clock, fps: float) -> None:
+        self.cam, self.clock, self.period = cam, clock, 1.0 / fps
+        self._next = time.monotonic()
+        self._stop = threading.Event()
+
+    def read(self, t_ns: int | None = None):
+        wait = self._next - time.monotonic()
+        if wait > 0 and self._stop.wait(wait):
+            return None
+        self._next = max(self._next + self.period, time.monotonic())
+        return self.cam.read(self.clock.now_ns())
+
+    def close(self) -> None:
+        self._stop.set()
+
+
+def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
+             camera: Camera | None = None, positioner_ask: Callable | None = None,
+             on_status: Callable[[Core, Plucker], None] | None = None,
+             status_period_s: float = 0.25, install_signals: bool = True,
+             clock: MonotonicClock | None = None, stop_event: threading.Event | None = None,
+             recorder_wrap: Callable[[Recorder], Recorder] | None = None) -> tuple[RunResult, int]:
+    """Run on real hardware (or the emulator) until done, a fault, or a stop.
+
+    Returns the result and the exit status (0 done, 1 fault, 130/143 signal).
+    ``finger`` defaults to :class:`~teapluck.drivers.serial_finger.SerialFinger`
+    on ``cfg.finger.port``. Raises :class:`LiveError` when it cannot start;
+    whatever happens after the start, the finger is left safe and the log is
+    finished.
+    """
+    clock = clock or MonotonicClock()
+    source = QueueSource(clock)
+    if camera is None and cfg.camera.kind == "synthetic":
+        # a synthetic scene does not see what the real finger plucks: the
+        # camera cannot verify outcomes (recorded in the log's config)
+        cfg.control.verify_with_camera = False
+    if finger is None:
+        from teapluck.drivers.serial_finger import SerialFinger
+
+        finger = SerialFinger(cfg.finger.port, clock, baudrate=cfg.finger.baudrate,
+                              force_rate_hz=cfg.finger.force_rate_hz)
+    try:
+        finger.connect(source.put)
+    except FingerError as e:
+        raise LiveError(str(e)) from e
+    recorder: Recorder = NullRecorder()
+    cam_thread: CameraThread | None = None
+    positioner: Positioner | None = None
+    got: list[int] = []
+    old_handlers: dict[int, Any] = {}
+    try:
+        meta = run_metadata(cfg, "live", {"firmware": finger.info, "epoch_ns": clock.epoch_ns})
+        if log is not None:
+            try:
+                recorder = McapRecorder(log, meta, threaded=True)
+            except Exception as e:
+                raise LiveError(str(e)) from e
+        if recorder_wrap is not None:
+            recorder = recorder_wrap(recorder)
+        try:
+            camera = camera or open_camera(cfg, clock)
+        except CameraError as e:
+            raise LiveError(str(e)) from e
+        if cfg.positioner.kind == "manual":
+            if positioner_ask is None:
+                raise LiveError("positioner.kind = 'manual' needs an operator prompt")
+            positioner = ManualPositioner(source, clock, positioner_ask)
+        else:
+            positioner = TravelPositioner(source, clock, cfg.positioner.speed_mm_s)
+        core = Core(source, finger, positioner, recorder, stale_after_ns=ms(cfg.timeouts.sensor_stale_ms))
+        machine = Plucker(core, cfg)
+        pipeline = FramePipeline(VisionStage.from_config(cfg.vision), recorder,
+                                 cfg.camera.encoding, cfg.camera.jpeg_quality)
+        cam_thread = CameraThread(camera, pipeline, source).start()
+
+        if install_signals and threading.current_thread() is threading.main_thread():
+            def on_signal(signum: int, frame: Any) -> None:
+                got.append(signum)
+                source.put(StopRequest(clock.now_ns(), signal.Signals(signum).name))
+            old_handlers = {sg: signal.signal(sg, on_signal) for sg in SIGNALS}
+
+        source.put(Start(clock.now_ns()))
+        errors: list[BaseException] = []
+
+        def run_core() -> None:
+            try:
+                core.run()
+            except BaseException as e:  # noqa: BLE001 - reported below, the finger made safe
+                errors.append(e)
+                core.finish(f"fault: internal error: {e!r}")
+
+        t = threading.Thread(target=run_core, name="core")
+        t.start()
+        while t.is_alive():
+            t.join(timeout=status_period_s)
+            if stop_event is not None and stop_event.is_set() and not got:
+                got.append(0)
+                source.put(StopRequest(clock.now_ns(), "operator"))
+            if on_status is not None:
+                on_status(core, machine)
+        summary = {**machine.summary(), "exit_reason": core.exit_reason, "t_ns": core.now_ns,
+                   "counters": finger.counters(), "dropped_frames": getattr(camera, "dropped", 0)}
+        recorder.summary(summary)
+        result = RunResult(core.exit_reason, machine.attempts, summary, log, finger.counters())
+        if errors:
+            raise LiveError(f"the core stopped on an internal error: {errors[0]!r}") from errors[0]
+    finally:
+        for sg, h in old_handlers.items():
+            signal.signal(sg, h)
+        finger.close()  # motors stop, grippers open
+        if cam_thread is not None:
+            cam_thread.close()
+        if positioner is not None:
+            positioner.close()
+        recorder.close()
+    sig = next((s for s in got if s in SIGNALS), None)
+    status = SIGNALS[sig] if sig is not None else (1 if result.faulted else 0)
+    return result, status

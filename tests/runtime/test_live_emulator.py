@@ -1,0 +1,74 @@
+"""The live path end to end: the real SerialFinger over a pseudo-terminal to
+the firmware emulator, a camera thread, the positioner, the core thread and
+the threaded recorder -- the code that drives the real rig."""
+from __future__ import annotations
+
+import pytest
+
+from simhelpers import small_config
+from teapluck.drivers.emulator import Emulator, LinkFaults
+from teapluck.drivers.physics import FingerParams
+from teapluck.replays.check import check_log
+from teapluck.replays.logfile import LogReader
+from teapluck.runtime.live import run_live
+
+
+
+def _live(tmp_path, emu: Emulator, plucks: int = 1, on_status=None, **cfg):
+    # Real time on a shared 2-core machine: a 20 ms scheduling hiccup is not
+    # what these tests are about (stale-sensor faults are tested in virtual time).
+    c = small_config(run={"plucks": plucks}, timeouts={"sensor_stale_ms": 500.0}, **cfg)
+    c.finger.port = emu.port
+    log = tmp_path / "live.mcap"
+    res, code = run_live(c, log, install_signals=False, on_status=on_status, status_period_s=0.02)
+    return log, res, code
+
+
+def test_full_pluck_over_pty(tmp_path):
+    with Emulator(seed=3) as emu:
+        log, res, code = _live(tmp_path, emu, plucks=2)
+    assert (code, res.exit_reason) == (0, "completed 2 attempts")
+    assert [a["outcome"] for a in res.attempts] == ["success", "success"]
+    assert all(4.0 <= a["clamp_force_n"] < 4.3 for a in res.attempts)
+    assert res.counters["frames"] > 1000 and res.counters["seq_gaps"] == 0
+    r = check_log(log)
+    assert r.ok, r.divergence and r.divergence.describe()
+    meta = LogReader(log).read_metadata()
+    assert meta["mode"] == "live" and meta["firmware"]
+
+
+def test_disconnect_during_clamp_is_safe(tmp_path):
+    def pull_cable(core, machine):
+        if machine.state == "cycle_clamp":
+            emu.disconnect()
+
+    with Emulator(seed=4) as emu:
+        log, res, code = _live(tmp_path, emu, on_status=pull_cable)
+        assert emu.wait_for(lambda fw: not any(m.vel for m in fw.physics.motors), timeout=5.0)
+        up, low = emu.physics.gaps_mm()
+    assert code == 1 and "link lost" in res.exit_reason
+    # the device's watchdog stopped the motors and opened the grippers
+    assert up > 2.5 and low > 2.5
+    reader = LogReader(log)
+    msgs = list(reader.messages())
+    assert reader.complete and not reader.problems  # the log was finished cleanly
+    trans = [m.data for m in msgs if m.topic == "/machine/transition"]
+    assert trans[-1]["dest"] == "fault_link_lost"
+    assert check_log(log).ok
+
+
+def test_one_percent_corruption_still_completes(tmp_path):
+    with Emulator(seed=5, faults=LinkFaults(corrupt_rate=0.01)) as emu:
+        log, res, code = _live(tmp_path, emu)
+    assert (code, res.exit_reason) == (0, "completed 1 attempts")
+    assert res.counters["crc_errors"] > 0  # and the counters say so
+    assert check_log(log).ok
+
+
+def test_stuck_sensor_over_emulator_ends_safe(tmp_path):
+    with Emulator(seed=6, params=FingerParams(stuck_sensor_at_s=0.0)) as emu:
+        log, res, code = _live(tmp_path, emu)
+    assert code == 1 and res.faulted
+    trans = [m.data for m in LogReader(log).messages() if m.topic == "/machine/transition"]
+    assert trans[-1]["dest"].startswith("fault_")
+    assert check_log(log).ok
