@@ -53,6 +53,7 @@ class SimWorld:
         self._dist = dist = stems or StemDistribution()
         self.stems: dict[int, Stem] = {s.id: dist.draw(rng) for s in scene.shoots}
         self.bushes = 1
+        self.visited: set[int] = set()
         self._shoots_per_bush = max(len(scene.shoots), 1)
         self.true_counts: Counter[str] = Counter()
         self.physics = FingerPhysics(params, np.random.default_rng(rng.integers(2**63)))
@@ -99,8 +100,11 @@ class SimWorld:
         self.true_counts[st.outcome] += 1
         if st.separated:
             self.scene = self.scene.without(sid, remnant=st.torn_tissue)
-            if sum(not s.remnant for s in self.scene.shoots) < self.new_bush_below:
-                self._next_bush()
+            for fn in self._scene_listeners:
+                fn(self.scene)
+        self.visited.add(sid)
+        if sum(not s.remnant and s.id not in self.visited for s in self.scene.shoots) < self.new_bush_below:
+            self._next_bush()  # (untouched shoots are what the machine will still go for)
             for fn in self._scene_listeners:
                 fn(self.scene)
         self.shoot_at_finger = None
@@ -111,6 +115,7 @@ class SimWorld:
         self.scene = Scene.random(self.rng, sc.width, sc.height, self._shoots_per_bush,
                                   sc.lighting, sc.variety_hue)
         self.stems = {s.id: self._dist.draw(self.rng) for s in self.scene.shoots}
+        self.visited.clear()
         self.bushes += 1
 
     def finish(self) -> None:
@@ -253,12 +258,19 @@ class SimSource(EventSource):
         if self.interrupt is not None:
             ev, self.interrupt = self.interrupt, None
             return ev
-        cands = [(self.next_sample, 1), (self.next_status, 2), (self.next_frame, 3)]
-        if self.positioner.pending is not None:
-            cands.append((self.positioner.pending[0], 0))
-        if self._injected:
-            cands.append((self._injected[0][0], -1))
-        t, which = min(cands)
+        # The earliest of the streams; on a tie the lower number goes first
+        # (injected -1, positioner 0, force 1, status 2, frame 3). Written out
+        # rather than min() over a list: this runs for every event.
+        t, which = self.next_sample, 1
+        if self.next_status < t:
+            t, which = self.next_status, 2
+        if self.next_frame < t:
+            t, which = self.next_frame, 3
+        pending = self.positioner.pending
+        if pending is not None and pending[0] <= t:
+            t, which = pending[0], 0
+        if self._injected and self._injected[0][0] <= t:
+            t, which = self._injected[0][0], -1
         if until_ns is not None and until_ns < t:
             self._advance_physics(until_ns)
             self._set_clock(until_ns)

@@ -229,16 +229,13 @@ def _run_port(cfg, log: Path | None, args: argparse.Namespace) -> int:
 
 
 def _list_ports() -> int:
-    try:
-        from serial.tools import list_ports
-    except ImportError:  # pragma: no cover - pyserial is a dependency
-        print("teapluck-run: pyserial is not installed", file=sys.stderr)
-        return EXIT_USAGE
-    ports = sorted(list_ports.comports(), key=lambda p: p.device)
+    from teapluck.drivers.serial_finger import list_ports
+
+    ports = list_ports()
     if not ports:
         print("no serial ports found (is the finger plugged in? is this user in the dialout group?)")
-    for p in ports:
-        print(f"{p.device}\t{p.description}\t{p.hwid}")
+    for device, desc in ports:
+        print(f"{device}\t{desc}")
     return EXIT_OK
 
 

@@ -114,6 +114,7 @@ class RecoveryConfig:
     motor_stall: str = "halt"
     device: str = "halt"
     verify_radius_px: float = 12.0  # a target this close to a plucked one means "still there"
+    forget_after: int = 10  # attempts after which a target given up on may be tried again
 
     def check(self) -> None:
         _range("recovery.max_retries", self.max_retries, 0, 100, "")
@@ -125,6 +126,7 @@ class RecoveryConfig:
             if getattr(self, f) != "halt":
                 raise ConfigError(f"recovery.{f}: only 'halt' is safe: the finger's state is unknown")
         _positive("recovery.verify_radius_px", self.verify_radius_px)
+        _range("recovery.forget_after", self.forget_after, 1, 1_000_000, "attempts")
 
 
 @dataclass
@@ -181,6 +183,25 @@ class FingerConfig:
 
 
 @dataclass
+class CalibrationConfig:
+    """The force sensor's calibration, as fitted by ``teapluck-rig
+    calibrate-force`` and stored on the device too (set-calibration)."""
+
+    counts_per_newton: float = 0.0  # 0: use the device's own calibration
+    zero_counts: float = 0.0
+    residual_n: float = 0.0  # RMS residual of the fit
+    raw_min: int = 0  # raw ADC range seen during calibration
+    raw_max: int = 0
+    date: str = ""  # ISO 8601
+
+    def check(self) -> None:
+        if self.counts_per_newton < 0:
+            raise ConfigError("calibration.counts_per_newton: must be >= 0 (0 = device default)")
+        if self.raw_max < self.raw_min:
+            raise ConfigError("calibration.raw_max: must be >= calibration.raw_min")
+
+
+@dataclass
 class PositionerConfig:
     kind: str = "sim"  # sim | manual
     speed_mm_s: float = 100.0
@@ -228,9 +249,17 @@ class SimConfig:
 @dataclass
 class RunConfig:
     plucks: int = 5
+    split_mb: float = 0.0  # continue the log in a new part file at this size (0: never)
+    split_s: float = 0.0  # ... or after this much run time (0: never)
 
     def check(self) -> None:
         _range("run.plucks", self.plucks, 1, 10_000_000, "")
+        if self.split_mb < 0 or self.split_s < 0:
+            raise ConfigError("run.split_mb / run.split_s: must be >= 0 (0 = do not split)")
+
+    def recorder_options(self) -> dict:
+        return {"split_bytes": int(self.split_mb * 1e6) or None,
+                "split_ns": int(self.split_s * 1e9) or None}
 
 
 @dataclass
@@ -241,6 +270,7 @@ class Config:
     camera: CameraConfig = field(default_factory=CameraConfig)
     finger: FingerConfig = field(default_factory=FingerConfig)
     positioner: PositionerConfig = field(default_factory=PositionerConfig)
+    calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     run: RunConfig = field(default_factory=RunConfig)
@@ -288,6 +318,15 @@ class Config:
                 lines.append(f"{k} = {_toml_value(v)}")
             lines.append("")
         return "\n".join(lines)
+
+
+def save_config(cfg: Config, path: str | Path) -> None:
+    """Write the whole configuration as TOML (atomically: a crash never leaves
+    half a file)."""
+    p = Path(path)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(cfg.to_toml(), encoding="utf-8")
+    tmp.replace(p)
 
 
 def load_config(path: str | Path | None) -> Config:

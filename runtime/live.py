@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import signal
+import sys
 import threading
 import time
 from pathlib import Path
@@ -176,7 +177,13 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
                               force_rate_hz=cfg.finger.force_rate_hz)
     try:
         finger.connect(source.put)
+        cal = cfg.calibration
+        if cal.counts_per_newton > 0:  # the configuration's calibration wins over the device's
+            from teapluck.drivers.finger import SetCalibration
+
+            finger.send(SetCalibration(cal.counts_per_newton, cal.zero_counts))
     except FingerError as e:
+        finger.close()
         raise LiveError(str(e)) from e
     recorder: Recorder = NullRecorder()
     cam_thread: CameraThread | None = None
@@ -184,10 +191,11 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
     got: list[int] = []
     old_handlers: dict[int, Any] = {}
     try:
-        meta = run_metadata(cfg, "live", {"firmware": finger.info, "epoch_ns": clock.epoch_ns})
+        meta = run_metadata(cfg, "live", {"firmware": finger.info, "epoch_ns": clock.epoch_ns,
+                                          "calibration": cfg.to_dict()["calibration"]})
         if log is not None:
             try:
-                recorder = McapRecorder(log, meta, threaded=True)
+                recorder = McapRecorder(log, meta, threaded=True, **cfg.run.recorder_options())
             except Exception as e:
                 raise LiveError(str(e)) from e
         if recorder_wrap is not None:
@@ -216,6 +224,10 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
 
         source.put(Start(clock.now_ns()))
         errors: list[BaseException] = []
+        # Hand the GIL over every 0.5 ms instead of 5 ms, so a force sample
+        # waits less behind the camera and writer threads' Python code.
+        switch = sys.getswitchinterval()
+        sys.setswitchinterval(min(switch, 0.0005))
 
         def run_core() -> None:
             try:
@@ -240,6 +252,8 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
         if errors:
             raise LiveError(f"the core stopped on an internal error: {errors[0]!r}") from errors[0]
     finally:
+        if "switch" in locals():
+            sys.setswitchinterval(switch)
         for sg, h in old_handlers.items():
             signal.signal(sg, h)
         finger.close()  # motors stop, grippers open

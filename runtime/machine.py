@@ -113,7 +113,9 @@ class Plucker:
         self._attempt: dict[str, Any] | None = None
         self._verify: dict[str, Any] | None = None  # a pluck waiting for the camera's look
         self._retry: tuple[Target, int] | None = None
-        self._excluded: deque[tuple[float, float]] = deque(maxlen=64)
+        # targets given up on: (picking point, attempt number); forgotten after
+        # recovery.forget_after attempts (the canopy moves; a new bush comes)
+        self._excluded: deque[tuple[tuple[float, float], int]] = deque(maxlen=64)
         self._detect_since = 0
         self._why = ""
         self._end_trigger = ""
@@ -138,7 +140,8 @@ class Plucker:
         elif isinstance(ev, PositionerArrived):
             self._fire("arrived", f"at ({ev.x_mm:.2f}, {ev.y_mm:.2f}) mm")
         elif isinstance(ev, LinkLost):
-            self._fire("link_lost", f"link lost: {ev.reason}")
+            if self.state != "fault_link_lost":  # the driver and a failed write may both say so
+                self._fire("link_lost", f"link lost: {ev.reason}")
         elif isinstance(ev, DeviceFault):
             self._fire("device_fault", f"device fault {ev.code}: {ev.message}".rstrip(": "))
 
@@ -256,9 +259,15 @@ class Plucker:
             if near:
                 return min(near, key=lambda t: _dist(t.picking_point, self._retry[0].picking_point))
             self._retry = None  # it is gone: carry on with the others
+        horizon = self.n_attempts - self.cfg.recovery.forget_after
+        while self._excluded and self._excluded[0][1] < horizon:
+            self._excluded.popleft()
         free = tuple(t for t in targets
-                     if all(_dist(t.picking_point, p) > r for p in self._excluded))
+                     if all(_dist(t.picking_point, p) > r for p, _ in self._excluded))
         return choose_target(free) if free else None
+
+    def _exclude(self, t: Target) -> None:
+        self._excluded.append((t.picking_point, self.n_attempts))
 
     def _verify_pluck(self, ev: Detections) -> None:
         """The camera's view after a separation: is the shoot gone?"""
@@ -270,7 +279,7 @@ class Plucker:
         r = max(self.cfg.recovery.verify_radius_px, 0.5 * max(old.box[2], old.box[3]))
         left = [t for t in ev.targets if _dist(t.centroid, old.centroid) <= r]
         if left:
-            self._excluded.append(old.picking_point)
+            self._exclude(old)
             self._close_attempt("incomplete", f"separated, but the camera still sees "
                                               f"{left[0].area} px of it in frame {ev.frame_index}")
         else:
@@ -376,7 +385,7 @@ class Plucker:
                 else:
                     self._close_attempt("success", self._end_why + " (not verified by camera)")
             elif self._end_trigger == "crushed":
-                self._excluded.append(self.target.picking_point)
+                self._exclude(self.target)
                 self._retry = None
                 self._close_attempt("clamp_broken", self._end_why)
         self._end_trigger = ""
@@ -420,7 +429,7 @@ class Plucker:
                 self._retry = (self.target, tries)
             else:
                 self._retry = None
-                self._excluded.append(self.target.picking_point)
+                self._exclude(self.target)
         c = self.cfg.control
         self.core.arm_timeout("recover", s(self.cfg.timeouts.open_s))
         self.core.arm_detector("release", SettledBelow("recover", c.release_force_n, c.release_samples))

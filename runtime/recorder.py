@@ -172,7 +172,10 @@ class McapRecorder(Recorder):
     """One MCAP file per run, zstd chunks, flushed at least every second.
 
     ``metadata`` goes into a ``teapluck`` metadata record (values JSON-encoded
-    where they are not strings). With ``threaded`` (live runs) encoding and
+    where they are not strings). With ``split_bytes`` or ``split_ns`` the log
+    continues in ``run.part001.mcap``, ... once a part reaches that size or
+    duration; every part is a complete MCAP file with its own metadata
+    (``part``, ``first_part``), and the parts in order are the run. With ``threaded`` (live runs) encoding and
     writing happen on a writer thread; without it (simulation as fast as the
     CPU allows) on the caller's.
     """
@@ -181,28 +184,16 @@ class McapRecorder(Recorder):
 
     def __init__(self, path: str | Path, metadata: dict[str, Any], *,
                  threaded: bool = True, flush_interval_s: float = 0.5,
-                 chunk_size: int = 1 << 20) -> None:
-        from mcap.writer import CompressionType, Writer
-
+                 chunk_size: int = 1 << 20, split_bytes: int | None = None,
+                 split_ns: int | None = None) -> None:
         self.path = Path(path)
-        try:
-            self._fh = open(self.path, "wb")
-        except OSError as e:
-            raise RecorderError(f"cannot write log {self.path}: {e.strerror}") from e
-        self._w = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._w.start(profile="", library=f"teapluck log-format {LOG_FORMAT_VERSION}")
-        self._channels: dict[str, int] = {}
-        for topic, schema in SCHEMAS.items():
-            sid = self._w.register_schema(name=json.loads(schema)["title"],
-                                          encoding="jsonschema", data=schema)
-            self._channels[topic] = self._w.register_channel(topic, "json", sid)
-        name, data = _image_schema()
-        sid = self._w.register_schema(name=name, encoding="protobuf", data=data)
-        self._channels[IMAGE_TOPIC] = self._w.register_channel(IMAGE_TOPIC, "protobuf", sid)
-        meta = {k: v if isinstance(v, str) else json.dumps(v, sort_keys=True)
-                for k, v in metadata.items()}
-        meta["log_format_version"] = str(LOG_FORMAT_VERSION)
-        self._w.add_metadata(METADATA_NAME, meta)
+        self.paths: list[Path] = []
+        self._metadata = metadata
+        self._chunk_size = chunk_size
+        self._split_bytes, self._split_ns = split_bytes, split_ns
+        self._part = -1
+        self._part_t0: int | None = None
+        self._open_part()
         self._seq: dict[str, int] = {}
         self._flush_interval = flush_interval_s
         self._last_flush = time.monotonic()
@@ -216,6 +207,53 @@ class McapRecorder(Recorder):
             self._q = queue.Queue(maxsize=200_000)
             self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
             self._thread.start()
+
+    @staticmethod
+    def part_path(path: Path, part: int) -> Path:
+        """``run.mcap``, then ``run.part001.mcap``, ``run.part002.mcap``, ..."""
+        return path if part == 0 else path.with_name(f"{path.stem}.part{part:03d}{path.suffix}")
+
+    def _open_part(self) -> None:
+        """Start the next file of the log: schemas, channels, metadata again,
+        so every part stands alone."""
+        from mcap.writer import CompressionType, Writer
+
+        self._part += 1
+        p = self.part_path(self.path, self._part)
+        try:
+            self._fh = open(p, "wb")
+        except OSError as e:
+            raise RecorderError(f"cannot write log {p}: {e.strerror}") from e
+        self.paths.append(p)
+        self._w = Writer(self._fh, chunk_size=self._chunk_size, compression=CompressionType.ZSTD)
+        self._w.start(profile="", library=f"teapluck log-format {LOG_FORMAT_VERSION}")
+        self._channels: dict[str, int] = {}
+        for topic, schema in SCHEMAS.items():
+            sid = self._w.register_schema(name=json.loads(schema)["title"],
+                                          encoding="jsonschema", data=schema)
+            self._channels[topic] = self._w.register_channel(topic, "json", sid)
+        name, data = _image_schema()
+        sid = self._w.register_schema(name=name, encoding="protobuf", data=data)
+        self._channels[IMAGE_TOPIC] = self._w.register_channel(IMAGE_TOPIC, "protobuf", sid)
+        meta = {k: v if isinstance(v, str) else json.dumps(v, sort_keys=True)
+                for k, v in self._metadata.items()}
+        meta["log_format_version"] = str(LOG_FORMAT_VERSION)
+        if self._split_bytes or self._split_ns:
+            meta["part"] = str(self._part)
+            meta["first_part"] = self.path.name
+        self._w.add_metadata(METADATA_NAME, meta)
+        self._part_t0 = None
+
+    def _maybe_split(self, t_ns: int) -> None:
+        if self._part_t0 is None:
+            self._part_t0 = t_ns
+        big = self._split_bytes is not None and self._fh.tell() >= self._split_bytes
+        long = self._split_ns is not None and t_ns - self._part_t0 >= self._split_ns
+        if big or long:
+            with self._lock:
+                self._w.finish()
+                self._fh.close()
+                self._open_part()
 
     # -- Recorder ----------------------------------------------------------
     def input(self, seq: int, ev: Event) -> None:
@@ -281,6 +319,8 @@ class McapRecorder(Recorder):
         else:
             _, index, ts, payload, fmt = item
             data = _encode_image(index, ts, payload, fmt)
+        if self._split_bytes is not None or self._split_ns is not None:
+            self._maybe_split(t_ns)
         n = self._seq.get(topic, 0)
         self._seq[topic] = n + 1
         with self._lock:

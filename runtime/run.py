@@ -124,7 +124,8 @@ def run_sim(cfg: Config, log_path: str | Path | None, *, realtime: bool = False,
 
     from teapluck.drivers.sim import PacedSource
 
-    recorder: Recorder = (McapRecorder(log_path, run_metadata(cfg, "sim", metadata), threaded=realtime)
+    recorder: Recorder = (McapRecorder(log_path, run_metadata(cfg, "sim", metadata), threaded=realtime,
+                                       **cfg.run.recorder_options())
                           if log_path else NullRecorder())
     if recorder_wrap is not None:
         recorder = recorder_wrap(recorder)

@@ -3,9 +3,20 @@ simulated finger, in virtual time, over many sampled stems.
 
 :func:`run_trial` is the unit of work, a pure function of ``(seed,
 TrialParams)``; :func:`run_study` spreads trials over processes and
-summarises them with Wilson 95 % intervals; :mod:`.compare` sweeps design
-parameters; ``teapluck-sim`` (:mod:`.cli`) is the command line.
+summarises them with Wilson 95 % intervals; :func:`run_comparison` sweeps a
+design parameter over the same stems; ``teapluck-sim`` (:mod:`.cli`) is the
+command line. ``docs/study.md`` has the model, the results and how to hand a
+larger study to Ray or Dask.
 """
-from teapluck.runtime.study.trial import TRUTH_OUTCOMES, TrialParams, TrialResult, run_trial
+from teapluck.runtime.study.compare import SWEEPS, Comparison, run_comparison
+from teapluck.runtime.study.runner import (
+    ConditionResult, run_conditions, run_study, run_trials, trial_seeds,
+)
+from teapluck.runtime.study.stats import wilson
+from teapluck.runtime.study.trial import (
+    TRUTH_OUTCOMES, TrialParams, TrialResult, run_trial, write_trial_log,
+)
 
-__all__ = ["TRUTH_OUTCOMES", "TrialParams", "TrialResult", "run_trial"]
+__all__ = ["SWEEPS", "TRUTH_OUTCOMES", "Comparison", "ConditionResult", "TrialParams", "TrialResult",
+           "run_comparison", "run_conditions", "run_study", "run_trial", "run_trials", "trial_seeds",
+           "wilson", "write_trial_log"]

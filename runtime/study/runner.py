@@ -39,7 +39,9 @@ def default_jobs() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _run_chunk(params: TrialParams, seeds: Sequence[int]) -> list[TrialResult]:
+def run_trials(seeds: Sequence[int], params: TrialParams) -> list[TrialResult]:
+    """A chunk of trials: the unit handed to a worker (one pickled params
+    for many seeds). Pure, like :func:`run_trial`."""
     return [run_trial(s, params) for s in seeds]
 
 
@@ -125,8 +127,8 @@ def run_conditions(conditions: Sequence[tuple[str, TrialParams]], seeds: Sequenc
         own = executor is None
         ex = executor or ProcessPoolExecutor(max_workers=jobs)
         try:
-            results = ex.map(_run_chunk, [conditions[i][1] for i, _ in tasks],
-                             [c for _, c in tasks])
+            results = ex.map(run_trials, [c for _, c in tasks],
+                             [conditions[i][1] for i, _ in tasks])
             done = 0
             for (i, chunk), res in zip(tasks, results):
                 out[i].extend(res)

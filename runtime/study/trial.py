@@ -162,7 +162,8 @@ def _target(shoot: Any) -> Target:
                   (shoot.x, shoot.y), shoot.pick, 1.0)
 
 
-def build_trial(seed: int, params: TrialParams, recorder: Recorder | None = None):
+def build_trial(seed: int, params: TrialParams,
+                recorder: Recorder | None = None) -> tuple[Core, Plucker, Any]:
     """The trial rig wired to a core and a machine, with ``Start`` queued.
 
     Returns ``(core, machine, world)``; the caller runs ``core.run()``. Used
@@ -229,6 +230,7 @@ def write_trial_log(seed: int, params: TrialParams, path: str | Path) -> TrialRe
     from teapluck.runtime.run import run_metadata
 
     cfg = params.config()
+    cfg.sim.seed = seed  # for the metadata only: a trial draws everything from its seed
     extra = {"trial_seed": seed, "trial_params": params.to_dict()}
     rec = McapRecorder(path, run_metadata(cfg, "study-trial", extra), threaded=False)
     try:

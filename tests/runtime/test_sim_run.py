@@ -111,3 +111,21 @@ def test_summary_written(sim_log):
     meta = LogReader(path).read_metadata()
     assert meta["seed"] == 1 and meta["config"]["control"]["clamp_force_n"] == 4.0
     assert json.dumps(meta["config"])  # plain data
+
+
+def test_split_log_parts_are_complete_and_continuous(tmp_path):
+    cfg = small_config(run={"split_s": 1.5})
+    log = tmp_path / "split.mcap"
+    run_sim(cfg, log)
+    parts = sorted(tmp_path.glob("split*.mcap"))
+    assert len(parts) >= 3 and parts[0].name == "split.mcap" and parts[1].name == "split.part001.mcap"
+    seqs: list[int] = []
+    for p in parts:
+        r = LogReader(p)
+        meta = r.read_metadata()
+        assert meta["first_part"] == "split.mcap" and "config" in meta
+        ms = list(r.messages())
+        assert r.complete and not r.problems
+        assert ms[-1].log_time - ms[0].log_time <= 1.5e9 + 1e6 or p == parts[-1]
+        seqs += [m.data["seq"] for m in ms if m.topic in INPUT_TOPICS.values() or m.topic == "/core/input"]
+    assert seqs == list(range(1, len(seqs) + 1))  # the parts in order are the whole run
