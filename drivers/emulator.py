@@ -87,13 +87,19 @@ class Firmware:
 
     # -- configuration -------------------------------------------------------
     def set_rate(self, force_hz: int, status_hz: int) -> None:
+        """New rates from the next ADC tick on (the sample grid is kept, a
+        partly filled batch is sent as it is)."""
+        first = not hasattr(self, "period_us")
+        if not first and getattr(self, "_batch", None) and self.session:
+            self.outbox.append((P.Force(self.period_us, tuple(self._batch)), self._batch_t0))
         self.force_hz, self.status_hz = force_hz, status_hz
         self.period_us = max(1, round(1e6 / force_hz))
         self.substeps = max(1, math.ceil(self.period_us / 1000))  # physics dt <= 1 ms
         self.batch = max(1, math.ceil(force_hz / 1000))  # <= 1000 force frames/s
         self.status_period_us = round(1e6 / status_hz)
-        self.next_sample_us = self.now_us + self.period_us
-        self.next_status_us = self.now_us
+        if first:
+            self.next_sample_us = self.period_us
+            self.next_status_us = self.status_period_us
         self._batch: list[tuple[int, float]] = []
         self._batch_t0 = 0
 
@@ -277,6 +283,13 @@ class Emulator:
     def physics(self) -> FingerPhysics:
         return self.firmware.physics
 
+    def set_load(self, newtons: float) -> None:
+        """Hang a reference weight of ``newtons`` on the gauge (0: none), as
+        an operator does during force calibration; takes effect from the
+        next ADC tick."""
+        with self.cond:
+            self.physics.external_force_n = float(newtons)
+
     # -- lifecycle ---------------------------------------------------------------
     def open_pty(self) -> str:
         """Open the pseudo-terminal pair; returns the device path for the host."""
@@ -339,9 +352,9 @@ class Emulator:
         try:
             while not self._stop.is_set():
                 self._cycle()
-        except BaseException as e:  # pragma: no cover - surfaced through .error
+        except Exception as e:  # pragma: no cover - surfaced through .error, not printed
             self.error = e
-            raise
+            self._close_pty()
 
     def _cycle(self) -> None:
         fw, fl = self.firmware, self.faults

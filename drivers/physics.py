@@ -169,6 +169,8 @@ class FingerPhysics:
         self.tare_counts = params.adc_offset
         self.cal_gain = params.counts_per_newton  # device calibration (SET_CALIBRATION)
         self.force_true = 0.0
+        # a reference weight hung on the gauge (rig calibration), newtons; 0 in every run
+        self.external_force_n = 0.0
         if stem is not None:
             self.load_stem(stem)
 
@@ -336,7 +338,7 @@ class FingerPhysics:
             st.peak_tension = max(st.peak_tension, t)
         elif not gripped:
             self._lift_at_grip = None if lift < 1e-6 else self._lift_at_grip
-        self.force_true = f_up + self.p.cross_sensitivity * self.tension
+        self.force_true = f_up + self.p.cross_sensitivity * self.tension + self.external_force_n
 
     # -- sensing ---------------------------------------------------------
     def _raw_mean(self) -> float:

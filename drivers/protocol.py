@@ -18,6 +18,7 @@ that lost its place (garbage, a cut cable, a reset) resynchronises at the next
 from __future__ import annotations
 
 import binascii
+import dataclasses
 import math
 import struct
 from dataclasses import dataclass, field
@@ -89,7 +90,7 @@ class Message:
     def pack(self) -> bytes:
         assert self.FMT is not None
         try:
-            return struct.pack(self.FMT, *(getattr(self, f) for f in self.__dataclass_fields__))
+            return struct.pack(self.FMT, *(getattr(self, f.name) for f in dataclasses.fields(self)))
         except struct.error as e:
             raise ProtocolError(f"{type(self).__name__}: {e}") from e
 
@@ -413,3 +414,51 @@ class Decoder:
 def f32(x: float) -> float:
     """What a float becomes on the wire (for comparisons in tests)."""
     return struct.unpack("<f", struct.pack("<f", x))[0] if math.isfinite(x) else x
+
+
+# -- worked examples (docs/protocol.md; a test keeps the page in step) -------------
+
+EXAMPLES: tuple[tuple[str, Message, int, int], ...] = (
+    ("HELLO", Hello(PROTOCOL_VERSION), 1, 1_000),
+    ("HELLO_REPLY", HelloReply(PROTOCOL_VERSION, 1, 0, 0, 2000, 6000, 12, "teapluck-emu"), 0, 1_250),
+    ("SET_RATE", SetRate(2000, 100), 2, 2_000),
+    ("SET_CALIBRATION", SetCalibration(200.0, 512.0), 3, 2_500),
+    ("HEARTBEAT", Heartbeat(), 4, 50_000),
+    ("PING", Ping(5), 5, 51_000),
+    ("PONG", Pong(5), 9, 51_200),
+    ("MOVE_TO", MoveToMsg(0, 1000, 4000.0), 6, 60_000),
+    ("VELOCITY", VelocityMsg(0b101, 200.0), 7, 70_000),
+    ("SYNC_PULL", SyncPullMsg(2000, 2000.0), 8, 80_000),
+    ("STOP", StopMsg(0b011), 9, 90_000),
+    ("ESTOP", EStopMsg(), 10, 100_000),
+    ("HOME", HomeMsg(4000.0), 11, 110_000),
+    ("TARE", TareMsg(), 12, 120_000),
+    ("ACK", Ack(6, MoveToMsg.TYPE), 10, 60_120),
+    ("NAK", Nak(7, VelocityMsg.TYPE, ERR["speed_range"]), 11, 70_120),
+    ("FORCE", Force(1000, ((512, 0.0),)), 12, 1_000_000),
+    ("FORCE (2 kHz, batch of 2)", Force(500, ((1312, 4.0), (1313, 4.005))), 13, 1_000_500),
+    ("STATUS", Status(((1000, MOVING), (0, 0), (1000, MOVING | STALLED))), 14, 1_010_000),
+    ("FAULT", Fault(FLT["watchdog"], 0, "watchdog"), 15, 1_300_000),
+)
+
+
+def _hex(b: bytes) -> str:
+    return " ".join(f"{x:02x}" for x in b)
+
+
+def example_text() -> str:
+    """The examples block of docs/protocol.md, exactly."""
+    lines = []
+    for title, msg, seq, t_us in EXAMPLES:
+        body = HEADER.pack(msg.TYPE, seq, t_us) + msg.pack()
+        lines.append(f"{title}: {msg!r}  seq={seq} time_us={t_us}")
+        lines.append(f"  header   {_hex(body[:HEADER.size])}")
+        lines.append(f"  payload  {_hex(body[HEADER.size:]) or '(none)'}")
+        lines.append(f"  crc16    {_hex(CRC.pack(crc16(body)))}")
+        lines.append(f"  wire     {_hex(encode(msg, seq, t_us))}")
+        lines.append("")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+if __name__ == "__main__":  # pragma: no cover - `python -m teapluck.drivers.protocol`
+    print(example_text(), end="")

@@ -38,6 +38,7 @@ PlaceWeight = Callable[[float, int, int], None]
 the gauge (0: nothing on it). ``index`` is 0-based among ``count`` points."""
 
 MAX_DEV_FRACTION = 0.01  # of full scale: a point further off the line than this rejects the fit
+MIN_RISE_SPREADS = 20.0  # the heaviest weight must move the reading this many noise spreads
 
 _MASS = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*(g|kg|mg|N)?\s*$")
 
@@ -134,6 +135,13 @@ def fit_calibration(points: Sequence[CalPoint], *, adc_bits: int = 12,
         if p.raw_max >= top or p.raw_min <= 0:
             problems.append(f"the ADC saturated at {_mass(p.mass_kg)} (raw {p.raw_min}..{p.raw_max} of "
                             f"0..{top}): use lighter weights or lower the bridge amplifier's gain")
+    heavy = points[int(np.argmax(f))]
+    rise = heavy.raw_mean - points[int(np.argmin(f))].raw_mean
+    spread = max(1.0, max(p.raw_std for p in points))
+    if gain > 0 and rise < MIN_RISE_SPREADS * spread:
+        problems.append(f"{_mass(heavy.mass_kg)} raised the reading by only {rise:.1f} counts (the readings "
+                        f"spread {spread:.1f}): was the weight hanging on the gauge? Is the amplifier's "
+                        f"gain far too low?")
     if not gain > 0 or not math.isfinite(gain):
         problems.append(f"the raw reading did not rise with the load (gain {gain:.3g} counts/N): is the "
                         f"weight hanging on the gauge, is the sensor stuck, or is the bridge wired reversed?")
@@ -217,7 +225,8 @@ def apply_calibration(link: Link, result: CalibrationResult, *, verify_samples: 
     if abs(reading - expect) > tol:
         raise RigError(f"after SET_CALIBRATION the device reads {reading:.3f} N under "
                        f"{_mass(result.points[-1].mass_kg)} ({expect:.3f} N expected): the weight moved, "
-                       f"or the device did not apply the calibration")
+                       f"or the device did not apply the calibration; the device keeps this calibration "
+                       f"until the next SET_CALIBRATION or a power cycle: calibrate again")
     result.verified_n = reading
     return reading
 
