@@ -100,6 +100,7 @@ class Core:
         self.now_ns = 0
         self.deadlines: dict[str, int] = {}
         self.detectors: dict[str, Detector] = {}
+        self._det_items: tuple[tuple[str, Detector], ...] | None = None
         self.last_force: ForceSample | None = None
         self.last_motors: MotorStatus | None = None
         self.finished = False
@@ -159,13 +160,18 @@ class Core:
     def _run_detectors(self, ev: Event) -> None:
         if not self.detectors:
             return
-        for name, det in list(self.detectors.items()):
+        if self._det_items is None:  # snapshot, rebuilt only when the set changes
+            self._det_items = tuple(self.detectors.items())
+        for name, det in self._det_items:
             if isinstance(ev, det.watches) and det.update(ev):
                 if self.detectors.get(name) is det:
                     del self.detectors[name]
+                    self._det_items = None
                 self.record("detector", {"detector": name, "trigger": det.trigger,
                                          "value": round(det.value, 9)})
                 self._machine.on_detector(name, det.trigger)
+                if self._det_items is None:
+                    return  # the machine re-armed: the old set no longer applies to this event
 
     def _next_deadline(self) -> tuple[str | None, int | None]:
         if not self.deadlines:
@@ -212,12 +218,16 @@ class Core:
 
     def arm_detector(self, name: str, det: Detector) -> None:
         self.detectors[name] = det
+        self._det_items = None
 
     def disarm_detector(self, name: str) -> None:
-        self.detectors.pop(name, None)
+        if self.detectors.pop(name, None) is not None:
+            self._det_items = None
 
     def clear_detectors(self) -> None:
-        self.detectors.clear()
+        if self.detectors:
+            self.detectors.clear()
+            self._det_items = None
 
     def finish(self, reason: str) -> None:
         self.finished = True

@@ -63,6 +63,7 @@ TRANSITIONS: list[dict[str, Any]] = [
     {"trigger": "arrived", "source": "cycle_approach", "dest": "cycle_clamp"},
     {"trigger": "near", "source": "cycle_clamp", "dest": None, "after": "_close_slowly"},
     {"trigger": "force_reached", "source": "cycle_clamp", "dest": "cycle_pull"},
+    {"trigger": "pull_started", "source": "cycle_pull", "dest": None, "after": "_watch_separation"},
     {"trigger": "crushed", "source": "cycle_clamp", "dest": "cycle_open"},
     {"trigger": "separated", "source": "cycle_pull", "dest": "cycle_open"},
     {"trigger": "released", "source": "cycle_open", "dest": "cycle_reset"},
@@ -345,14 +346,23 @@ class Plucker:
         self._phase_timeout("pull")
         steps = self._steps(c.pull_mm)
         arm = self.core.arm_detector
-        self._sep = DropFromPeak("separated", c.separation_keep_fraction, c.separation_min_rise_n)
-        arm("separation", self._sep)
+        self._sep = None
+        arm("started", MotorFlag("pull_started", ("a_pull",), "moving"))
         arm("pull_end", MotorsAt("slipped", {"a_pull": self._motor("a_pull") + steps}))
         arm("lost", SettledBelow("stem_lost", c.contact_force_n, 5))
         if c.clamp_mode == "force":
             arm("overforce", RisingThreshold("overforce", c.overforce_n))
         arm("stall", MotorFlag("stalled", ("a_switch", "a_pull"), "stalled"))
         self.core.command(SyncPull(steps, self._sps(c.pull_mm_s)))
+
+    def _watch_separation(self, event: Any) -> None:
+        """A-pull is moving, so the hold has taken effect: the clamping force
+        from here on is the baseline the separation signature is measured
+        against (a baseline taken earlier would miss it whenever the link's
+        latency lets the force still rise after the stop was sent)."""
+        c = self.cfg.control
+        self._sep = DropFromPeak("separated", c.separation_keep_fraction, c.separation_min_rise_n)
+        self.core.arm_detector("separation", self._sep)
 
     def on_exit_cycle_pull(self, event: Any) -> None:
         self.core.command(Stop(("a_switch", "a_pull")))

@@ -257,5 +257,10 @@ def test_device_sim_cli(sink, tmp_path) -> None:
             assert sink.wait_count(ForceSample, 20)
     finally:
         p.send_signal(signal.SIGINT)
-        out, _ = p.communicate(timeout=10)
+        try:
+            out, _ = p.communicate(timeout=30)  # generous: CI machines are shared
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.communicate()
+            raise
     assert p.returncode == 0 and "stopped" in out and not link.exists()
