@@ -95,10 +95,11 @@ def table5_markdown(cond: ConditionResult, paper: bool = True) -> str:
 
 def comparison_markdown(comp: Comparison) -> str:
     cats = ["success", "clamp_broken", "slipping", "incomplete", "not_plucked", "broken_or_slipped"]
-    head = f"| {comp.sweep.label} | n | " + " | ".join(COLUMN[c] for c in cats) + " |"
-    lines = [head, "| --- | ---: |" + " --- |" * len(cats)]
+    head = f"| {comp.sweep.label} | n | " + " | ".join(COLUMN[c] for c in cats) + " | machine agrees |"
+    lines = [head, "| --- | ---: |" + " --- |" * len(cats) + " ---: |"]
     for r in comp.rows():
-        lines.append(f"| {r['label']} | {r['n']} | " + " | ".join(fmt_rate(r[c]) for c in cats) + " |")
+        lines.append(f"| {r['label']} | {r['n']} | " + " | ".join(fmt_rate(r[c]) for c in cats)
+                     + f" | {100 * r['agreement']:.1f} % |")
     if comp.sweep.name == "clamp":
         lines += ["", "success rate by stem diameter:", "",
                   "| diameter (mm) | " + " | ".join(c.label for c in comp.results) + " |",
