@@ -276,9 +276,9 @@ class SerialFinger(Finger):
                     if attempt:
                         self._c["retransmits"] += 1
                     self._write(frame)
-                    if w.event.wait(timeout_s or self.ack_timeout_s):
-                        assert w.reply is not None
+                    if w.event.wait(timeout_s or self.ack_timeout_s) and w.reply is not None:
                         return w.reply
+                    # woken without a reply: the link was lost under us
                     if self._lost is not None:
                         raise FingerCommandError(f"{what}: link lost ({self._lost})")
             finally:

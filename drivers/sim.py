@@ -143,7 +143,7 @@ class SimFinger(Finger):
         self.info = {"firmware": "sim", "protocol": 1, "force_rate_hz": force_rate_hz}
         self.connected = False
         self.closed = False
-        self.sent: list[Command] = []
+        self.sent_count = 0  # commands taken (a counter: nothing grows with the run)
         self.command_latency_ns = int(command_latency_ns)
         self.now_ns = 0  # virtual time, kept by SimSource (for the latency)
         self.pending: list[tuple[int, int, Command]] = []  # (due, n, cmd), due order
@@ -159,9 +159,9 @@ class SimFinger(Finger):
         speed = getattr(cmd, "speed", 0.0)
         if abs(speed) > vmax + 1e-9:
             raise FingerCommandError(f"{cmd.name}: speed {speed} steps/s exceeds {vmax}")
-        self.sent.append(cmd)
+        self.sent_count += 1
         if self.command_latency_ns > 0:
-            heapq.heappush(self.pending, (self.now_ns + self.command_latency_ns, len(self.sent), cmd))
+            heapq.heappush(self.pending, (self.now_ns + self.command_latency_ns, self.sent_count, cmd))
         else:
             self.apply(cmd)
 

@@ -1,15 +1,20 @@
-"""``teapluck-replay``: look at a run log in Rerun, or check it replays exactly.
+"""``teapluck-replay``: look at run logs in Rerun, check they replay exactly,
+summarise them, or ask what other parameters would have done.
 
-Exit status: 0 when everything asked for succeeded; 1 when ``--check`` found a
-divergence or something in a log was lost or skipped; 2 for bad input (not a
-log, missing file).
+A LOG argument may be a folder: every ``*.mcap`` in it, in name order.
+
+Exit status: 0 when everything asked for succeeded; 1 when ``--check`` found
+a divergence, or something in a log was lost or skipped (truncated, damaged
+chunk, newer format); 2 for bad input (not a log, missing file, bad option).
 """
 from __future__ import annotations
 
 import argparse
-import os
+import json
 import sys
+import time
 from pathlib import Path
+from typing import Any
 
 EXIT_OK, EXIT_DIVERGED, EXIT_USAGE = 0, 1, 2
 
@@ -17,81 +22,273 @@ EXIT_OK, EXIT_DIVERGED, EXIT_USAGE = 0, 1, 2
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="teapluck-replay",
-        description="Replay teapluck MCAP logs: show them in the Rerun viewer (default), save them "
-                    "as .rrd, or --check that the same machine reproduces every transition and command.")
-    p.add_argument("logs", nargs="+", metavar="LOG", help="MCAP log(s) written by teapluck-run")
-    p.add_argument("--check", action="store_true",
-                   help="re-execute the logged inputs through the machine on a virtual clock and "
-                        "compare every transition and command; exit 1 on the first divergence")
-    p.add_argument("--save", metavar="OUT.rrd", help="write a Rerun recording instead of spawning the viewer")
+        description="Replay teapluck MCAP logs: show them in the Rerun viewer (default: spawn it), save "
+                    "them as .rrd, serve them to a web viewer, --check that the same machine reproduces "
+                    "every output, --summary their outcomes, or --what-if other parameters.",
+        epilog="exit status: 0 ok; 1 divergence, or data lost/skipped in a log; 2 bad input")
+    p.add_argument("logs", nargs="*", metavar="LOG", help="MCAP log(s) written by teapluck-run, or folders of them")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--check", action="store_true",
+                      help="re-execute the logged inputs through the machine on a virtual clock and compare "
+                           "every output; prints the first divergence with the events around it, and a "
+                           "summary table for several logs")
+    mode.add_argument("--summary", action="store_true",
+                      help="Table 5 of outcomes, time per state (p50/p90), attempts per minute")
+    mode.add_argument("--what-if", nargs="+", metavar="KEY=VALUE", dest="what_if",
+                      help="re-run the vision stage on the logged frames with vision.* changed, or find "
+                           "where the force trace crosses a changed control.*_force_n threshold")
+    view = p.add_mutually_exclusive_group()
+    view.add_argument("--save", metavar="OUT.rrd", help="write a Rerun recording instead of spawning the viewer")
+    view.add_argument("--web", action="store_true",
+                      help="serve the web viewer on 127.0.0.1 (only) and print its URL; Ctrl-C stops it")
+    view.add_argument("--connect", metavar="URL",
+                      help="send to a running viewer (rerun+http://HOST:PORT/proxy, HOST:PORT or PORT)")
+    p.add_argument("--masks", choices=("attempts", "all", "none"), default="attempts",
+                   help="segmentation masks in the view: for the frames targets were chosen from "
+                        "(default), every frame (slow: decodes each), or none")
+    p.add_argument("--json", action="store_true", help="with --summary/--what-if: JSON on stdout")
     p.add_argument("--quiet", action="store_true", help="print only problems")
+    p.add_argument("--progress", choices=("auto", "always", "never"), default="auto",
+                   help="progress bar on stderr for logs taking over a second (auto: when a terminal)")
+    p.add_argument("--web-seconds", type=float, default=None, help=argparse.SUPPRESS)  # tests: stop serving
     return p
 
 
+class ProgressBar:
+    """``progress(done, total)`` callback drawing a bar on stderr, but only
+    once a log has taken over a second (short logs print nothing)."""
+
+    def __init__(self, label: str, enabled: bool, delay_s: float = 1.0) -> None:
+        self.label, self.enabled, self.delay = label, enabled, delay_s
+        self.t0 = time.monotonic()
+        self.last = 0.0
+        self.drawn = False
+
+    def __call__(self, done: int, total: int) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if now - self.t0 < self.delay or (now - self.last < 0.1 and done < total):
+            return
+        self.last = now
+        frac = done / total if total else 1.0
+        bar = "#" * int(30 * frac)
+        sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}% "
+                         f"{done / 1e6:,.0f}/{total / 1e6:,.0f} MB {now - self.t0:5.1f} s")
+        sys.stderr.flush()
+        self.drawn = True
+
+    def close(self) -> None:
+        if self.drawn:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     from teapluck.replays.logfile import LogError
 
-    status = EXIT_OK
+    if args.what_if:  # `--what-if K=V LOG` reads LOG as a value: give it back
+        args.logs += [w for w in args.what_if if "=" not in w]
+        args.what_if = [w for w in args.what_if if "=" in w]
     try:
-        if args.check:
-            status = max(status, _check(args))
-        else:
-            status = max(status, _view(args))
+        logs = expand_logs(args.logs)
     except LogError as e:
         print(f"teapluck-replay: {e}", file=sys.stderr)
         return EXIT_USAGE
-    return status
+    if not logs:
+        parser.print_usage(sys.stderr)
+        print("teapluck-replay: give at least one LOG (or a folder of them)", file=sys.stderr)
+        return EXIT_USAGE
+    if args.json and not (args.summary or args.what_if):
+        print("teapluck-replay: --json goes with --summary or --what-if", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        if args.check:
+            return _check(args, logs)
+        if args.summary:
+            return _summary(args, logs)
+        if args.what_if:
+            return _what_if(args, logs)
+        return _view(args, logs)
+    except LogError as e:
+        print(f"teapluck-replay: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except BrokenPipeError:  # `teapluck-replay --summary ... | head`
+        sys.stderr.close()
+        return EXIT_OK
 
 
-def _check(args: argparse.Namespace) -> int:
-    from teapluck.replays.check import check_log
+def expand_logs(items: list[str]) -> list[Path]:
+    """Files as given; a folder becomes its ``*.mcap`` files in name order."""
+    from teapluck.replays.logfile import LogError
 
-    status = EXIT_OK
-    for log in args.logs:
-        r = check_log(log)
-        for p in r.problems:
-            print(f"{log}: warning: {p}", file=sys.stderr)
+    out: list[Path] = []
+    for item in items:
+        p = Path(item)
+        if p.is_dir():
+            found = sorted(p.glob("*.mcap"))
+            if not found:
+                raise LogError(f"{p}: folder has no *.mcap logs")
+            out += found
+        else:
+            out.append(p)
+    return out
+
+
+def _bar(args: argparse.Namespace, log: Path) -> ProgressBar:
+    on = args.progress == "always" or (args.progress == "auto" and sys.stderr.isatty() and not args.quiet)
+    return ProgressBar(log.name, on)
+
+
+def _warn(log: Path, problems: list[str]) -> None:
+    for p in problems:
+        print(f"{log}: warning: {p}", file=sys.stderr)
+
+
+# -- --check ------------------------------------------------------------------
+def _check(args: argparse.Namespace, logs: list[Path]) -> int:
+    from teapluck.replays.check import check_many, summary_table
+
+    results = []
+    for r in check_many(logs):
+        results.append(r)
+        if r.error:
+            print(f"teapluck-replay: {r.error}", file=sys.stderr)
+            continue
+        _warn(r.path, r.problems)
         if r.ok:
             if not args.quiet:
-                print(f"{log}: OK: {r.inputs} inputs replayed, {r.outputs} transitions/commands/"
-                      f"detections match ({r.exit_reason})")
-            if r.problems:
-                status = max(status, EXIT_DIVERGED)
+                print(f"{r.path}: {r.status}: {r.inputs} inputs replayed, {r.outputs} outputs match "
+                      f"({r.exit_reason})")
         else:
             assert r.divergence is not None
-            print(f"{log}: DIVERGED\n{r.divergence.describe()}")
-            status = EXIT_DIVERGED
-    return status
+            print(f"{r.path}: DIVERGED\n{r.divergence.describe()}")
+    if len(results) > 1:
+        print(summary_table(results))
+    if any(r.error for r in results) and len(results) == 1:
+        return EXIT_USAGE
+    return EXIT_OK if all(r.passed for r in results) else EXIT_DIVERGED
 
 
-def _view(args: argparse.Namespace) -> int:
+# -- --summary ----------------------------------------------------------------
+def _summary(args: argparse.Namespace, logs: list[Path]) -> int:
+    from teapluck.replays.summary import format_summary, summarize_log, summary_json
+
+    sums = []
+    for log in logs:
+        bar = _bar(args, log)
+        try:
+            sums.append(summarize_log(log, progress=bar))
+        finally:
+            bar.close()
+        _warn(log, sums[-1].problems)
+    if args.json:
+        print(json.dumps(summary_json(sums), indent=2))
+    else:
+        print(format_summary(sums))
+    return EXIT_DIVERGED if any(s.problems for s in sums) else EXIT_OK
+
+
+# -- --what-if ----------------------------------------------------------------
+def _what_if(args: argparse.Namespace, logs: list[Path]) -> int:
+    from teapluck.replays.whatif import WhatIfError, format_report, parse_overrides, what_if
+
+    try:
+        overrides = parse_overrides(args.what_if)
+    except WhatIfError as e:
+        print(f"teapluck-replay: --what-if: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    reports: list[Any] = []
+    for log in logs:
+        bar = _bar(args, log)
+        try:
+            rep = what_if(log, overrides, progress=bar)
+        except WhatIfError as e:
+            print(f"teapluck-replay: --what-if: {e}", file=sys.stderr)
+            return EXIT_USAGE
+        finally:
+            bar.close()
+        _warn(log, rep.problems)
+        reports.append(rep)
+    if args.json:
+        print(json.dumps([r.to_json() for r in reports], indent=2))
+    else:
+        print("\n\n".join(format_report(r) for r in reports))
+    return EXIT_DIVERGED if any(r.problems for r in reports) else EXIT_OK
+
+
+# -- viewing ------------------------------------------------------------------
+def _view(args: argparse.Namespace, logs: list[Path]) -> int:
     import rerun as rr
 
+    from teapluck.replays.logfile import LogReader
     from teapluck.replays.rerun_view import blueprint, log_to_rerun
+    from teapluck.replays import viewer
 
-    rec = rr.RecordingStream("teapluck", recording_id=Path(args.logs[0]).stem)
-    if args.save:
-        out = Path(args.save)
-        if out.suffix != ".rrd":
-            print(f"teapluck-replay: --save {out}: the file should end in .rrd", file=sys.stderr)
-            return EXIT_USAGE
-        rec.save(str(out), default_blueprint=blueprint())
-    else:
-        rec.spawn(default_blueprint=blueprint())
+    for log in logs:  # fail on a non-log before starting any viewer
+        LogReader(log)
+    rec = rr.RecordingStream("teapluck", recording_id=logs[0].stem)
+    bp = blueprint()
+    served = None
+    try:
+        if args.save:
+            out = Path(args.save)
+            if out.suffix != ".rrd":
+                print(f"teapluck-replay: --save {out}: the file should end in .rrd", file=sys.stderr)
+                return EXIT_USAGE
+            rec.save(str(out), default_blueprint=bp)
+        elif args.web:
+            served = viewer.serve_web()
+            viewer.connect(rec, served.grpc, bp)
+            print(f"web viewer: {served.web_url}", flush=True)
+        elif args.connect:
+            viewer.connect(rec, viewer.normalise_connect_url(args.connect), bp)
+        else:
+            served = viewer.spawn_viewer()
+            viewer.connect(rec, served.grpc, bp)
+    except viewer.ViewerError as e:
+        print(f"teapluck-replay: {e}", file=sys.stderr)
+        return EXIT_USAGE
     status = EXIT_OK
-    for log in args.logs:
-        st = log_to_rerun(log, rec)
-        for p in st.problems:
-            print(f"{log}: warning: {p}", file=sys.stderr)
-            status = EXIT_DIVERGED
-        if not args.quiet:
-            print(f"{log}: {st.force_samples} force samples, {st.frames} frames, "
-                  f"{st.transitions} transitions, {st.attempts} attempts")
-    rec.flush()
-    if args.save and not args.quiet:
-        print(f"saved {args.save}")
+    try:
+        for log in logs:
+            bar = _bar(args, log)
+            t0 = time.perf_counter()
+            try:
+                st = log_to_rerun(log, rec, progress=bar, masks=args.masks)
+            finally:
+                bar.close()
+            _warn(log, st.problems)
+            if st.problems:
+                status = EXIT_DIVERGED
+            if not args.quiet:
+                print(f"{log}: {st.force_samples} force samples, {st.frames} frames, {st.masks} masks, "
+                      f"{st.transitions} transitions, {st.attempts} attempts "
+                      f"({time.perf_counter() - t0:.1f} s)")
+        rec.flush()
+        if args.save and not args.quiet:
+            print(f"saved {args.save}")
+        if args.web and served is not None:
+            _serve_until_interrupted(args.web_seconds, args.quiet)
+    finally:
+        rec.disconnect()
+        if served is not None:
+            served.stop()
     return status
+
+
+def _serve_until_interrupted(seconds: float | None, quiet: bool) -> None:
+    if not quiet:
+        print("serving on 127.0.0.1; Ctrl-C to stop", flush=True)
+    try:
+        if seconds is None:
+            while True:
+                time.sleep(3600)
+        time.sleep(max(0.0, seconds))
+    except KeyboardInterrupt:
+        pass
 
 
 if __name__ == "__main__":  # pragma: no cover

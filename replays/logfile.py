@@ -1,23 +1,57 @@
-"""Streaming reader for teapluck MCAP logs.
+"""Defensive streaming reader for teapluck MCAP logs.
 
-Reads records in file order (which is the core's dispatch order for inputs
-and outputs) with mcap's :class:`~mcap.stream_reader.StreamReader`, so a log
-of any length is read in constant memory and a truncated log (a killed
-process, a full disk) yields everything intact before the cut. What could not
-be read is described in :attr:`LogReader.problems`, never silently dropped.
+Why not ``mcap.stream_reader.StreamReader``: it raises on the first bad chunk
+CRC and stops, so one flipped byte would hide the rest of a field run. This
+reader walks the MCAP records itself (opcode, u64 length, body), in file
+order -- which is the core's dispatch order for inputs and outputs -- one
+record at a time, so a log of any length is read in bounded memory, and:
+
+* a **truncated** file yields everything before the cut, including the intact
+  prefix of the chunk that was being written (zstd streams decompress
+  incrementally);
+* a **corrupted chunk** (bad CRC, undecompressable, malformed records) is
+  skipped and reported with how many messages it held (from the message
+  index records that follow it); reading continues with the next record, and
+  a damaged record *length* is recovered from by scanning for the next
+  plausible chunk header;
+* a log of a **newer log-format version** is read anyway, with a problem
+  saying so: whatever this version understands is returned.
+
+Everything that could not be read is described in :attr:`LogReader.problems`
+(never silently dropped); a non-empty list means "something was lost or
+skipped", and the CLIs exit non-zero on it.
 """
 from __future__ import annotations
 
 import json
+import struct
+import zlib
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, BinaryIO, Callable, Iterator
 
 from teapluck.runtime.recorder import IMAGE_TOPIC, LOG_FORMAT_VERSION, METADATA_NAME
 
+MAGIC = b"\x89MCAP0\r\n"
+OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 1, 2, 3, 4, 5, 6
+OP_MESSAGE_INDEX, OP_METADATA, OP_DATA_END = 7, 0x0C, 0x0F
+KNOWN_OPCODES = set(range(1, 0x10))
+MAX_RECORD = 1 << 31  # no teapluck record is near this; a longer length is damage
+
+_U16 = struct.Struct("<H")
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
+_REC = struct.Struct("<BQ")
+_MSG = struct.Struct("<HIQQ")
+_CHUNK_HEAD = struct.Struct("<QQQI")
+
+Progress = Callable[[int, int], None]
+"""``progress(bytes_read, file_size)``: called now and then while reading."""
+
 
 class LogError(Exception):
-    """The file is not a readable teapluck log."""
+    """The file is not a readable teapluck log at all."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -27,6 +61,17 @@ class LogMessage:
     data: Any  # dict for JSON channels; (format, bytes, t_ns) for images
 
 
+@dataclass(frozen=True, slots=True)
+class _Channel:
+    id: int
+    topic: str
+    encoding: str
+
+
+class _Damage(Exception):
+    """A record's body could not be parsed."""
+
+
 class LogReader:
     """Iterate a log's messages in file order; metadata on the way.
 
@@ -34,106 +79,403 @@ class LogReader:
 
         r = LogReader("run.mcap")
         for m in r.messages(): ...
-        r.metadata, r.problems, r.count
+        r.metadata, r.problems, r.count, r.complete
+
+    ``problems`` lists what was lost or skipped during the last
+    :meth:`messages` pass (and a newer-version warning).
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, *, validate_crcs: bool = True) -> None:
         self.path = Path(path)
         if not self.path.exists():
             raise LogError(f"{self.path}: no such file")
         if self.path.is_dir():
             raise LogError(f"{self.path}: is a directory, not a log")
-        with open(self.path, "rb") as fh:
-            magic = fh.read(8)
-        if magic != b"\x89MCAP0\r\n":
+        try:
+            with open(self.path, "rb") as fh:
+                magic = fh.read(8)
+                fh.seek(0, 2)
+                end = fh.tell()
+                fh.seek(max(8, end - 8))
+                self._has_tail = end >= 16 and fh.read(8) == MAGIC
+        except OSError as e:
+            raise LogError(f"{self.path}: cannot read: {e.strerror}") from e
+        if magic != MAGIC:
             raise LogError(f"{self.path}: not an MCAP file (bad magic bytes)")
+        self.size = self.path.stat().st_size
+        self.validate_crcs = validate_crcs
         self.metadata: dict[str, Any] = {}
+        self.format_version = 0
         self.problems: list[str] = []
         self.count = 0
+        self.lost = 0  # messages known to be lost (from the message indexes of bad chunks)
         self.complete = False
+        self._channels: dict[int, _Channel] = {}
+        self._raw: frozenset[str] | set[str] = frozenset()
+
+    @property
+    def newer_version(self) -> bool:
+        return self.format_version > LOG_FORMAT_VERSION
 
     def read_metadata(self) -> dict[str, Any]:
-        """Read just far enough to get the metadata record."""
+        """Read just far enough to get the ``teapluck`` metadata record (it
+        comes right after the header); ``{}`` if the log has none."""
         for _ in self.messages(stop_after_metadata=True):
             pass
         return self.metadata
 
-    def messages(self, topics: set[str] | None = None,
-                 stop_after_metadata: bool = False) -> Iterator[LogMessage]:
-        from mcap.records import Channel, DataEnd, Footer, Message, Metadata
-        from mcap.stream_reader import StreamReader
-
-        channels: dict[int, Channel] = {}
-        self.problems = []
-        self.count = 0
-        self.complete = False
+    # -- the walk ---------------------------------------------------------
+    def messages(self, topics: set[str] | None = None, *, stop_after_metadata: bool = False,
+                 progress: Progress | None = None, raw: frozenset[str] | set[str] = frozenset()
+                 ) -> Iterator[LogMessage]:
+        """Messages in file order (optionally only ``topics``). Damage is
+        recorded in :attr:`problems` and skipped over. Messages on ``raw``
+        topics are yielded undecoded (``data`` is the message's bytes), for
+        callers that decode many at once faster than one by one."""
+        self._raw = raw
+        self.problems, self.count, self.lost, self.complete = [], 0, 0, False
+        self._channels = {}
+        self._unknown: Counter[int] = Counter()
+        self._summary_tried = False
         with open(self.path, "rb") as fh:
-            reader = StreamReader(fh, validate_crcs=True, record_size_limit=1 << 30)
-            it = reader.records
-            try:
-                for rec in it:
-                    if isinstance(rec, Channel):
-                        channels[rec.id] = rec
-                    elif isinstance(rec, Metadata) and rec.name == METADATA_NAME:
-                        self.metadata = _decode_metadata(rec.metadata, self.path)
-                        if stop_after_metadata:
-                            return
-                    elif isinstance(rec, Message):
-                        ch = channels.get(rec.channel_id)
-                        if ch is None:
-                            self.problems.append(f"message on unknown channel {rec.channel_id} skipped")
-                            continue
-                        if topics is not None and ch.topic not in topics:
-                            continue
-                        try:
-                            data = _decode(ch, rec.data)
-                        except ValueError as e:
-                            self.problems.append(f"undecodable message on {ch.topic} at "
-                                                 f"t={rec.log_time} skipped: {e}")
-                            continue
-                        self.count += 1
-                        yield LogMessage(ch.topic, rec.log_time, data)
-                    elif isinstance(rec, (DataEnd, Footer)):
-                        self.complete = True
-            except (GeneratorExit, LogError):
-                raise
-            except Exception as e:  # truncated or corrupt tail: keep what was read
-                self.problems.append(_describe_cut(e, self.count))
-        if not self.complete and not self.problems and not stop_after_metadata:
-            self.problems.append(f"log is truncated (no end record) after {self.count} messages")
+            fh.seek(8)
+            pos, next_report = 8, 0
+            while True:
+                if progress is not None and pos >= next_report:
+                    progress(pos, self.size)
+                    next_report = pos + (4 << 20)
+                head = fh.read(9)
+                if len(head) < 9:
+                    if not self.complete:
+                        self._problem(f"log is truncated (no end record) after {self.count} messages")
+                    break
+                op, length = _REC.unpack(head)
+                sane = op in KNOWN_OPCODES and length <= MAX_RECORD
+                if sane and pos + 9 + length > self.size and not self._has_tail:
+                    # the file ends inside this record: recover a chunk's intact prefix
+                    if op == OP_CHUNK:
+                        yield from self._truncated_chunk(fh, topics)
+                    self._problem(f"log is truncated (cut inside the record at byte {pos}); "
+                                  f"{self.count} messages before the cut were read")
+                    break
+                if not sane or pos + 9 + length > self.size:
+                    new = self._resync(fh, pos + 1)
+                    if new is None:
+                        self._problem(f"damaged record at byte {pos} (opcode {op:#x}, length {length}); "
+                                      f"nothing readable after it: {self.size - pos} bytes skipped")
+                        break
+                    self._problem(f"damaged record at byte {pos}: skipped {new - pos} bytes to the "
+                                  f"next chunk at byte {new}")
+                    pos = new
+                    fh.seek(pos)
+                    continue
+                body = fh.read(length)
+                at, pos = pos, pos + 9 + length
+                if stop_after_metadata and op in (OP_CHUNK, OP_MESSAGE):
+                    return  # the recorder writes its metadata before any data
+                if op == OP_CHUNK:
+                    try:
+                        recs = self._chunk_records(body)
+                    except _Damage as e:
+                        self._skip_bad_chunk(fh, at, body, str(e))
+                        pos = fh.tell()
+                        continue
+                    yield from self._inner(recs, topics)
+                elif op == OP_METADATA:
+                    self._metadata_record(body)
+                    if stop_after_metadata and self.metadata:
+                        return
+                elif op in (OP_CHANNEL, OP_MESSAGE, OP_SCHEMA):
+                    yield from self._inner([(op, body)], topics)
+                elif op == OP_DATA_END:
+                    self.complete = True
+                    break  # the summary section repeats what the data had
+                elif op == OP_FOOTER:
+                    self.complete = True
+                    break
+            if stop_after_metadata:
+                return
+        if self._unknown:
+            n = sum(self._unknown.values())
+            self._problem(f"{n} messages on channels whose definition was lost were skipped")
+        if progress is not None:
+            progress(self.size, self.size)
 
-
-def _describe_cut(e: Exception, n: int) -> str:
-    kind = type(e).__name__
-    what = "log is truncated" if kind in ("EndOfFile", "EOFError") or "EndOfFile" in kind else \
-        f"log is damaged ({kind}: {e})"
-    return f"{what}; {n} messages before it were read"
-
-
-def _decode_metadata(meta: dict[str, str], path: Path) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in meta.items():
+    # -- records ---------------------------------------------------------------
+    def _chunk_records(self, body: bytes) -> list[tuple[int, bytes]]:
         try:
-            out[k] = json.loads(v)
-        except ValueError:
-            out[k] = v
-    ver = int(out.get("log_format_version", 0) or 0)
-    if ver > LOG_FORMAT_VERSION:
-        raise LogError(f"{path}: written with log-format version {ver}, this teapluck reads up to "
-                       f"{LOG_FORMAT_VERSION}; upgrade teapluck to read it")
+            _s, _e, usize, crc = _CHUNK_HEAD.unpack_from(body, 0)
+            comp, off = _string(body, 28)
+            (rlen,) = _U64.unpack_from(body, off)
+            off += 8
+            data = memoryview(body)[off:off + rlen]
+            if len(data) != rlen:
+                raise _Damage("chunk shorter than its records length")
+            if comp == "zstd":
+                import zstandard
+
+                raw = zstandard.ZstdDecompressor().decompress(data, max_output_size=usize)
+            elif comp == "":
+                raw = data
+            elif comp == "lz4":
+                import lz4.frame
+
+                raw = lz4.frame.decompress(data)
+            else:
+                raise _Damage(f"unknown chunk compression {comp!r}")
+        except _Damage:
+            raise
+        except Exception as e:  # struct, zstd, lz4 errors: all mean a damaged chunk
+            raise _Damage(f"cannot decompress: {e}") from e
+        if len(raw) != usize:
+            raise _Damage(f"decompressed to {len(raw)} bytes, expected {usize}")
+        if self.validate_crcs and crc and zlib.crc32(raw) != crc:
+            raise _Damage("CRC mismatch")
+        return _split(raw, strict=True)
+
+    def _inner(self, recs: list[tuple[int, bytes]], topics: set[str] | None) -> Iterator[LogMessage]:
+        chans = self._channels
+        for op, body in recs:
+            if op == OP_MESSAGE:
+                cid, _seq, log_time, _pub = _MSG.unpack_from(body, 0)
+                ch = chans.get(cid)
+                if ch is None and not self._summary_tried:
+                    self._summary_tried = True
+                    for c in self._summary_channels():
+                        chans.setdefault(c.id, c)
+                    ch = chans.get(cid)
+                if ch is None:
+                    self._unknown[cid] += 1
+                    continue
+                if topics is not None and ch.topic not in topics:
+                    continue
+                if ch.topic in self._raw:
+                    self.count += 1
+                    yield LogMessage(ch.topic, log_time, body[22:])
+                    continue
+                try:
+                    data = _decode(ch, body[22:])
+                except ValueError as e:
+                    self._problem(f"undecodable message on {ch.topic} at t={log_time} skipped: {e}")
+                    continue
+                self.count += 1
+                yield LogMessage(ch.topic, log_time, data)
+            elif op == OP_CHANNEL:
+                try:
+                    cid = _U16.unpack_from(body, 0)[0]
+                    topic, off = _string(body, 4)
+                    enc, _ = _string(body, off)
+                except (struct.error, UnicodeDecodeError) as e:
+                    self._problem(f"unreadable channel record skipped: {e}")
+                    continue
+                chans[cid] = _Channel(cid, topic, enc)
+
+    def _summary_channels(self) -> list[_Channel]:
+        """Channel definitions from the summary section (when the chunk that
+        held them is damaged): only a complete file has one."""
+        if not self._has_tail:
+            return []
+        out: list[_Channel] = []
+        try:
+            with open(self.path, "rb") as fh:
+                fh.seek(self.size - 8 - 29)
+                op, _len = _REC.unpack(fh.read(9))
+                (start,) = _U64.unpack(fh.read(8))
+                if op != OP_FOOTER or not 8 < start < self.size:
+                    return []
+                fh.seek(start)
+                raw = fh.read(self.size - 8 - 29 - start)
+            for op, body in _split(raw, strict=False):
+                if op == OP_CHANNEL:
+                    cid = _U16.unpack_from(body, 0)[0]
+                    topic, off = _string(body, 4)
+                    enc, _ = _string(body, off)
+                    out.append(_Channel(cid, topic, enc))
+        except (OSError, struct.error, UnicodeDecodeError):
+            return []
+        return out
+
+    def _metadata_record(self, body: bytes) -> None:
+        try:
+            name, off = _string(body, 0)
+            if name != METADATA_NAME:
+                return
+            meta = _map(body, off)
+        except (struct.error, UnicodeDecodeError) as e:
+            self._problem(f"the teapluck metadata record is damaged ({e}); configuration unknown")
+            return
+        out: dict[str, Any] = {}
+        for k, v in meta.items():
+            try:
+                out[k] = json.loads(v)
+            except ValueError:
+                out[k] = v
+        self.metadata = out
+        try:
+            self.format_version = int(out.get("log_format_version", 0) or 0)
+        except (TypeError, ValueError):
+            self.format_version = 0
+        if self.newer_version:
+            self._problem(f"written with log-format version {self.format_version}; this teapluck reads "
+                          f"version {LOG_FORMAT_VERSION}: only what this version understands is used "
+                          f"(upgrade teapluck for the rest)")
+
+    def _skip_bad_chunk(self, fh: BinaryIO, at: int, body: bytes, why: str) -> None:
+        """Report a damaged chunk, counting its messages from the message
+        index records that follow it (leaves ``fh`` after them)."""
+        lost: Counter[int] = Counter()
+        while True:
+            here = fh.tell()
+            head = fh.read(9)
+            if len(head) < 9:
+                break
+            op, length = _REC.unpack(head)
+            if op != OP_MESSAGE_INDEX or here + 9 + length > self.size:
+                fh.seek(here)
+                break
+            b = fh.read(length)
+            try:
+                cid = _U16.unpack_from(b, 0)[0]
+                (n,) = _U32.unpack_from(b, 2)
+                lost[cid] += n // 16
+            except struct.error:
+                pass
+        try:
+            t0, t1 = _CHUNK_HEAD.unpack_from(body, 0)[:2]
+            span = f" (t={t0 / 1e9:.3f}..{t1 / 1e9:.3f} s)"
+        except struct.error:
+            span = ""
+        if lost:
+            total = sum(lost.values())
+            self.lost += total
+            per = ", ".join(f"{self._channels[c].topic if c in self._channels else f'channel {c}'}: {n}"
+                            for c, n in sorted(lost.items()))
+            what = f"{total} messages lost ({per})"
+        else:
+            what = "its messages were lost (count unknown)"
+        self._problem(f"damaged chunk at byte {at}{span}: {why}; skipped, {what}")
+
+    def _truncated_chunk(self, fh: BinaryIO, topics: set[str] | None) -> Iterator[LogMessage]:
+        body = fh.read()
+        try:
+            comp, off = _string(body, 28)
+            off += 8
+            data = body[off:]
+            if comp == "zstd":
+                import zstandard
+
+                dobj = zstandard.ZstdDecompressor().decompressobj()
+                try:
+                    raw = dobj.decompress(data)
+                except zstandard.ZstdError:
+                    raw = b""
+            elif comp == "":
+                raw = data
+            else:
+                return
+        except (struct.error, UnicodeDecodeError):
+            return
+        yield from self._inner(_split(raw, strict=False), topics)
+
+    def _resync(self, fh: BinaryIO, start: int) -> int | None:
+        """The offset of the next plausible chunk record at or after ``start``."""
+        block = 1 << 22
+        pos = start
+        while pos < self.size:
+            fh.seek(pos)
+            buf = fh.read(block + 64)
+            i = buf.find(b"\x06")
+            while 0 <= i < block:
+                if i + 9 <= len(buf):
+                    length = _U64.unpack_from(buf, i + 1)[0]
+                    if pos + i + 9 + length <= self.size and length <= MAX_RECORD:
+                        fh.seek(pos + i + 9)
+                        if _plausible_chunk(fh.read(64), length):
+                            return pos + i
+                i = buf.find(b"\x06", i + 1)
+            pos += block
+        return None
+
+    def _problem(self, text: str) -> None:
+        self.problems.append(text)
+
+
+def _plausible_chunk(head: bytes, length: int) -> bool:
+    """Does ``head`` (the first bytes of a record body) read as a chunk header
+    consistent with the record ``length``?"""
+    try:
+        t0, t1, usize, _crc = _CHUNK_HEAD.unpack_from(head, 0)
+        (clen,) = _U32.unpack_from(head, 28)
+        if clen > 8:
+            return False
+        comp = head[32:32 + clen].decode()
+        (rlen,) = _U64.unpack_from(head, 32 + clen)
+    except (struct.error, UnicodeDecodeError):
+        return False
+    if comp not in ("", "zstd", "lz4") or t0 > t1 or usize > MAX_RECORD:
+        return False
+    expect = 8 + 8 + 8 + 4 + 4 + clen + 8 + rlen
+    return expect == length
+
+
+def _split(raw: bytes, strict: bool) -> list[tuple[int, bytes]]:
+    """The records inside a decompressed chunk. ``strict``: a record running
+    past the end is damage; otherwise (a truncated chunk) it is dropped."""
+    out: list[tuple[int, bytes]] = []
+    mv = memoryview(raw)
+    off, n = 0, len(raw)
+    unpack = _REC.unpack_from
+    while off < n:
+        if off + 9 > n:
+            if strict:
+                raise _Damage("a record inside the chunk is cut short")
+            break
+        op, length = unpack(raw, off)
+        end = off + 9 + length
+        if end > n or op not in KNOWN_OPCODES:
+            if strict:
+                raise _Damage(f"malformed record inside the chunk at {off}")
+            break
+        if op == OP_MESSAGE or op == OP_CHANNEL:
+            out.append((op, mv[off + 9:end]))
+        off = end
     return out
 
 
-def _decode(ch: Any, data: bytes) -> Any:
-    if ch.message_encoding == "json":
-        return json.loads(data)
+def _string(b: Any, off: int) -> tuple[str, int]:
+    (n,) = _U32.unpack_from(b, off)
+    off += 4
+    s = bytes(b[off:off + n])
+    if len(s) != n:
+        raise struct.error("string runs past the record")
+    return s.decode(), off + n
+
+
+def _map(b: Any, off: int) -> dict[str, str]:
+    (n,) = _U32.unpack_from(b, off)
+    off += 4
+    end = off + n
+    out: dict[str, str] = {}
+    while off < end:
+        k, off = _string(b, off)
+        v, off = _string(b, off)
+        out[k] = v
+    return out
+
+
+def _decode(ch: _Channel, data: Any) -> Any:
+    if ch.encoding == "json":
+        try:
+            return json.loads(bytes(data))
+        except (ValueError, UnicodeDecodeError) as e:
+            raise ValueError(f"bad JSON: {e}") from e
     if ch.topic == IMAGE_TOPIC:
         from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 
         msg = CompressedImage()
         try:
-            msg.ParseFromString(data)
+            msg.ParseFromString(bytes(data))
         except Exception as e:
             raise ValueError(f"bad CompressedImage: {e}") from e
         return (msg.format, msg.data, msg.timestamp.ToNanoseconds())
-    return data
+    return bytes(data)

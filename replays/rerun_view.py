@@ -2,37 +2,101 @@
 
 Entity layout (the contract the tests read back):
 
-* ``camera/image`` -- frames as ``EncodedImage`` (passed through, never decoded);
-  ``camera/image/targets`` -- detected target boxes; ``camera/image/picks`` --
-  picking points.
-* ``force/newtons`` -- the clamping force, sent in bulk with ``send_columns``.
+* ``camera/image`` -- frames as ``EncodedImage``: the logged JPEG/PNG bytes
+  passed through, never decoded (batched with ``send_columns``).
+* ``camera/image/targets`` -- detected target boxes; ``camera/image/picks``
+  -- picking points (from ``/vision/detections``).
+* ``camera/image/mask`` -- the segmentation mask (``SegmentationImage``,
+  class 1 = tender leaf) of the logged configuration's vision stage. Decoding
+  and segmenting every 720p frame would cost more than the rest of the
+  conversion together, so by default (``masks="attempts"``) it is computed
+  lazily, only for the frames the machine chose a target from (the frames
+  that matter when looking at an attempt), and cleared one frame period
+  later; ``masks="all"`` does every frame (slow), ``"none"`` none.
+* ``force/newtons`` -- the clamping force, in bulk with ``send_columns``;
+  ``force/clamp_force_n`` and ``force/release_force_n`` -- the thresholds as
+  flat lines; ``force/attempts`` -- one marker per attempt (at its peak
+  force, coloured by outcome).
 * ``motors/<name>`` -- motor positions (steps), in bulk.
-* ``machine/state`` -- the state lane (``StateChange``).
-* ``events`` -- transitions, commands and detector firings as ``TextLog``.
-* ``attempts`` -- one marker per attempt with its outcome (``TextLog``).
+* ``machine/state`` -- the state lane (``StateChange``; ``StateConfiguration``
+  gives every state a label and a colour).
+* ``events`` -- transitions, commands, detector firings, timeouts, operator
+  and link events, errors as ``TextLog``; ``attempts`` -- one ``TextLog`` per
+  attempt with its outcome.
 
-Timelines: ``run_time`` (the core's clock, as a duration since the start of
-the run: the log's log time) everywhere, and ``device_time`` on device data.
-(Rerun reserves ``log_time`` for the wall-clock time of logging.)
+Timelines: ``run_time`` (the MCAP log time: the core's clock since the start
+of the run) everywhere, and ``device_time`` (the device's own clock) on
+device data. Rerun reserves the name ``log_time`` for its own wall clock.
 """
 from __future__ import annotations
 
+import json
+import re
+import zlib
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Iterable
 
 import numpy as np
 
 from teapluck.runtime.events import MOTORS
-from teapluck.runtime.recorder import IMAGE_TOPIC, OUTPUT_TOPICS
-from teapluck.replays.logfile import LogReader
+from teapluck.runtime.recorder import DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, OUTPUT_TOPICS
+from teapluck.replays.logfile import LogReader, Progress
 
 BATCH = 20_000  # samples per send_columns call: bounded memory for any log length
+IMAGE_BATCH = 16  # frames per send_columns call
+FRAME_RING = 64  # encoded frames kept for lazy masks (detections lag their frames)
 STATE_COLOURS = {
     "idle": 0x9E9E9EFF, "cycle_detect": 0x42A5F5FF, "cycle_approach": 0x26C6DAFF,
     "cycle_clamp": 0xFFA726FF, "cycle_pull": 0xAB47BCFF, "cycle_open": 0x66BB6AFF,
     "cycle_reset": 0x8D6E63FF, "fault": 0xEF5350FF, "stopped": 0x616161FF,
 }
+OUTCOME_COLOURS = {"success": 0x43A047FF, "clamp_broken": 0xE53935FF, "slipping": 0xFB8C00FF,
+                   "incomplete": 0xFDD835FF, "no_target": 0x9E9E9EFF, "fault": 0xB71C1CFF}
+MASK_MODES = ("attempts", "all", "none")
+
+
+def state_colour(state: str) -> int:
+    """A fixed colour per state; states this table does not know (new fault
+    states, say) get their family's colour (``fault_*`` red) or a stable
+    colour from their name."""
+    if state in STATE_COLOURS:
+        return STATE_COLOURS[state]
+    if state.startswith("fault"):
+        shade = zlib.crc32(state.encode()) % 64
+        return ((0xC0 + shade // 2) << 24) | ((0x30 + shade) << 16) | (0x30 << 8) | 0xFF
+    h = zlib.crc32(state.encode())
+    return ((0x40 + h % 0xA0) << 24) | ((0x40 + (h >> 8) % 0xA0) << 16) | ((0x40 + (h >> 16) % 0xA0) << 8) | 0xFF
+
+
+def machine_states() -> list[str]:
+    """Every state of the current machine, as transition records name them
+    (``parent_child``), read from its structure -- not a copied list."""
+    try:
+        from teapluck.runtime.machine import STATES
+    except ImportError:  # pragma: no cover
+        return list(STATE_COLOURS)
+    out: list[str] = []
+
+    def walk(items: Iterable[Any], prefix: str) -> None:
+        for s in items:
+            if isinstance(s, str):
+                out.append(prefix + s)
+            elif isinstance(s, dict):
+                name = prefix + str(s.get("name"))
+                out.append(name)
+                walk(s.get("children", []), name + "_")
+    walk(STATES, "")
+    return out
+
+
+def state_configuration(states: Iterable[str]) -> Any:
+    import rerun as rr
+
+    vals = list(dict.fromkeys(states))
+    return rr.StateConfiguration(values=vals, labels=[s.replace("cycle_", "") for s in vals],
+                                 colors=[state_colour(s) for s in vals])
 
 
 @dataclass
@@ -41,8 +105,10 @@ class ConvertStats:
     force_samples: int = 0
     motor_samples: int = 0
     frames: int = 0
+    masks: int = 0
     transitions: int = 0
     attempts: int = 0
+    states: list[str] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
 
 
@@ -63,103 +129,332 @@ class _Columns:
             self.flush()
 
     def flush(self) -> None:
+        if self.t:
+            self.send(np.asarray(self.t, np.int64), np.asarray(self.dev, np.int64), np.asarray(self.v, np.float64))
+        self.t, self.dev, self.v = [], [], []
+
+    def send(self, t: np.ndarray, dev: np.ndarray, v: np.ndarray) -> None:
+        import rerun as rr
+
+        idx = [_time_col(t)]
+        if self.device:
+            idx.append(rr.TimeColumn("device_time", duration=(dev * 1000).astype("timedelta64[ns]")))
+        rr.send_columns(self.entity, indexes=idx, columns=rr.Scalars.columns(scalars=v), recording=self.rec)
+
+
+class _Images:
+    """Encoded frames, batched into ``send_columns`` calls."""
+
+    def __init__(self, rec: Any) -> None:
+        self.rec = rec
+        self.t: list[int] = []
+        self.blobs: list[bytes] = []
+        self.types: list[str] = []
+
+    def add(self, t_ns: int, data: bytes, fmt: str) -> None:
+        self.t.append(t_ns)
+        self.blobs.append(data)
+        self.types.append(_media(fmt))
+        if len(self.t) >= IMAGE_BATCH:
+            self.flush()
+
+    def flush(self) -> None:
         import rerun as rr
 
         if not self.t:
             return
-        idx = [rr.TimeColumn("run_time", duration=np.asarray(self.t, np.int64).astype("timedelta64[ns]"))]
-        if self.device:
-            idx.append(rr.TimeColumn("device_time", duration=(np.asarray(self.dev, np.int64) * 1000).astype("timedelta64[ns]")))
-        rr.send_columns(self.entity, indexes=idx,
-                        columns=rr.Scalars.columns(scalars=np.asarray(self.v, np.float64)),
+        rr.send_columns("camera/image",
+                        indexes=[rr.TimeColumn("run_time", duration=np.asarray(self.t, np.int64)
+                                               .astype("timedelta64[ns]"))],
+                        columns=rr.EncodedImage.columns(blob=self.blobs, media_type=self.types),
                         recording=self.rec)
-        self.t, self.dev, self.v = [], [], []
+        self.t, self.blobs, self.types = [], [], []
 
 
-def log_to_rerun(path: str | Path, rec: Any, progress: Callable[[int], None] | None = None
-                 ) -> ConvertStats:
-    """Stream one log into the recording stream ``rec``."""
+_FORCE_RE = re.compile(rb'"t_ns":(-?\d+),"device_us":(-?\d+),"raw":-?\d+,"newtons":([-+0-9.eE]+)[,}]')
+_MOTORS_RE = re.compile(rb'"t_ns":(-?\d+),"device_us":(-?\d+),"motors":\[\{"position":(-?\d+),[^}]*\},'
+                        rb'\{"position":(-?\d+),[^}]*\},\{"position":(-?\d+),[^}]*\}\]')
+
+
+class _Bulk:
+    """Raw force or motor messages, decoded a batch at a time: one regex pass
+    over the batch instead of a ``json.loads`` per message (a 10-minute log
+    has 600 000 force samples). Messages the pattern does not fit (another
+    field order, say) are decoded with ``json`` instead: same result."""
+
+    def __init__(self, rec: Any, kind: str) -> None:
+        self.rec, self.kind = rec, kind
+        self.bodies: list[bytes] = []
+        self.cols = ([_Columns(rec, "force/newtons", True)] if kind == "force"
+                     else [_Columns(rec, f"motors/{m}", True) for m in MOTORS])
+        self.count = 0
+        self.first_t: int | None = None
+        self.last_t = 0
+
+    def add(self, body: Any) -> None:
+        self.bodies.append(bytes(body))
+        if len(self.bodies) >= BATCH:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self.bodies:
+            return
+        rx = _FORCE_RE if self.kind == "force" else _MOTORS_RE
+        found = rx.findall(b"\n".join(self.bodies))
+        if len(found) == len(self.bodies):
+            a = np.asarray(found)
+            t = a[:, 0].astype(np.int64)
+            dev = a[:, 1].astype(np.int64)
+            vals = [a[:, i].astype(np.float64) for i in range(2, a.shape[1])]
+        else:
+            rows = [json.loads(b) for b in self.bodies]
+            t = np.asarray([r["t_ns"] for r in rows], np.int64)
+            dev = np.asarray([r["device_us"] for r in rows], np.int64)
+            vals = ([np.asarray([r["newtons"] for r in rows], np.float64)] if self.kind == "force" else
+                    [np.asarray([r["motors"][i]["position"] for r in rows], np.float64) for i in range(3)])
+        for c, v in zip(self.cols, vals):
+            c.send(t, dev, v)
+        self.count += len(self.bodies)
+        if self.first_t is None:
+            self.first_t = int(t[0])
+        self.last_t = int(t[-1])
+        self.bodies = []
+
+
+class _TextRows:
+    """``TextLog`` rows of one entity, batched into ``send_columns`` calls."""
+
+    def __init__(self, rec: Any, entity: str) -> None:
+        self.rec, self.entity = rec, entity
+        self.t: list[int] = []
+        self.text: list[str] = []
+        self.level: list[str] = []
+
+    def add(self, t_ns: int, text: str, level: str) -> None:
+        self.t.append(int(t_ns))
+        self.text.append(text)
+        self.level.append(level)
+        if len(self.t) >= 4096:
+            self.flush()
+
+    def flush(self) -> None:
+        import rerun as rr
+
+        if not self.t:
+            return
+        rr.send_columns(self.entity, indexes=[_time_col(self.t)],
+                        columns=rr.TextLog.columns(text=self.text, level=self.level), recording=self.rec)
+        self.t, self.text, self.level = [], [], []
+
+
+class _Detections:
+    """Target boxes and picking points per frame, batched (one row per
+    detections input, empty rows clear the previous frame's)."""
+
+    def __init__(self, rec: Any) -> None:
+        self.rec = rec
+        self.t: list[int] = []
+        self.boxes: list[list[list[float]]] = []
+        self.picks: list[list[list[float]]] = []
+
+    def add(self, t_ns: int, targets: list[dict[str, Any]]) -> None:
+        self.t.append(int(t_ns))
+        self.boxes.append([t["box"] for t in targets])
+        self.picks.append([t["picking_point"] for t in targets])
+        if len(self.t) >= 1024:
+            self.flush()
+
+    def flush(self) -> None:
+        import rerun as rr
+
+        if not self.t:
+            return
+        lengths = [len(b) for b in self.boxes]
+        flat = np.asarray([b for bs in self.boxes for b in bs], np.float32).reshape(-1, 4)
+        picks = np.asarray([p for ps in self.picks for p in ps], np.float32).reshape(-1, 2)
+        idx = [_time_col(self.t)]
+        rr.send_columns("camera/image/targets", indexes=idx, recording=self.rec,
+                        columns=rr.Boxes2D.columns(half_sizes=flat[:, 2:] / 2, centers=flat[:, :2] + flat[:, 2:] / 2)
+                        .partition(lengths))
+        rr.send_columns("camera/image/picks", indexes=idx, recording=self.rec,
+                        columns=rr.Points2D.columns(positions=picks).partition(lengths))
+        self.t, self.boxes, self.picks = [], [], []
+
+
+def _time_col(t: list[int] | np.ndarray) -> Any:
+    import rerun as rr
+
+    return rr.TimeColumn("run_time", duration=np.asarray(t, np.int64).astype("timedelta64[ns]"))
+
+
+class _Masks:
+    """Lazy segmentation masks with the logged configuration's vision stage."""
+
+    def __init__(self, rec: Any, cfg: dict[str, Any], mode: str) -> None:
+        if mode not in MASK_MODES:
+            raise ValueError(f"masks: must be one of {', '.join(MASK_MODES)}, got {mode!r}")
+        self.rec, self.mode = rec, mode
+        fps = float(cfg.get("camera", {}).get("fps", 10.0) or 10.0)
+        self.period_ns = int(1e9 / fps)
+        self.frames: OrderedDict[int, tuple[str, bytes]] = OrderedDict()
+        self.last_det: tuple[int, int] | None = None  # (seq, frame_t_ns) of the last detections with targets
+        self.done: set[int] = set()
+        self.count = 0
+        self._stage: Any = None
+        self._vision = cfg.get("vision", {})
+
+    def frame(self, t_ns: int, fmt: str, data: bytes) -> None:
+        if self.mode == "all":
+            self._mask(t_ns, fmt, data)
+        elif self.mode == "attempts":
+            self.frames[t_ns] = (fmt, data)
+            while len(self.frames) > FRAME_RING:
+                self.frames.popitem(last=False)
+
+    def detections(self, d: dict[str, Any]) -> None:
+        if d.get("targets"):
+            self.last_det = (d.get("seq", -1), d.get("frame_t_ns", -1))
+
+    def transition(self, d: dict[str, Any]) -> None:
+        """A transition caused by the last detections chose a target from
+        that frame: mask it."""
+        if self.mode != "attempts" or self.last_det is None or d.get("internal"):
+            return
+        seq, t = self.last_det
+        if d.get("seq") == seq and t not in self.done and t in self.frames:
+            self._mask(t, *self.frames[t])
+
+    def _mask(self, t_ns: int, fmt: str, data: bytes) -> None:
+        import cv2
+        import rerun as rr
+
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        if img is None:
+            return
+        if self._stage is None:
+            from teapluck.runtime.config import VisionConfig
+            from teapluck.vision.stage import VisionStage
+
+            known = VisionConfig().__dict__
+            self._stage = VisionStage.from_config(
+                VisionConfig(**{k: v for k, v in self._vision.items() if k in known}))
+        mask = (self._stage.segment(img) > 0).astype(np.uint8)
+        rr.set_time("run_time", duration=np.timedelta64(t_ns, "ns"), recording=self.rec)
+        rr.log("camera/image/mask", rr.SegmentationImage(mask, opacity=0.45), recording=self.rec)
+        if self.mode == "attempts":
+            rr.set_time("run_time", duration=np.timedelta64(t_ns + self.period_ns, "ns"), recording=self.rec)
+            rr.log("camera/image/mask", rr.Clear(recursive=False), recording=self.rec)
+        self.done.add(t_ns)
+        self.count += 1
+
+
+def _t(rec: Any, t_ns: int) -> None:
+    import rerun as rr
+
+    rr.set_time("run_time", duration=np.timedelta64(int(t_ns), "ns"), recording=rec)
+
+
+def _fields(d: dict[str, Any], skip: tuple[str, ...] = ("seq", "t_ns", "kind")) -> str:
+    return ", ".join(f"{k}={v}" for k, v in d.items() if k not in skip)
+
+
+def log_to_rerun(path: str | Path, rec: Any, progress: Progress | None = None,
+                 masks: str = "attempts") -> ConvertStats:
+    """Stream one log into the recording stream ``rec`` (constant memory:
+    bulk series are flushed every :data:`BATCH` samples)."""
     import rerun as rr
 
     stats = ConvertStats()
     reader = LogReader(path)
     meta = reader.read_metadata()
-    cfg = meta.get("config", {})
+    cfg = meta.get("config", {}) if isinstance(meta.get("config"), dict) else {}
     ctl = cfg.get("control", {})
-    rr.log("machine/state", rr.StateConfiguration(
-        values=list(STATE_COLOURS), labels=[s.replace("cycle_", "") for s in STATE_COLOURS],
-        colors=list(STATE_COLOURS.values())), static=True, recording=rec)
+    known_states = machine_states()
+    rr.log("machine/state", state_configuration(known_states), static=True, recording=rec)
     rr.log("force/newtons", rr.SeriesLines(names="clamping force", colors=[0x1E88E5FF]),
            static=True, recording=rec)
+    rr.log("force/attempts", rr.SeriesPoints(names="attempt (peak force)", markers="diamond",
+                                             marker_sizes=6.0), static=True, recording=rec)
+    rr.log("camera/image/mask", rr.AnnotationContext([(0, "background", (0, 0, 0, 0)),
+                                                      (1, "tender leaf", (0, 230, 118, 255))]),
+           static=True, recording=rec)
+    rr.log("camera/image/targets", rr.Boxes2D.from_fields(colors=[0xFFEA00FF]), static=True, recording=rec)
+    rr.log("camera/image/picks", rr.Points2D.from_fields(colors=[0xFF1744FF], radii=3.0), static=True,
+           recording=rec)
+    thresholds = {}
     for name, key, colour in (("clamp target", "clamp_force_n", 0xE53935FF),
                               ("release", "release_force_n", 0x43A047FF)):
-        if key in ctl:
-            rr.log(f"force/{key}", rr.SeriesLines(names=name, colors=[colour]), static=True, recording=rec)
-    force = _Columns(rec, "force/newtons", True)
-    motors = {m: _Columns(rec, f"motors/{m}", True) for m in MOTORS}
-    thresholds = {k: ctl[k] for k in ("clamp_force_n", "release_force_n") if k in ctl}
-    thr_cols = {k: _Columns(rec, f"force/{k}", False) for k in thresholds}
+        if isinstance(ctl.get(key), (int, float)):
+            thresholds[key] = float(ctl[key])
+            rr.log(f"force/{key}", rr.SeriesLines(names=f"{name} {ctl[key]} N", colors=[colour]),
+                   static=True, recording=rec)
+    force, motors = _Bulk(rec, "force"), _Bulk(rec, "motors")
+    images, dets = _Images(rec), _Detections(rec)
+    events, attempts = _TextRows(rec, "events"), _TextRows(rec, "attempts")
+    lazy = _Masks(rec, cfg, masks)
     topics_out = {v: k for k, v in OUTPUT_TOPICS.items()}
-    last_t = 0
-    for m in reader.messages():
+    seen_states: list[str] = []
+    raw = {"/finger/force", "/finger/motors"}
+    for m in reader.messages(progress=progress, raw=raw):
         stats.messages += 1
-        if progress is not None and stats.messages % 5000 == 0:
-            progress(stats.messages)
         d = m.data
-        if m.topic == "/finger/force":
-            force.add(d["t_ns"], d["device_us"], d["newtons"])
-            stats.force_samples += 1
-            if stats.force_samples % 100 == 1:  # the threshold lines need only a few points
-                for k, c in thr_cols.items():
-                    c.add(d["t_ns"], 0, thresholds[k])
-        elif m.topic == "/finger/motors":
-            for name, st in zip(MOTORS, d["motors"]):
-                motors[name].add(d["t_ns"], d["device_us"], float(st["position"]))
-            stats.motor_samples += 1
-        elif m.topic == IMAGE_TOPIC:
+        topic = m.topic
+        if topic == "/finger/force":
+            force.add(d)
+        elif topic == "/finger/motors":
+            motors.add(d)
+        elif topic == IMAGE_TOPIC:
             fmt, data, t_ns = d
-            rr.set_time("run_time", duration=t_ns / 1e9, recording=rec)
-            rr.log("camera/image", rr.EncodedImage(contents=data, media_type=_media(fmt)), recording=rec)
+            images.add(t_ns, data, fmt)
+            lazy.frame(t_ns, fmt, data)
             stats.frames += 1
-        elif m.topic == "/vision/detections":
-            rr.set_time("run_time", duration=d["frame_t_ns"] / 1e9, recording=rec)
-            boxes = [t["box"] for t in d["targets"]]
-            rr.log("camera/image/targets", rr.Boxes2D(array=np.asarray(boxes, np.float32).reshape(-1, 4),
-                                                      array_format=rr.Box2DFormat.XYWH),
-                   recording=rec)
-            picks = [t["picking_point"] for t in d["targets"]]
-            rr.log("camera/image/picks", rr.Points2D(np.asarray(picks, np.float32).reshape(-1, 2),
-                                                     radii=3.0, colors=[0xFF1744FF]), recording=rec)
-        elif m.topic in topics_out:
-            kind = topics_out[m.topic]
-            rr.set_time("run_time", duration=d["t_ns"] / 1e9, recording=rec)
-            last_t = d["t_ns"]
+        elif topic == "/vision/detections":
+            dets.add(d["frame_t_ns"], d.get("targets", []))
+            lazy.detections(d)
+        elif topic in topics_out:
+            kind = topics_out[topic]
+            t = d["t_ns"]
             if kind == "transition":
                 stats.transitions += 1
                 if not d.get("internal"):
+                    _t(rec, t)
                     rr.log("machine/state", rr.StateChange(state=d["dest"]), recording=rec)
-                rr.log("events", rr.TextLog(f"{d['source']} -> {d['dest']} on {d['trigger']}: {d['why']}",
-                                            level="INFO"), recording=rec)
+                    if d["dest"] not in seen_states:
+                        seen_states.append(d["dest"])
+                lazy.transition(d)
+                events.add(t, f"{d['source']} -> {d['dest']} on {d['trigger']}: {d.get('why', '')}", "INFO")
             elif kind == "attempt":
                 stats.attempts += 1
-                level = "INFO" if d["outcome"] == "success" else "WARN"
-                rr.log("attempts", rr.TextLog(f"attempt {d['attempt']}: {d['outcome']}", level=level),
-                       recording=rec)
+                outcome = str(d.get("outcome"))
+                attempts.add(t, f"attempt {d.get('attempt')}: {outcome}"
+                             + (f" ({d['detail']})" if d.get("detail") else ""),
+                             "INFO" if outcome == "success" else "WARN")
+                peak = d.get("peak_force_n") or d.get("clamp_force_n") or 0.0
+                _t(rec, t)
+                rr.log("force/attempts", rr.Scalars(float(peak)),
+                       rr.SeriesPoints(colors=[OUTCOME_COLOURS.get(outcome, 0x212121FF)],
+                                       names=f"attempt {d.get('attempt')}: {outcome}"), recording=rec)
             elif kind == "error":
-                rr.log("events", rr.TextLog(f"error in {d['where']}: {d['error']}", level="ERROR"),
-                       recording=rec)
+                events.add(t, f"error in {d.get('where')}: {d.get('error')}", "ERROR")
             else:
-                rr.log("events", rr.TextLog(f"{kind}: " + ", ".join(
-                    f"{k}={v}" for k, v in d.items() if k not in ("seq", "t_ns")), level="DEBUG"),
-                    recording=rec)
-        elif m.topic == "/core/input" and d.get("kind") in ("timeout", "stop", "link_lost", "device_fault"):
-            rr.set_time("run_time", duration=d["t_ns"] / 1e9, recording=rec)
-            rr.log("events", rr.TextLog(f"input {d['kind']}: " + ", ".join(
-                f"{k}={v}" for k, v in d.items() if k not in ("seq", "t_ns", "kind")), level="WARN"),
-                recording=rec)
-    force.flush()
-    for c in list(motors.values()) + list(thr_cols.values()):
-        c.flush()
+                events.add(t, f"{kind}: {_fields(d)}", "DEBUG")
+        elif topic == DEFAULT_INPUT_TOPIC:
+            events.add(d["t_ns"], f"input {d.get('kind')}: {_fields(d)}",
+                       "INFO" if d.get("kind") == "start" else "WARN")
+    for b in (force, motors, images, dets, events, attempts):
+        b.flush()
+    stats.force_samples, stats.motor_samples = force.count, motors.count
+    if force.first_t is not None:
+        for key, v in thresholds.items():
+            c = _Columns(rec, f"force/{key}", False)
+            c.add(force.first_t, 0, v)
+            c.add(force.last_t, 0, v)
+            c.flush()
+    extra = [s for s in seen_states if s not in known_states]
+    if extra:  # a log with states this machine does not have: label them too
+        rr.log("machine/state", state_configuration(known_states + extra), static=True, recording=rec)
+    stats.states = seen_states
+    stats.masks = lazy.count
     stats.problems = list(reader.problems)
     return stats
 
@@ -169,21 +464,26 @@ def _media(fmt: str) -> str:
 
 
 def blueprint() -> Any:
-    """The default layout: image with overlays, force with thresholds, motors,
-    the state lane, and the event log."""
+    """The default layout: the image with mask, boxes and picking points; the
+    state lane; force with its thresholds and attempt markers; the motors;
+    the event log and the attempts."""
     import rerun.blueprint as rrb
 
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                rrb.Spatial2DView(origin="camera/image", name="camera"),
+                rrb.Spatial2DView(origin="camera/image", name="camera (mask, targets, picking points)"),
                 rrb.TextLogView(origin="events", name="events"),
+                row_shares=[3, 2],
             ),
             rrb.Vertical(
+                rrb.StateTimelineView(origin="machine", name="state"),
                 rrb.TimeSeriesView(origin="force", name="force (N)"),
                 rrb.TimeSeriesView(origin="motors", name="motor positions (steps)"),
                 rrb.TextLogView(origin="attempts", name="attempts"),
+                row_shares=[1, 3, 2, 1],
             ),
         ),
         collapse_panels=True,
     )
+

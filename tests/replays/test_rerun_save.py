@@ -1,76 +1,146 @@
-"""The .rrd written by --save, read back: entity paths, row counts, the state lane."""
+"""The Rerun view read back from .rrd files: entity paths, row counts, the
+state lane's values; and the viewer modes (--web, --connect, spawn)."""
 from __future__ import annotations
 
-import shutil
 import subprocess
-import sys
 from collections import Counter
 from pathlib import Path
 
+import pytest
+
+from teapluck.replays import viewer
 from teapluck.replays.cli import main as replay_main
 from teapluck.replays.logfile import LogReader
 
 
-def _rerun_exe() -> str:
-    exe = Path(sys.executable).with_name("rerun")
-    return str(exe) if exe.exists() else (shutil.which("rerun") or "rerun")
 
-
-def test_save_rrd_contents(sim_log, tmp_path):
+def _read(rrd: Path) -> tuple[Counter, list[str], list[str], list[int], dict[str, list]]:
+    """rows per (entity, static), state lane values in time order, state
+    configuration values and colours, and a few scalar columns."""
     import rerun.chunk as rc
 
-    log, res = sim_log()
+    rows: Counter = Counter()
+    lane: list[tuple[int, str]] = []
+    conf_values: list[str] = []
+    conf_colours: list[int] = []
+    scalars: dict[str, list] = {}
+    for ch in rc.RrdReader(str(rrd)).stream():
+        rows[(ch.entity_path, ch.is_static)] += ch.num_rows
+        rb = ch.to_record_batch()
+        names = rb.schema.names
+        if ch.entity_path == "/machine/state" and not ch.is_static:
+            col = next(n for n in names if n.endswith("StateChange:state"))
+            import pyarrow as pa
+
+            t = rb.column("run_time").cast(pa.int64()).to_pylist()
+            lane += [(ti, v[0]) for ti, v in zip(t, rb.column(col).to_pylist())]
+        if ch.entity_path == "/machine/state" and ch.is_static:
+            conf_values = rb.column("StateConfiguration:values").to_pylist()[-1]
+            conf_colours = rb.column("StateConfiguration:colors").to_pylist()[-1]
+        if ch.entity_path.startswith("/force/") and not ch.is_static:
+            col = next((n for n in names if n.endswith("Scalars:scalars")), None)
+            if col:
+                scalars.setdefault(ch.entity_path, []).extend(v[0] for v in rb.column(col).to_pylist())
+    return rows, [s for _, s in sorted(lane, key=lambda x: x[0])], conf_values, conf_colours, scalars
+
+
+def test_save_rrd_contents(tmp_path, logs):
+    log = logs / "sim_slip.mcap"
     out = tmp_path / "a.rrd"
     assert replay_main(["--save", str(out), "--quiet", str(log)]) == 0
-    verify = subprocess.run([_rerun_exe(), "rrd", "verify", str(out)], capture_output=True, text=True)
+    verify = subprocess.run([str(Path(viewer.rerun_binary())), "rrd", "verify", str(out)],
+                            capture_output=True, text=True)
     assert verify.returncode == 0, verify.stderr
-    rows: Counter[str] = Counter()
-    states: list[str] = []
-    for ch in rc.RrdReader(str(out)).stream():
-        rows[ch.entity_path] += ch.num_rows
-        if ch.entity_path == "/machine/state" and not ch.is_static:
-            rb = ch.to_record_batch()
-            col = [n for n in rb.schema.names if n.endswith("StateChange:state")][0]
-            states += [v[0] for v in rb.column(col).to_pylist()]
+    rows, lane, values, colours, scalars = _read(out)
     msgs = list(LogReader(log).messages())
-    n_force = sum(m.topic == "/finger/force" for m in msgs)
-    n_motor = sum(m.topic == "/finger/motors" for m in msgs)
-    n_frames = sum(m.topic == "/camera/image" for m in msgs)
+    n = Counter(m.topic for m in msgs)
     trans = [m.data["dest"] for m in msgs if m.topic == "/machine/transition" and not m.data["internal"]]
-    assert rows["/force/newtons"] >= n_force  # + the static series style row
-    assert rows["/force/newtons"] - n_force <= 1
-    assert rows["/motors/a_pull"] == n_motor
-    assert rows["/camera/image"] == n_frames
-    assert rows["/attempts"] == len(res.attempts)
-    assert sorted(states) == sorted(trans)
+    attempts = [m.data for m in msgs if m.topic == "/machine/attempt"]
+    assert rows[("/force/newtons", False)] == n["/finger/force"]
+    for m in ("a_switch", "a_pull", "b_switch"):
+        assert rows[(f"/motors/{m}", False)] == n["/finger/motors"]
+    assert rows[("/camera/image", False)] == n["/camera/image"]
+    assert rows[("/camera/image/targets", False)] == n["/vision/detections"]
+    assert rows[("/camera/image/picks", False)] == n["/vision/detections"]
+    assert rows[("/attempts", False)] == len(attempts) == rows[("/force/attempts", False)]
+    assert rows[("/events", False)] >= len(trans)
+    # the state lane, value for value, in time order; every state has a label and a colour
+    assert lane == trans and "fault_slip" in lane
+    assert set(trans) <= set(values) and len(colours) == len(values)
+    assert colours[values.index("fault_slip")] != colours[values.index("cycle_pull")]
+    # thresholds as flat lines at the configured values
+    assert set(scalars["/force/clamp_force_n"]) == {4.0} and set(scalars["/force/release_force_n"]) == {0.1}
+    # masks: one per frame a target was chosen from, each cleared a frame later
+    assert rows[("/camera/image/mask", False)] >= 2 and rows[("/camera/image/mask", False)] % 2 == 0
 
 
-def test_replay_bad_inputs(tmp_path, capsys):
-    assert replay_main(["--check", str(tmp_path / "nope.mcap")]) == 2
-    assert "no such file" in capsys.readouterr().err
-    junk = tmp_path / "junk.mcap"
-    junk.write_bytes(b"hello, not a log")
-    assert replay_main(["--check", str(junk)]) == 2
-    assert "not an MCAP file" in capsys.readouterr().err
+def test_mask_modes(tmp_path, logs):
+    log = logs / "sim_png.mcap"
+    frames = sum(m.topic == "/camera/image" for m in LogReader(log).messages())
+    for mode, expect in (("none", 0), ("all", frames)):
+        out = tmp_path / f"{mode}.rrd"
+        assert replay_main(["--save", str(out), "--quiet", "--masks", mode, str(log)]) == 0
+        assert _read(out)[0][("/camera/image/mask", False)] == expect
 
 
-def test_truncated_log_recovers_prefix(sim_log, tmp_path, capsys):
-    from mcap.reader import make_reader
+def test_library_does_not_print_and_reports_progress(tmp_path, capsys, logs):
+    import rerun as rr
 
-    log, _ = sim_log()
-    with open(log, "rb") as fh:
-        summary = make_reader(fh).get_summary()
-    chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
-    assert len(chunks) >= 2
-    last = chunks[-1]
-    data = log.read_bytes()
-    cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: last.chunk_start_offset + last.chunk_length // 2])  # cut inside the last chunk
-    expected = sum(1 for m in LogReader(log).messages() if m.log_time < last.message_start_time)
-    r = LogReader(cut)
-    n = sum(1 for _ in r.messages())
-    assert n >= expected > 0  # everything in the intact chunks comes back
-    assert r.problems and "truncated" in r.problems[0]
-    assert replay_main(["--check", str(cut)]) == 1  # something was lost: non-zero
-    err = capsys.readouterr()
-    assert "truncated" in err.err
+    from teapluck.replays.rerun_view import log_to_rerun
+
+    rec = rr.RecordingStream("teapluck-test")
+    rec.save(str(tmp_path / "p.rrd"))
+    calls: list[tuple[int, int]] = []
+    st = log_to_rerun(logs / "sim_basic.mcap", rec, progress=lambda d, t: calls.append((d, t)))
+    rec.flush()
+    assert st.attempts == 2 and calls and calls[-1][0] == calls[-1][1]
+    out = capsys.readouterr()
+    assert out.out == "" and out.err == ""
+
+
+def _listening(port: int) -> list[str]:
+    addrs = []
+    for f in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = Path(f).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            local, state = line.split()[1], line.split()[3]
+            if state == "0A" and int(local.split(":")[1], 16) == port:
+                addrs.append(local.split(":")[0])
+    return addrs
+
+
+def test_web_viewer_binds_loopback_only(capsys, logs):
+    served = viewer.serve_web()
+    try:
+        g = int(served.grpc.rsplit(":", 1)[1].split("/")[0])
+        w = int(served.web_url.split(":")[2].split("/")[0])
+        for port in (g, w):
+            addrs = _listening(port)
+            assert addrs and all(a == "0100007F" for a in addrs), (port, addrs)
+        assert served.web_url.startswith("http://127.0.0.1:")
+        # --connect sends a log to a running viewer/proxy
+        assert replay_main(["--connect", served.grpc, "--quiet", str(logs / "sim_stop.mcap")]) == 0
+    finally:
+        served.stop()
+    assert replay_main(["--web", "--web-seconds", "0", str(logs / "sim_stop.mcap")]) == 0
+    out = capsys.readouterr().out
+    assert "web viewer: http://127.0.0.1:" in out and "0.0.0.0" not in out
+
+
+def test_connect_url_forms():
+    assert viewer.normalise_connect_url("9876") == "rerun+http://127.0.0.1:9876/proxy"
+    assert viewer.normalise_connect_url("localhost:9000") == "rerun+http://localhost:9000/proxy"
+    assert viewer.normalise_connect_url("rerun+http://h:1/proxy") == "rerun+http://h:1/proxy"
+    with pytest.raises(viewer.ViewerError):
+        viewer.normalise_connect_url("nonsense")
+
+
+def test_spawn_without_display_is_a_clear_error(monkeypatch, capsys, logs):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(viewer, "port_open", lambda port, host=viewer.HOST: False)
+    assert replay_main([str(logs / "sim_stop.mcap")]) == 2
+    assert "no display" in capsys.readouterr().err

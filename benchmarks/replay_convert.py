@@ -1,0 +1,167 @@
+"""Benchmark: MCAP log -> .rrd conversion speed and peak memory.
+
+Synthesises logs as a live run would write them -- 1 kHz force samples,
+100 Hz motor status, 30 fps 1280x720 JPEG frames of a synthetic canopy (with
+sensor noise, so they are as large as real ones), a detections input per
+frame and a pluck every few seconds (transitions, commands, detector
+firings, attempt records) -- written directly with
+``McapRecorder(threaded=False)`` (no machine runs for an hour), then converts
+each with ``teapluck-replay --save`` in a fresh subprocess and reports
+
+* speed, as run time / conversion time (x real time), and
+* the converting process's peak resident memory (``ru_maxrss``).
+
+Usage::
+
+    python benchmarks/replay_convert.py                # 10 and 60 minutes
+    python benchmarks/replay_convert.py --minutes 1 10
+    python benchmarks/replay_convert.py --keep DIR     # keep the logs (reused when present)
+    python benchmarks/replay_convert.py --rrd-dir /dev/shm   # output to RAM: the converter, not the disk
+
+Goals (issue 6): >= 100x real time for a 10-minute log; peak RSS < 1 GB, and no
+higher for 60 minutes than for 10.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+FORCE_HZ, MOTOR_HZ, FPS = 1000, 100, 30
+W, H = 1280, 720
+PLUCK_EVERY_S = 6
+
+
+def _frames(n: int = 6) -> list[bytes]:
+    import cv2
+    import numpy as np
+
+    from teapluck.drivers.scenes import Scene
+
+    rng = np.random.default_rng(7)
+    out = []
+    for i in range(n):
+        img = Scene.random(np.random.default_rng(i), W, H, 12).render()[0]
+        noise = rng.integers(-3, 4, size=img.shape, dtype=np.int16)
+        img = np.clip(img.astype(np.int16) + noise, 0, 255).astype(np.uint8)
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])
+        out.append(buf.tobytes())
+    return out
+
+
+def synthesise(path: Path, minutes: float) -> dict:
+    """Write a ``minutes``-long log to ``path``; returns its vital statistics."""
+    from teapluck.runtime.config import Config
+    from teapluck.runtime.events import Detections, ForceSample, MotorState, MotorStatus
+    from teapluck.runtime.recorder import McapRecorder
+    from teapluck.vision.targets import Target
+
+    cfg = Config()
+    cfg.update({"camera": {"width": W, "height": H, "fps": float(FPS)}})
+    frames = _frames()
+    rec = McapRecorder(path, {"config": cfg.to_dict(), "seed": 1, "mode": "sim"}, threaded=False)
+    target = Target((600, 300, 30, 28), 700, (615.0, 314.0), (615.0, 330.0), 0.93)
+    seq = 0
+    end_ms = int(minutes * 60_000)
+    state = "idle"
+    n_frames = 0
+    for ms_ in range(end_ms):
+        t = ms_ * 1_000_000
+        seq += 1
+        force_seq = seq  # transitions are caused by force samples (detector firings)
+        phase = (ms_ % (PLUCK_EVERY_S * 1000)) / 1000.0
+        f = max(0.0, min(4.02, (phase - 2.0) * 6.0)) if 2.0 < phase < 3.5 else 0.01
+        rec.input(seq, ForceSample(t, ms_ * 1000, 1200 + int(f * 200), round(f, 6)))
+        if ms_ % (1000 // MOTOR_HZ) == 0:
+            seq += 1
+            pos = int(phase * 400)
+            rec.input(seq, MotorStatus(t, ms_ * 1000, (MotorState(pos, True), MotorState(0, False),
+                                                       MotorState(pos, True))))
+        if (ms_ * FPS) % 1000 < FPS:  # 30 frames per second of log time
+            rec.frame(n_frames, t, frames[n_frames % len(frames)], "jpeg")
+            seq += 1
+            rec.input(seq, Detections(t, n_frames, t, (target,) * 8))
+            n_frames += 1
+        for at, dest, trig in ((1.0, "cycle_detect", "homed"), (1.2, "cycle_approach", "target_found"),
+                               (2.0, "cycle_clamp", "arrived"), (2.7, "cycle_pull", "force_reached"),
+                               (3.5, "cycle_open", "separated"), (4.0, "cycle_reset", "released")):
+            if abs(phase - at) < 5e-4:
+                rec.output("transition", {"seq": force_seq if dest != "cycle_approach" else seq, "t_ns": t, "trigger": trig, "source": state,
+                                          "dest": dest, "internal": False, "why": "benchmark"})
+                rec.output("command", {"seq": force_seq, "t_ns": t, "name": "move_to", "motor": "a_switch",
+                                       "position": 600, "speed": 4000.0})
+                state = dest
+                if dest == "cycle_reset":
+                    rec.output("attempt", {"seq": force_seq, "t_ns": t, "attempt": ms_ // (PLUCK_EVERY_S * 1000) + 1,
+                                           "outcome": "success", "target": target.to_dict(), "frame_index": 0,
+                                           "clamp_force_n": 4.01, "peak_force_n": 4.3, "pull_mm": 8.0,
+                                           "detail": ""})
+    rec.summary({"attempts": end_ms // (PLUCK_EVERY_S * 1000), "counts": {}, "success_rate": 1.0,
+                 "exit_reason": "benchmark", "t_ns": end_ms * 1_000_000})
+    rec.close()
+    return {"minutes": minutes, "bytes": path.stat().st_size, "frames": n_frames,
+            "jpeg_bytes": sum(map(len, frames)) // len(frames)}
+
+
+def convert_child(log: str, out: str) -> None:
+    """In the measuring subprocess: convert, then report time and peak RSS."""
+    from teapluck.replays.cli import main
+
+    t0 = time.perf_counter()
+    rc = main(["--save", out, "--quiet", "--progress", "never", log])
+    dt = time.perf_counter() - t0
+    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    print(json.dumps({"rc": rc, "seconds": dt, "peak_rss_mb": peak_kb / 1024}))
+
+
+def measure(log: Path, out: Path) -> dict:
+    p = subprocess.run([sys.executable, __file__, "--child", str(log), str(out)],
+                       capture_output=True, text=True)
+    if p.returncode != 0:
+        raise SystemExit(f"conversion failed: {p.stderr[-2000:]}")
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--minutes", type=float, nargs="+", default=[10, 60])
+    ap.add_argument("--keep", metavar="DIR", help="keep (and reuse) the synthesised logs here")
+    ap.add_argument("--rrd-dir", metavar="DIR", help="write the .rrd files here (e.g. /dev/shm, to measure "
+                    "the converter rather than the disk); default: next to the logs")
+    ap.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.child:
+        convert_child(*args.child)
+        return 0
+    work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="teapluck-bench-"))
+    work.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for minutes in args.minutes:
+        log = work / f"synth_{minutes:g}min.mcap"
+        if not log.exists():
+            t0 = time.perf_counter()
+            info = synthesise(log, minutes)
+            print(f"synthesised {log} ({info['bytes'] / 1e9:.2f} GB, {info['frames']} frames of "
+                  f"~{info['jpeg_bytes'] / 1e3:.0f} kB) in {time.perf_counter() - t0:.0f} s", flush=True)
+        out = Path(args.rrd_dir or work) / f"synth_{minutes:g}min.rrd"
+        r = measure(log, out)
+        speed = minutes * 60 / r["seconds"]
+        rows.append((minutes, log.stat().st_size, r["seconds"], speed, r["peak_rss_mb"], out.stat().st_size))
+        print(f"{minutes:g} min: converted in {r['seconds']:.2f} s = {speed:.0f}x real time, "
+              f"peak RSS {r['peak_rss_mb']:.0f} MB (rc {r['rc']})", flush=True)
+        out.unlink()
+        if not args.keep:
+            log.unlink()
+    print("\nminutes  log GB  seconds  x realtime  peak RSS MB  rrd GB")
+    for m, b, s, x, rss, rb in rows:
+        print(f"{m:>7g}  {b / 1e9:>6.2f}  {s:>7.2f}  {x:>10.0f}  {rss:>11.0f}  {rb / 1e9:>6.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

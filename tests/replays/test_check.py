@@ -1,0 +1,115 @@
+"""--check hardened: the first divergence with the log around it, deadlines,
+folders of logs, unknown input kinds."""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+from simhelpers import rewrite_log
+from teapluck.replays.check import check_log
+from teapluck.replays.cli import main as replay_main
+from teapluck.replays.logfile import LogReader
+
+
+
+def _first(path: Path, topic: str, pred=lambda d: True) -> dict:
+    return next(m.data for m in LogReader(path).messages() if m.topic == topic and pred(m.data))
+
+
+def test_divergence_shows_inputs_and_outputs_around_it(tmp_path, capsys, logs):
+    BASIC = logs / "sim_basic.mcap"
+    clamp = _first(BASIC, "/core/detector", lambda d: d["trigger"] == "force_reached")
+    target = clamp["seq"] - 5
+    bad = tmp_path / "bad.mcap"
+    assert rewrite_log(BASIC, bad, lambda t, o: {**o, "newtons": 4.5}
+                       if t == "/finger/force" and o["seq"] == target else o) == 1
+    r = check_log(bad)
+    assert r.status == "DIVERGED"
+    d = r.divergence
+    # the replay's clamp detector fires on the altered sample; the log's did not
+    assert d.got[0] == "detector" and d.got[1]["seq"] == target
+    assert "does not have" in d.what and f"next output is at input seq {clamp['seq']}" in d.what
+    assert d.expected[0] == "detector" and d.expected[1]["seq"] == clamp["seq"]  # what the log did instead
+    assert any(io == "in" for io, _, _ in d.before) and d.after, "context on both sides"
+    assert d.before[-1][0] == "in" and d.before[-1][2]["seq"] == target  # the input that caused it
+    assert d.replayed and d.replayed[0] == d.got
+    assert replay_main(["--check", str(bad)]) == 1
+    out = capsys.readouterr().out
+    assert "DIVERGED" in out and "first divergence" in out and "the log around it" in out
+    assert "newtons=4.5" in out and "the replay made instead" in out and ">>" in out
+
+
+def test_changed_command_field_names_the_field(tmp_path, logs):
+    BASIC = logs / "sim_basic.mcap"
+    cmd = _first(BASIC, "/finger/command", lambda d: d["name"] == "move_to")
+    bad = tmp_path / "cmd.mcap"
+    rewrite_log(BASIC, bad, lambda t, o: {**o, "speed": o["speed"] + 1}
+                if t == "/finger/command" and o == cmd else o)
+    r = check_log(bad)
+    assert not r.ok and "speed" in r.divergence.what
+
+
+def test_logged_timeout_the_replay_did_not_arm(tmp_path, logs):
+    log = logs / "sim_clamp_timeout.mcap"
+    t = _first(log, "/core/input", lambda d: d["kind"] == "timeout")
+    bad = tmp_path / "to.mcap"
+    rewrite_log(log, bad, lambda tp, o: {**o, "name": "pull"} if tp == "/core/input" and o == t else o)
+    r = check_log(bad)
+    assert not r.ok and "timeout 'pull'" in r.divergence.what and "not armed" in r.divergence.what
+
+
+def test_dropped_timeout_is_a_missed_deadline(tmp_path, logs):
+    log = logs / "sim_clamp_timeout.mcap"
+    t = _first(log, "/core/input", lambda d: d["kind"] == "timeout")
+    bad = tmp_path / "drop.mcap"
+    rewrite_log(log, bad, lambda tp, o: None if tp == "/core/input" and o == t else o)
+    r = check_log(bad)
+    assert not r.ok and f"deadline '{t['name']}'" in r.divergence.what
+
+
+def test_inputs_after_the_machine_finished(tmp_path, logs):
+    BASIC = logs / "sim_basic.mcap"
+    """A log whose first force sample is turned into a stop: the replayed
+    machine stops at once, while the log carries on."""
+    from teapluck.runtime.events import StopRequest
+
+    first_force = _first(BASIC, "/finger/force", lambda d: d["t_ns"] > 300_000_000)
+    stopped = tmp_path / "stop.mcap"
+    rewrite_log(BASIC, stopped, lambda t, o: {**StopRequest(o["t_ns"], "operator").to_dict(), "seq": o["seq"]}
+                if t == "/finger/force" and o == first_force else o)
+    r = check_log(stopped)
+    assert not r.ok and r.divergence.got is not None and r.divergence.got[1]["seq"] == first_force["seq"]
+
+
+def test_unknown_input_kind_is_lost_data(tmp_path, logs):
+    BASIC = logs / "sim_basic.mcap"
+    first = _first(BASIC, "/core/input", lambda d: d["kind"] == "start")
+    bad = tmp_path / "kind.mcap"
+    rewrite_log(BASIC, bad, lambda t, o: {**o, "kind": "hologram"} if t == "/core/input" and o == first else o)
+    r = check_log(bad)
+    assert any("hologram" in p for p in r.problems)
+    assert not r.passed
+
+
+def test_check_dir_summary_and_status(tmp_path, capsys, logs):
+    BASIC = logs / "sim_basic.mcap"
+    d = tmp_path / "logs"
+    d.mkdir()
+    shutil.copy(BASIC, d / "a_good.mcap")
+    clamp = _first(BASIC, "/core/detector", lambda x: x["trigger"] == "force_reached")
+    rewrite_log(BASIC, d / "b_bad.mcap", lambda t, o: {**o, "value": 0.0}
+                if t == "/core/detector" and o == clamp else o)
+    (d / "c_junk.mcap").write_bytes(b"not a log at all")
+    data = BASIC.read_bytes()
+    (d / "d_cut.mcap").write_bytes(data[: len(data) * 2 // 3])
+    assert replay_main(["--check", str(d)]) == 1
+    out = capsys.readouterr().out
+    table = out[out.index("log "):]
+    for name, status in (("a_good", "OK"), ("b_bad", "DIVERGED"), ("c_junk", "ERROR"), ("d_cut", "LOST DATA")):
+        line = next(line for line in table.splitlines() if line.startswith(name))
+        assert f" {status} " in line, line
+    assert "4 logs: 1 OK, 3 not" in out
+    assert replay_main(["--check", str(d / "a_good.mcap")]) == 0
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert replay_main(["--check", str(empty)]) == 2
