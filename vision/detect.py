@@ -1,11 +1,36 @@
 """Mask -> targets: clean-up, connected components, picking points.
 
-The picking point is where the stem just below the shoot would be gripped.
-With the stem below the shoot in the image (y grows downwards), it is
-estimated at the centroid's column, just below the region's lowest row
-(``stem_offset_px`` further down, onto the stem).
+Clean-up is a morphological opening (removes speckle smaller than
+``open_px``) followed by an optional closing (``close_px``, bridges hairline
+gaps inside a leaf). Components are 8-connected and kept when
+``min_area <= area <= max_area`` (area after clean-up, in pixels).
+
+Picking point
+-------------
+Two estimates (``pick=``). ``below`` (default, unchanged from issue 2 so
+recorded logs replay exactly): the centroid's column, ``stem_offset_px``
+below the region's lowest row. ``axis``: the finger grips the stem just below the shoot. The stem is not visible in
+the mask, so it is extrapolated from the region's shape: the shoot's main
+axis is the major axis of the region's second moments, oriented to point down
+the image (y grows downwards: the camera looks at the canopy with the stems
+below the shoots). When the region is nearly round (axis ratio < 1.3) the
+axis is taken as straight down. The picking point lies on that axis through
+the centroid, level with the region's farthest pixel along it, plus ``max(stem_offset_px,
+0.12 * length)`` further along it, where ``length`` is the region's extent
+along the axis -- i.e. a little below the base of the bud and young leaves.
+
+Confidence
+----------
+For the colour-rule pipeline the confidence is a shape prior in [0, 1]: small
+regions (near ``min_area``) and ragged ones (low fill of their box) score
+low. A fitted region classifier (:mod:`teapluck.vision.model`) replaces it by
+a calibrated probability.
+
+Order is deterministic: top-to-bottom, then left-to-right by box.
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -13,26 +38,103 @@ import numpy as np
 from teapluck.vision.targets import Target
 
 
-def find_targets(mask: np.ndarray, min_area: int = 40, max_area: int = 200_000,
-                 open_px: int = 3, stem_offset_px: float = 2.0) -> tuple[Target, ...]:
-    """Connected regions of ``mask`` (nonzero = tender) within the area limits,
-    in a deterministic order (top-to-bottom, then left-to-right by box)."""
-    m = (mask > 0).astype(np.uint8)
+@dataclass(frozen=True)
+class Region:
+    """One kept component before it becomes a :class:`Target`."""
+
+    label: int
+    box: tuple[int, int, int, int]
+    area: int
+    centroid: tuple[float, float]
+    axis: tuple[float, float]  # unit vector along the shoot, pointing down
+    elongation: float  # major / minor axis (>= 1)
+    length: float  # extent along the axis, px
+    bottom: tuple[float, float]  # on the axis, level with the farthest pixel
+    fill: float  # area / box area
+    lowest: float = 0.0  # lowest row of the region (y)
+
+
+def clean_mask(mask: np.ndarray, open_px: int = 3, close_px: int = 0) -> np.ndarray:
+    """Binary 0/1 uint8 mask after opening (and optional closing)."""
+    if mask.ndim != 2:
+        raise ValueError(f"mask: expected a 2-D array, got shape {mask.shape}")
+    if mask.dtype == np.uint8:
+        _, m = cv2.threshold(mask, 0, 1, cv2.THRESH_BINARY)
+    else:
+        m = (mask > 0).astype(np.uint8)
     if open_px > 1:
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (open_px, open_px))
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, k)
-    n, labels, stats, cents = cv2.connectedComponentsWithStats(m, connectivity=8)
-    out: list[Target] = []
-    for i in range(1, n):
-        x, y, w, h, area = (int(v) for v in stats[i])
-        if area < min_area or area > max_area:
+    if close_px > 1:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (close_px, close_px))
+        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, k)
+    return m
+
+
+def regions(m01: np.ndarray, min_area: int, max_area: int
+            ) -> tuple[np.ndarray, list[Region]]:
+    """(label image, kept regions) of a cleaned 0/1 mask."""
+    n, labels, stats, cents = cv2.connectedComponentsWithStats(m01, connectivity=8, ltype=cv2.CV_32S)
+    out: list[Region] = []
+    areas = stats[:, cv2.CC_STAT_AREA]
+    for i in np.flatnonzero((areas >= min_area) & (areas <= max_area)):
+        if i == 0:
             continue
+        x, y, w, h, area = (int(v) for v in stats[i])
         cx, cy = float(cents[i][0]), float(cents[i][1])
-        bottom = y + h - 1
-        fill = area / float(w * h)
-        conf = float(min(1.0, 0.5 + 0.5 * fill) * min(1.0, area / (4.0 * min_area)))
-        out.append(Target(box=(x, y, w, h), area=area, centroid=(round(cx, 3), round(cy, 3)),
-                          picking_point=(round(cx, 3), round(bottom + stem_offset_px, 3)),
-                          confidence=round(conf, 4)))
-    out.sort(key=lambda t: (t.box[1], t.box[0]))
-    return tuple(out)
+        ys, xs = np.nonzero(labels[y:y + h, x:x + w] == i)
+        dx, dy = xs + (x - cx), ys + (y - cy)
+        mxx, myy, mxy = float(np.mean(dx * dx)), float(np.mean(dy * dy)), float(np.mean(dx * dy))
+        tr, det = mxx + myy, mxx * myy - mxy * mxy
+        disc = max(tr * tr / 4 - det, 0.0) ** 0.5
+        l1, l2 = tr / 2 + disc, max(tr / 2 - disc, 1e-9)
+        elong = float((l1 / l2) ** 0.5) if l2 > 1e-9 else 99.0
+        if elong < 1.3:
+            ax = (0.0, 1.0)
+        else:
+            th = 0.5 * np.arctan2(2 * mxy, mxx - myy)
+            ax = (float(np.cos(th)), float(np.sin(th)))
+            if ax[1] < 0 or (ax[1] == 0 and ax[0] < 0):
+                ax = (-ax[0], -ax[1])
+        proj = dx * ax[0] + dy * ax[1]
+        pmax = float(proj.max())
+        length = float(proj.max() - proj.min() + 1)
+        out.append(Region(int(i), (x, y, w, h), area, (cx, cy), ax, min(elong, 99.0), length,
+                          (cx + ax[0] * pmax, cy + ax[1] * pmax), area / float(w * h), float(y + h - 1)))
+    return labels, out
+
+
+def picking_point(r: Region, stem_offset_px: float = 2.0, method: str = "below") -> tuple[float, float]:
+    """``below``: centroid column, ``stem_offset_px`` below the lowest row (the
+    default, which the recorded golden logs use); ``axis``: just below the
+    base of the region along its downward axis (follows tilted shoots)."""
+    if method == "below":
+        return (r.centroid[0], r.lowest + stem_offset_px)
+    if method != "axis":
+        raise ValueError(f"picking point method must be 'below' or 'axis', got {method!r}")
+    off = max(stem_offset_px, 0.12 * r.length)
+    return (r.bottom[0] + r.axis[0] * off, r.bottom[1] + r.axis[1] * off)
+
+
+def shape_confidence(r: Region, min_area: int) -> float:
+    return float(min(1.0, 0.5 + 0.5 * r.fill) * min(1.0, r.area / (4.0 * max(min_area, 1))))
+
+
+def to_target(r: Region, confidence: float, stem_offset_px: float = 2.0, pick: str = "below") -> Target:
+    px, py = picking_point(r, stem_offset_px, pick)
+    return Target(box=r.box, area=r.area, centroid=(round(r.centroid[0], 3), round(r.centroid[1], 3)),
+                  picking_point=(round(px, 3), round(py, 3)), confidence=round(float(confidence), 4))
+
+
+def sort_targets(ts: list[Target]) -> tuple[Target, ...]:
+    return tuple(sorted(ts, key=lambda t: (t.box[1], t.box[0], t.box[3], t.box[2])))
+
+
+def find_targets(mask: np.ndarray, min_area: int = 40, max_area: int = 200_000,
+                 open_px: int = 3, stem_offset_px: float = 2.0, close_px: int = 0,
+                 pick: str = "below") -> tuple[Target, ...]:
+    """Connected regions of ``mask`` (nonzero = tender) within the area limits,
+    in a deterministic order (top-to-bottom, then left-to-right by box)."""
+    m = clean_mask(mask, open_px, close_px)
+    _, regs = regions(m, min_area, max_area)
+    return sort_targets([to_target(r, shape_confidence(r, min_area), stem_offset_px, pick) for r in regs])

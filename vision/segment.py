@@ -4,27 +4,69 @@ A pixel is tender leaf when ``x*R + y*G + z*B >= T``; the paper's fitted
 values are x=0.764, y=0.392, z=-1.157, T=90.3. Ties (score exactly T) are
 tender: the rule is ``>=``. Frames are BGR uint8 (OpenCV's order) unless
 ``rgb=True``.
+
+Exactness and speed
+-------------------
+:meth:`LinearColorRule.score_reference` (float64, evaluated as
+``(x*R + y*G) + z*B``) defines the rule. :meth:`LinearColorRule.mask` must
+equal it bit for bit, and run in about a millisecond per 1080p frame, so it
+works in two stages:
+
+1. *Decide almost every pixel with integer SIMD.* ``cv2.transform`` with a
+   3x3(+offset) matrix runs OpenCV's fixed-point path and writes
+   ``v = sat_u8(K*(score - T) + 128)`` (three identical rows; ``cvtColor``
+   to grey then picks one channel exactly, because its weights sum to one in
+   fixed point). ``K`` is as large as the fixed-point path allows, so the
+   band of undecided scores is narrow. The error ``|v - ideal|`` of this path
+   is measured once per rule on a calibration image (random colours, all
+   extremes, a width with a scalar tail) and must be <= 1; pixels with
+   ``|v - 128| <= BAND`` (2) are *undecided*; every other pixel is decided
+   with a margin of at least one level.
+2. *Settle the undecided pixels exactly* with a 256x256 table, per (G, B),
+   of the R interval that passes, built with the reference's own float64
+   arithmetic.
+
+If calibration fails (a different OpenCV build), the rule silently uses the
+table for every pixel: slower, still exact.
 """
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
+from typing import Any
 
+import cv2
 import numpy as np
 
 PAPER_RULE = (0.764, 0.392, -1.157, 90.3)
+BAND = 2  # undecided levels either side of 128 in the fixed-point score
 
 
 class ImageFormatError(ValueError):
     """The frame is not an H x W x 3 uint8 image."""
 
 
-def check_frame(img: np.ndarray, name: str = "frame") -> None:
+def check_frame(img: Any, name: str = "frame") -> None:
+    """Raise :class:`ImageFormatError` naming ``name`` unless ``img`` is H x W x 3 uint8."""
     if not isinstance(img, np.ndarray):
         raise ImageFormatError(f"{name}: expected a numpy array, got {type(img).__name__}")
     if img.dtype != np.uint8:
         raise ImageFormatError(f"{name}: expected dtype uint8, got {img.dtype}")
+    if img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 1):
+        raise ImageFormatError(f"{name}: grayscale image (shape {img.shape}); need 3 colour channels")
+    if img.ndim == 3 and img.shape[2] == 4:
+        raise ImageFormatError(f"{name}: 4-channel image (shape {img.shape}); drop the alpha channel first")
     if img.ndim != 3 or img.shape[2] != 3:
         raise ImageFormatError(f"{name}: expected an H x W x 3 colour image, got shape {img.shape}")
+    if img.shape[0] == 0 or img.shape[1] == 0:
+        raise ImageFormatError(f"{name}: empty image (shape {img.shape})")
+
+
+def naive_mask(img: np.ndarray, x: float, y: float, z: float, t: float, rgb: bool = False) -> np.ndarray:
+    """The straightforward numpy float64 implementation (the speed baseline)."""
+    f = img.astype(np.float64)
+    r, g, b = (f[..., 0], f[..., 1], f[..., 2]) if rgb else (f[..., 2], f[..., 1], f[..., 0])
+    return ((x * r + y * g + z * b) >= t).astype(np.uint8) * 255
 
 
 @dataclass(frozen=True)
@@ -44,24 +86,44 @@ class LinearColorRule:
         return self.x * r + self.y * g + self.z * b
 
     def mask_reference(self, img: np.ndarray, rgb: bool = False) -> np.ndarray:
+        """0/255 mask of the float64 reference (``score >= T``)."""
         return (self.score_reference(img, rgb) >= self.t).astype(np.uint8) * 255
 
     def mask(self, img: np.ndarray, rgb: bool = False) -> np.ndarray:
-        """Binary mask (0/255 uint8), exactly equal to :meth:`mask_reference`.
-
-        For fixed (G, B) the rule is a threshold on R, so a 256x256 table of
-        the smallest R that passes (computed once, with the same float64
-        arithmetic as the reference) reduces each pixel to one lookup and
-        one comparison.
-        """
+        """Binary mask (0/255 uint8), exactly equal to :meth:`mask_reference`."""
         check_frame(img)
-        tbl = self._table()
+        fast = _fast(self)
+        if fast is None:
+            return self.mask_table(img, rgb)
+        mat = fast.mat_rgb if rgb else fast.mat_bgr
+        v3, v, und = _scratch(img.shape[:2])
+        cv2.transform(img, mat, dst=v3)
+        cv2.cvtColor(v3, cv2.COLOR_BGR2GRAY, dst=v)
+        _, out = cv2.threshold(v, 128, 255, cv2.THRESH_BINARY)
+        cv2.inRange(v, 128 - BAND, 128 + BAND, dst=und)
+        if cv2.countNonZero(und):
+            pts = cv2.findNonZero(und).reshape(-1, 2)
+            xs, ys = pts[:, 0], pts[:, 1]
+            px = img[ys, xs].astype(np.intp)
+            if rgb:
+                r, g, b = px[:, 0], px[:, 1], px[:, 2]
+            else:
+                b, g, r = px[:, 0], px[:, 1], px[:, 2]
+            lo, hi = self._table()
+            idx = (g << 8) | b
+            out[ys, xs] = ((r >= lo[idx]) & (r <= hi[idx])).astype(np.uint8) * 255
+        return out
+
+    def mask_table(self, img: np.ndarray, rgb: bool = False) -> np.ndarray:
+        """Exact mask from the (G, B) -> R-interval table alone (the slow,
+        always-available path)."""
+        check_frame(img)
+        lo, hi = self._table()
         if rgb:
             r, g, b = img[..., 0], img[..., 1], img[..., 2]
         else:
             b, g, r = img[..., 0], img[..., 1], img[..., 2]
         idx = (g.astype(np.uint16) << 8) | b
-        lo, hi = tbl
         rr = r.astype(np.int16)
         return (((rr >= lo[idx]) & (rr <= hi[idx])).astype(np.uint8)) * 255
 
@@ -81,4 +143,84 @@ class LinearColorRule:
         return out
 
 
+@dataclass(frozen=True)
+class _Fast:
+    mat_bgr: np.ndarray
+    mat_rgb: np.ndarray
+    k: float
+    max_err: float
+
+
 _TABLES: dict[LinearColorRule, tuple[np.ndarray, np.ndarray]] = {}
+_LOCAL = threading.local()
+
+
+def _scratch(hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-thread intermediate buffers for the last frame size: fresh 6 MB
+    allocations cost page faults on every frame (about as much as the maths)."""
+    buf = getattr(_LOCAL, "buf", None)
+    if buf is None or buf[1].shape != hw:
+        h, w = hw
+        buf = (np.empty((h, w, 3), np.uint8), np.empty((h, w), np.uint8), np.empty((h, w), np.uint8))
+        _LOCAL.buf = buf
+    return buf
+
+
+_FAST: dict[LinearColorRule, "_Fast | None"] = {}
+
+
+def _calibration_image() -> np.ndarray:
+    """Random colours, every corner of the cube and its edges, width 259 so
+    each row ends in a scalar tail after the SIMD blocks."""
+    rng = np.random.default_rng(12345)
+    h, w = 260, 259
+    img = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    v = np.array([0, 1, 2, 127, 128, 253, 254, 255], np.uint8)
+    grid = np.stack(np.meshgrid(v, v, v, indexing="ij"), -1).reshape(-1, 3)
+    img.reshape(-1, 3)[: len(grid)] = grid
+    img.reshape(-1, 3)[-len(grid):] = grid
+    return img
+
+
+def _fast(rule: LinearColorRule) -> "_Fast | None":
+    if rule in _FAST:
+        return _FAST[rule]
+    res = None
+    coefs = np.array([rule.x, rule.y, rule.z], np.float64)
+    if np.all(np.isfinite(coefs)) and np.isfinite(rule.t):
+        cmax = float(np.abs(coefs).max())
+        k = 31.0 / cmax if cmax > 0 else 64.0
+        k = min(k, 64.0)
+        if abs(128 - k * rule.t) >= 8000:  # the fixed-point path's offset limit
+            k = 7800.0 / max(abs(rule.t), 1.0)
+        calib = _calibration_image()
+        for _ in range(4):
+            res = _try_k(rule, k, calib)
+            if res is not None:
+                break
+            k /= 2
+    _FAST[rule] = res
+    return res
+
+
+def _try_k(rule: LinearColorRule, k: float, calib: np.ndarray) -> "_Fast | None":
+    off = 128.0 - k * rule.t
+    row_bgr = [k * rule.z, k * rule.y, k * rule.x, off]
+    row_rgb = [k * rule.x, k * rule.y, k * rule.z, off]
+    mat_bgr = np.array([row_bgr] * 3, np.float64)
+    mat_rgb = np.array([row_rgb] * 3, np.float64)
+    errs = []
+    for mat, rgb in ((mat_bgr, False), (mat_rgb, True)):
+        v = cv2.cvtColor(cv2.transform(calib, mat), cv2.COLOR_BGR2GRAY).astype(np.float64)
+        f = calib.astype(np.float64)
+        r, g, b = (f[..., 0], f[..., 1], f[..., 2]) if rgb else (f[..., 2], f[..., 1], f[..., 0])
+        ideal = k * ((rule.x * r + rule.y * g + rule.z * b) - rule.t) + 128.0
+        sat = (ideal > 0.5) & (ideal < 254.5)  # away from saturation the error is the rounding error
+        err = np.abs(v - ideal)[sat]
+        e = float(err.max()) if err.size else 0.0
+        # saturated pixels must land on the right side
+        bad = ((ideal >= 254.5) & (v < 128 + BAND + 1)) | ((ideal <= 0.5) & (v > 128 - BAND - 1))
+        if e > 1.0 or bad.any():
+            return None
+        errs.append(e)
+    return _Fast(mat_bgr, mat_rgb, k, max(errs))

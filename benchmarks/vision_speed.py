@@ -1,0 +1,69 @@
+"""Speed of segmentation (item 1) and segmentation + detection (item 2) per
+1920x1080 frame on one core, against the naive numpy float path in the same
+run. Frames: the tea_shoot dev tiles resized to 1080p (random noise if the
+data set is absent). Prints medians in ms.
+
+    /tmp/venv/bin/python benchmarks/vision_speed.py [--model FILE]
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import cv2
+import numpy as np
+
+from teapluck.vision.dataset import default_root, load_dataset, read_image
+from teapluck.vision.model import LinearModel, load_model
+from teapluck.vision.segment import LinearColorRule, naive_mask
+from teapluck.vision.stage import VisionStage
+
+
+def med(fn, frames, reps):
+    ts = []
+    for _ in range(reps):
+        for f in frames:
+            t = time.perf_counter()
+            fn(f)
+            ts.append(time.perf_counter() - t)
+    return 1e3 * float(np.median(ts))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--model")
+    ap.add_argument("--frames", type=int, default=8)
+    a = ap.parse_args()
+    cv2.setNumThreads(1)
+    root = default_root()
+    if root is not None:
+        ds = load_dataset(root)
+        step = max(1, len(ds.items) // a.frames)
+        frames = [cv2.resize(read_image(it.image_path), (1920, 1080), interpolation=cv2.INTER_AREA)
+                  for it in ds.items[::step][: a.frames]]
+        src = f"{len(frames)} tea_shoot tiles resized to 1920x1080"
+    else:
+        rng = np.random.default_rng(0)
+        frames = [rng.integers(0, 256, (1080, 1920, 3), dtype=np.uint8) for _ in range(a.frames)]
+        src = "random 1920x1080 frames (tea_shoot not found)"
+    rule = LinearColorRule()
+    for f in frames:
+        assert np.array_equal(rule.mask(f), naive_mask(f, rule.x, rule.y, rule.z, rule.t))
+    naive = med(lambda f: naive_mask(f, rule.x, rule.y, rule.z, rule.t), frames, 2)
+    table = med(rule.mask_table, frames, 3)
+    fast = med(rule.mask, frames, 20)
+    st = VisionStage(rule)
+    full = med(st, frames, 10)
+    print(f"frames: {src}; one OpenCV thread; masks verified equal to the float64 reference")
+    print(f"naive numpy float64 mask   {naive:7.2f} ms")
+    print(f"(G,B)->R table (numpy)     {table:7.2f} ms")
+    print(f"fast exact mask            {fast:7.2f} ms   {naive / fast:5.1f}x naive")
+    print(f"segment + detect (paper)   {full:7.2f} ms")
+    if a.model:
+        m = load_model(a.model)
+        st2 = VisionStage(m)
+        print(f"segment + detect ({m.kind:12s}) {med(st2, frames, 10):7.2f} ms")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,35 @@
+import numpy as np
+
+from teapluck.drivers.scenes import Scene
+from teapluck.vision.detect import find_targets
+from teapluck.vision.segment import LinearColorRule
+from teapluck.vision.stage import VisionStage
+
+
+def test_blob_targets_and_order():
+    m = np.zeros((100, 100), np.uint8)
+    m[60:80, 10:20] = 255
+    m[10:30, 50:60] = 255
+    m[5, 5] = 255  # speckle: opened away
+    ts = find_targets(m, min_area=20, pick="axis")
+    assert [t.box for t in ts] == [(50, 10, 10, 20), (10, 60, 10, 20)]
+    t = ts[0]
+    assert t.area == 196  # the 3x3 elliptic opening trims the four corners and abs(t.centroid[0] - 54.5) < 1e-6
+    assert t.picking_point[1] > 29 and abs(t.picking_point[0] - 54.5) < 1e-6  # below, on the axis
+    assert 0 < t.confidence <= 1
+    assert find_targets(m, min_area=20, pick="axis") == ts
+    below = find_targets(m, min_area=20)
+    assert below[0].picking_point == (54.5, 31.0)  # centroid column, 2 px below the lowest row  # deterministic
+
+
+def test_synthetic_scene_picking_points():
+    rng = np.random.default_rng(3)
+    sc = Scene.random(rng, 640, 480, n=8)
+    img, gt = sc.render()
+    ts = VisionStage(LinearColorRule(), pick="axis")(img)
+    assert len(ts) >= 6
+    for s in sc.shoots:
+        near = [t for t in ts if abs(t.centroid[0] - s.x) < s.size and abs(t.centroid[1] - s.y) < s.size]
+        if near:
+            px, py = near[0].picking_point
+            assert abs(px - s.pick[0]) < 0.6 * s.size and abs(py - s.pick[1]) < 0.6 * s.size
