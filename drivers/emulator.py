@@ -39,6 +39,7 @@ from teapluck.runtime.events import MOTORS
 FIRMWARE_NAME = "teapluck-emu"
 FIRMWARE_VERSION = (1, 0, 0)
 WATCHDOG_US = 250_000
+STALL_FORGIVE_US = 20_000  # a gap between emulator cycles longer than this is the OS, not the host
 MAX_RATE_HZ = 2000
 
 
@@ -277,6 +278,7 @@ class Emulator:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._t0 = 0
+        self._last_cycle_ns = 0
         self.error: BaseException | None = None
 
     @property
@@ -360,7 +362,22 @@ class Emulator:
         fw, fl = self.firmware, self.faults
         now_ns = time.monotonic_ns()
         now_us = (now_ns - self._t0) // 1000
+        # Read what the host sent *before* catching the firmware up to now: a
+        # real MCU sees bytes as they arrive, but this thread may have been
+        # descheduled for a while, and bytes that waited in the pty must not
+        # count as a silent host (a false watchdog trip).
+        host_alive = self._read_pending(now_ns)
+        stalled_us = (now_ns - self._last_cycle_ns) // 1000 - STALL_FORGIVE_US if self._last_cycle_ns else 0
+        self._last_cycle_ns = now_ns
         with self.cond:
+            if fw.session:
+                if host_alive:
+                    fw.last_rx_us = max(fw.last_rx_us, now_us)
+                elif stalled_us > 0:
+                    # This thread (and with it, in one process, the host) was
+                    # descheduled: the watchdog does not count time the
+                    # emulated firmware itself did not run.
+                    fw.last_rx_us += stalled_us
             if not self.disconnected and (self._disconnect_req or (
                     fl.disconnect_at_s is not None and now_us >= fl.disconnect_at_s * 1e6)):
                 self._close_pty()
@@ -391,6 +408,22 @@ class Emulator:
                     self._rx.append((self._release(now_ns, "rx"), self._corrupt(data)))
         except OSError:  # the host side hung up: a pty master reads EIO; keep running
             self._stop.wait(0.001)
+
+    def _read_pending(self, now_ns: int) -> bool:
+        """Drain the pty without blocking; True if the host sent anything."""
+        master = self._master
+        if master is None or self.disconnected:
+            return False
+        got = False
+        while True:
+            try:
+                data = os.read(master, 4096)
+            except (BlockingIOError, OSError):
+                return got
+            if not data:
+                return got
+            got = True
+            self._rx.append((self._release(now_ns, "rx"), self._corrupt(data)))
 
     def _release(self, now_ns: int, way: str) -> int:
         fl = self.faults

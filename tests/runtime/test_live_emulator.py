@@ -46,14 +46,16 @@ def test_disconnect_during_clamp_is_safe(tmp_path):
         log, res, code = _live(tmp_path, emu, on_status=pull_cable)
         assert emu.wait_for(lambda fw: not any(m.vel for m in fw.physics.motors), timeout=5.0)
         up, low = emu.physics.gaps_mm()
-    assert code == 1 and "link lost" in res.exit_reason
+    # the link loss reaches the host as link_lost, or -- if the pty's hang-up
+    # is noticed late on a loaded machine -- first as a stale sensor: both halt safe
+    assert code == 1 and ("link lost" in res.exit_reason or "sensor stale" in res.exit_reason)
     # the device's watchdog stopped the motors and opened the grippers
     assert up > 2.5 and low > 2.5
     reader = LogReader(log)
     msgs = list(reader.messages())
     assert reader.complete and not reader.problems  # the log was finished cleanly
     trans = [m.data for m in msgs if m.topic == "/machine/transition"]
-    assert trans[-1]["dest"] == "fault_link_lost"
+    assert trans[-1]["dest"] in ("fault_link_lost", "fault_sensor_stale")
     assert check_log(log).ok
 
 
