@@ -91,9 +91,36 @@ def sim_device_fault(path: Path) -> None:
     _sim(path, on_source=lambda src: src.inject(DeviceFault(900_000_000, "E_STALL", "motor 2 stalled")))
 
 
+def _emulator(path: Path, faults: Any = None, plucks: int = 2) -> None:
+    """A live run (SerialFinger, camera thread, core thread, threaded recorder)
+    against the firmware emulator on a pseudo-terminal, in real time."""
+    from teapluck.drivers.emulator import Emulator, LinkFaults
+    from teapluck.runtime.live import run_live
+
+    cfg = _config(run={"plucks": plucks}, timeouts={"sensor_stale_ms": 500.0})
+    with Emulator(seed=11, faults=faults or LinkFaults()) as emu:
+        cfg.finger.port = emu.port
+        res, code = run_live(cfg, path, install_signals=False)
+    if code != 0:
+        raise SystemExit(f"regenerate.py: the emulator run ended badly ({res.exit_reason}); try again")
+
+
+def emu_basic(path: Path) -> None:
+    """Two plucks over the serial link to the emulator (a live log)."""
+    _emulator(path)
+
+
+def emu_corrupt(path: Path) -> None:
+    """One pluck over a link that corrupts 1 % of the bytes."""
+    from teapluck.drivers.emulator import LinkFaults
+
+    _emulator(path, LinkFaults(corrupt_rate=0.01), plucks=1)
+
+
 SOURCES: dict[str, Callable[[Path], None]] = {
     f.__name__: f for f in (sim_basic, sim_png, sim_slip, sim_overforce, sim_link_lost,
-                            sim_sensor_stale, sim_clamp_timeout, sim_stop, sim_device_fault)
+                            sim_sensor_stale, sim_clamp_timeout, sim_stop, sim_device_fault,
+                            emu_basic, emu_corrupt)
 }
 """name -> writer; the log is ``tests/golden/<name>.mcap``."""
 
