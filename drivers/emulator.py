@@ -525,7 +525,10 @@ def main(argv: list[str] | None = None) -> int:
             pass
         os.symlink(port, args.link)
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    # Both explicitly: a process started in the background by a shell inherits
+    # SIGINT as *ignored*, and Python then never raises KeyboardInterrupt.
+    for sg in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sg, lambda *_: stop.set())
     emu.start()
     print(port, flush=True)
     try:
