@@ -8,12 +8,15 @@ Two figures, p50 / p99 / max:
   command's bytes being written to the port (every clamp).
 
 Load: camera at 30 fps (synthetic 1280x720, JPEG) with vision, and recording
-on. Baseline in the same run: camera 1 fps at 160x120 and no log.
+on. Baseline in the same run: camera 1 fps at 160x120 and no log. The
+emulator runs in a process of its own (``teapluck-device-sim``), as the
+firmware runs on its own MCU: it does not share the host's GIL.
 Goal: p99 <= 1 ms (one sample period at 1 kHz).
 """
 from __future__ import annotations
 
 import argparse
+import subprocess
 import sys
 import tempfile
 import time
@@ -24,7 +27,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from simhelpers import small_config  # noqa: E402
-from teapluck.drivers.emulator import Emulator  # noqa: E402
 from teapluck.drivers.finger import Stop  # noqa: E402
 from teapluck.drivers.serial_finger import SerialFinger  # noqa: E402
 from teapluck.runtime.clock import MonotonicClock  # noqa: E402
@@ -59,9 +61,13 @@ def measure(plucks: int, heavy: bool) -> tuple[np.ndarray, np.ndarray]:
                                                                       "detect_s": 30.0})
     clock = MonotonicClock()
     dispatch: list[int] = []
-    with Emulator(seed=7) as emu, tempfile.TemporaryDirectory() as d:
-        finger = TimedFinger(emu.port, clock, force_rate_hz=1000)
-        cfg.finger.port = emu.port
+    with tempfile.TemporaryDirectory() as d:
+        link = Path(d) / "finger"
+        emu = subprocess.Popen([sys.executable, "-m", "teapluck.drivers.emulator", "--seed", "7",
+                                "--link", str(link)], stdout=subprocess.PIPE, text=True)
+        port = emu.stdout.readline().strip()
+        finger = TimedFinger(port, clock, force_rate_hz=1000)
+        cfg.finger.port = port
 
         def wrap(rec):
             from teapluck.runtime.recorder import Recorder
@@ -87,8 +93,12 @@ def measure(plucks: int, heavy: bool) -> tuple[np.ndarray, np.ndarray]:
             return Probe()
 
         log = Path(d) / "lat.mcap" if heavy else None
-        res, code = run_live(cfg, log, finger=finger, install_signals=False, clock=clock,
-                             recorder_wrap=wrap)
+        try:
+            res, code = run_live(cfg, log, finger=finger, install_signals=False, clock=clock,
+                                 recorder_wrap=wrap)
+        finally:
+            emu.terminate()
+            emu.communicate(timeout=30)
         if code != 0:
             print(f"  (run ended: {res.exit_reason})")
     return np.asarray(dispatch) / 1e6, np.asarray(finger.stop_latency_ns) / 1e6
