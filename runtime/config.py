@@ -329,19 +329,25 @@ def save_config(cfg: Config, path: str | Path) -> None:
     tmp.replace(p)
 
 
+def read_toml(path: str | Path, what: str = "configuration file") -> dict[str, Any]:
+    """A TOML file as a dict, or a :class:`ConfigError` naming the file."""
+    p = Path(path)
+    try:
+        with open(p, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError as e:
+        raise ConfigError(f"{p}: no such {what}") from e
+    except IsADirectoryError as e:
+        raise ConfigError(f"{p}: is a directory, not a {what}") from e
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{p}: not valid TOML: {e}") from e
+
+
 def load_config(path: str | Path | None) -> Config:
     """Defaults, overlaid with the TOML file at ``path`` if given."""
     if path is None:
         return Config().check()
-    p = Path(path)
-    try:
-        with open(p, "rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError as e:
-        raise ConfigError(f"{p}: no such configuration file") from e
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{p}: not valid TOML: {e}") from e
-    return Config.from_dict(data, str(p))
+    return Config.from_dict(read_toml(path), str(path))
 
 
 def _coerce(key: str, current: Any, v: Any) -> Any:

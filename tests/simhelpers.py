@@ -17,18 +17,20 @@ def small_config(**sections: dict[str, Any]) -> Config:
     return cfg.check()
 
 
-def rewrite_log(src: Path, dst: Path, edit: Callable[[str, dict], dict | None]) -> int:
-    """Copy an MCAP log, passing every JSON message through ``edit(topic, obj)``
-    (return the object to keep, possibly changed, or None to drop it).
-    Returns how many messages were changed or dropped."""
+def rewrite_log(src: Path, dst: Path, edit: Callable[[str, dict], dict | None] | None = None,
+                chunk_size: int = 1 << 20) -> int:
+    """Copy an MCAP log (metadata too), passing every JSON message through
+    ``edit(topic, obj)`` (return the object to keep, possibly changed, or None
+    to drop it), into chunks of ``chunk_size``. Returns how many messages were
+    changed or dropped."""
     from mcap.reader import make_reader
-    from mcap.writer import Writer
+    from mcap.writer import CompressionType, Writer
 
     changed = 0
     with open(src, "rb") as fi, open(dst, "wb") as fo:
         r = make_reader(fi)
-        w = Writer(fo)
-        w.start(profile="", library="test rewrite")
+        w = Writer(fo, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        w.start(profile="", library=r.get_header().library)
         schemas: dict[int, int] = {}
         chans: dict[int, int] = {}
         for md in r.iter_metadata():
@@ -42,7 +44,7 @@ def rewrite_log(src: Path, dst: Path, edit: Callable[[str, dict], dict | None]) 
                     sid = schemas[schema.id]
                 chans[ch.id] = w.register_channel(ch.topic, ch.message_encoding, sid)
             data = msg.data
-            if ch.message_encoding == "json":
+            if edit is not None and ch.message_encoding == "json":
                 obj = json.loads(data)
                 new = edit(ch.topic, obj)
                 if new is None:

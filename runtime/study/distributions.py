@@ -26,18 +26,12 @@ Flags given on the command line override the file.
 from __future__ import annotations
 
 import dataclasses
-import sys
 from pathlib import Path
 from typing import Any
 
 from teapluck.drivers.physics import FingerParams, StemDistribution
-from teapluck.runtime.config import Config, ConfigError
+from teapluck.runtime.config import Config, ConfigError, read_toml
 from teapluck.runtime.study.trial import TrialParams
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 RANGE_FIELDS = ("diameter_mm", "stiffness", "friction", "strength_per_mm", "crush_base")
 _TRIAL_FIELDS = {f.name for f in dataclasses.fields(TrialParams)} - {"stems", "overrides", "finger"}
@@ -86,13 +80,7 @@ def stems_from_dict(d: dict[str, Any], base: StemDistribution | None = None,
 def params_from_toml(path: str | Path, base: TrialParams | None = None) -> TrialParams:
     """A study file -> :class:`TrialParams` (see the module docstring)."""
     p = Path(path)
-    try:
-        with open(p, "rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError as e:
-        raise ConfigError(f"{p}: no such study file") from e
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{p}: not valid TOML: {e}") from e
+    data = read_toml(p, "study file")
     params = base or TrialParams()
     if "stems" in data:
         params = params.with_(stems=stems_from_dict(data.pop("stems"), params.stems, str(p)))

@@ -26,27 +26,9 @@ def golden_sources():
 def rechunk(src: Path, dst: Path, chunk_size: int = 16 << 10) -> Path:
     """Copy an MCAP log message for message into small zstd chunks (as a long
     live run has), keeping its metadata."""
-    from mcap.reader import make_reader
-    from mcap.writer import CompressionType, Writer
+    from simhelpers import rewrite_log
 
-    with open(src, "rb") as fi, open(dst, "wb") as fo:
-        r = make_reader(fi)
-        w = Writer(fo, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        w.start(profile="", library=r.get_header().library)
-        for md in r.iter_metadata():
-            w.add_metadata(md.name, md.metadata)
-        chans: dict[int, int] = {}
-        schemas: dict[int, int] = {}
-        for schema, ch, msg in r.iter_messages(log_time_order=False):
-            if ch.id not in chans:
-                sid = 0
-                if schema is not None:
-                    if schema.id not in schemas:
-                        schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
-                    sid = schemas[schema.id]
-                chans[ch.id] = w.register_channel(ch.topic, ch.message_encoding, sid)
-            w.add_message(chans[ch.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
-        w.finish()
+    rewrite_log(src, dst, None, chunk_size)
     return dst
 
 
