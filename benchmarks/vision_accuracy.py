@@ -44,13 +44,14 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--no-linear-refit", action="store_true")
     ap.add_argument("--images-per-camera", type=int, default=2)
+    ap.add_argument("--camera", action="append", help="only this held-out camera (repeatable)")
     a = ap.parse_args()
     root = default_root()
     if root is None:
         print("tea_shoot data set not found (set TEAPLUCK_TEA_SHOOT)")
         return
     ds = load_dataset(root)
-    cams = sorted(ds.groups())
+    cams = sorted(ds.groups()) if not a.camera else a.camera
     rows = []
     for cam in cams:
         tr = [i for i in ds.items if i.group != cam]
@@ -65,8 +66,9 @@ def main() -> None:
                                          f" fit {time.time() - t0:.0f}s")
         t0 = time.time()
         m = fit_colour_region(tr)
+        res["colour-region"] = {}
         res["colour-region"] = evaluate(VisionStage(m), ds, te).total.summary()
-        res["colour-region"]["note"] = f"fit {time.time() - t0:.0f}s"
+        res["colour-region"]["note"] = f"fit+eval {time.time() - t0:.0f}s, region_thr {m.region_thr}"
         for k, s in res.items():
             rows.append((cam, k, s))
             print(f"{cam:10s} {k:14s} R_i {s['R_i']:.3f} R_m {s['R_m']:.3f} IoU {s['pixel_iou']:.3f} {s.get('note', '')}",

@@ -71,37 +71,110 @@ def clean_mask(mask: np.ndarray, open_px: int = 3, close_px: int = 0) -> np.ndar
     return m
 
 
-def regions(m01: np.ndarray, min_area: int, max_area: int
-            ) -> tuple[np.ndarray, list[Region]]:
-    """(label image, kept regions) of a cleaned 0/1 mask."""
-    n, labels, stats, cents = cv2.connectedComponentsWithStats(m01, connectivity=8, ltype=cv2.CV_32S)
+def components(m01: np.ndarray) -> tuple[np.ndarray, tuple[int, int], np.ndarray, np.ndarray]:
+    """8-connected components of a 0/1 mask, fast: (labels of the crop,
+    (x0, y0) of the crop, stats, centroids), stats and centroids in frame
+    coordinates, row 0 = background (its stats are those of the crop).
+
+    Equal to ``cv2.connectedComponentsWithStats(m01, 8, CV_32S)`` on every
+    foreground row (tested): the crop is the bounding box of the nonzero
+    pixels aligned to even coordinates (the block-based BBDT labelling then
+    numbers components in the same order), 16-bit labels when the crop cannot
+    hold more than 65535 components, and centroids recomputed from the exact
+    integer sums so they are the same doubles as on the full frame. OpenCV's
+    default labelling with stats at 32 bits costs 7-14 ms per 1080p frame,
+    this 1-4 ms (most canopy masks are sparse)."""
+    x0, y0, w, h = cv2.boundingRect(m01)
+    if w == 0:
+        return (np.zeros((0, 0), np.uint16), (0, 0), np.zeros((1, 5), np.int32), np.zeros((1, 2), np.float64))
+    w += x0 & 1
+    h += y0 & 1
+    x0 -= x0 & 1
+    y0 -= y0 & 1
+    crop = m01[y0:y0 + h, x0:x0 + w]
+    lt = cv2.CV_16U if ((w + 1) // 2) * ((h + 1) // 2) < 65535 else cv2.CV_32S
+    _, lab, stats, cents = cv2.connectedComponentsWithStatsWithAlgorithm(crop, 8, lt, cv2.CCL_BBDT)
+    if x0 or y0:
+        stats = stats.copy()
+        stats[1:, 0] += x0
+        stats[1:, 1] += y0
+        ar = stats[1:, 4].astype(np.float64)
+        cents = cents.copy()
+        cents[1:, 0] = (np.round(cents[1:, 0] * ar) + x0 * ar) / ar
+        cents[1:, 1] = (np.round(cents[1:, 1] * ar) + y0 * ar) / ar
+    return lab, (x0, y0), stats, cents
+
+
+def full_labels(lab: np.ndarray, off: tuple[int, int], shape: tuple[int, int],
+                keep: np.ndarray | None = None) -> np.ndarray:
+    """int32 label image of the frame from a crop's labels; with ``keep``
+    (a per-label lookup table) only those labels, renumbered."""
+    out = np.zeros(shape, np.int32)
+    if lab.size:
+        x0, y0 = off
+        h, w = lab.shape
+        out[y0:y0 + h, x0:x0 + w] = lab if keep is None else keep[lab]
+    return out
+
+
+def _shape(sub: np.ndarray, x: int, y: int, cx: float, cy: float
+           ) -> tuple[tuple[float, float], float, float, tuple[float, float]]:
+    ys, xs = np.nonzero(sub)
+    dx, dy = xs + (x - cx), ys + (y - cy)
+    mxx, myy, mxy = float(np.mean(dx * dx)), float(np.mean(dy * dy)), float(np.mean(dx * dy))
+    tr, det = mxx + myy, mxx * myy - mxy * mxy
+    disc = max(tr * tr / 4 - det, 0.0) ** 0.5
+    l1, l2 = tr / 2 + disc, max(tr / 2 - disc, 1e-9)
+    elong = float((l1 / l2) ** 0.5) if l2 > 1e-9 else 99.0
+    if elong < 1.3:
+        ax = (0.0, 1.0)
+    else:
+        th = 0.5 * np.arctan2(2 * mxy, mxx - myy)
+        ax = (float(np.cos(th)), float(np.sin(th)))
+        if ax[1] < 0 or (ax[1] == 0 and ax[0] < 0):
+            ax = (-ax[0], -ax[1])
+    proj = dx * ax[0] + dy * ax[1]
+    pmax = float(proj.max())
+    length = float(pmax - proj.min() + 1)
+    return ax, min(elong, 99.0), length, (cx + ax[0] * pmax, cy + ax[1] * pmax)
+
+
+def kept(stats: np.ndarray, min_area: int, max_area: int) -> np.ndarray:
+    """Indices (> 0) of the components within the area limits."""
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    return np.flatnonzero((areas >= min_area) & (areas <= max_area)) + 1
+
+
+def build_regions(lab: np.ndarray, off: tuple[int, int], stats: np.ndarray, cents: np.ndarray,
+                  idx: np.ndarray, shape: bool = True) -> list[Region]:
+    """Regions of the components ``idx``. The per-region work is only for
+    survivors of the area filter; with ``shape=False`` the second-moment
+    fields are not measured (axis straight down, elongation 1, length =
+    height, bottom = centroid column at the lowest row) -- enough for the
+    ``below`` picking point and the shape confidence."""
     out: list[Region] = []
-    areas = stats[:, cv2.CC_STAT_AREA]
-    for i in np.flatnonzero((areas >= min_area) & (areas <= max_area)):
-        if i == 0:
-            continue
-        x, y, w, h, area = (int(v) for v in stats[i])
-        cx, cy = float(cents[i][0]), float(cents[i][1])
-        ys, xs = np.nonzero(labels[y:y + h, x:x + w] == i)
-        dx, dy = xs + (x - cx), ys + (y - cy)
-        mxx, myy, mxy = float(np.mean(dx * dx)), float(np.mean(dy * dy)), float(np.mean(dx * dy))
-        tr, det = mxx + myy, mxx * myy - mxy * mxy
-        disc = max(tr * tr / 4 - det, 0.0) ** 0.5
-        l1, l2 = tr / 2 + disc, max(tr / 2 - disc, 1e-9)
-        elong = float((l1 / l2) ** 0.5) if l2 > 1e-9 else 99.0
-        if elong < 1.3:
-            ax = (0.0, 1.0)
+    if not len(idx):
+        return out
+    st = stats[idx].tolist()
+    ce = cents[idx].tolist()
+    x0, y0 = off
+    for i, (x, y, w, h, area), (cx, cy) in zip(idx.tolist(), st, ce):
+        low = float(y + h - 1)
+        if shape:
+            sub = lab[y - y0:y - y0 + h, x - x0:x - x0 + w] == i
+            ax, elong, length, bottom = _shape(sub, x, y, cx, cy)
         else:
-            th = 0.5 * np.arctan2(2 * mxy, mxx - myy)
-            ax = (float(np.cos(th)), float(np.sin(th)))
-            if ax[1] < 0 or (ax[1] == 0 and ax[0] < 0):
-                ax = (-ax[0], -ax[1])
-        proj = dx * ax[0] + dy * ax[1]
-        pmax = float(proj.max())
-        length = float(proj.max() - proj.min() + 1)
-        out.append(Region(int(i), (x, y, w, h), area, (cx, cy), ax, min(elong, 99.0), length,
-                          (cx + ax[0] * pmax, cy + ax[1] * pmax), area / float(w * h), float(y + h - 1)))
-    return labels, out
+            ax, elong, length, bottom = (0.0, 1.0), 1.0, float(h), (cx, low)
+        out.append(Region(i, (x, y, w, h), area, (cx, cy), ax, elong, length, bottom, area / float(w * h), low))
+    return out
+
+
+def regions(m01: np.ndarray, min_area: int, max_area: int, shape: bool = True
+            ) -> tuple[np.ndarray, list[Region]]:
+    """(int32 label image of the frame, kept regions) of a cleaned 0/1 mask."""
+    lab, off, stats, cents = components(m01)
+    regs = build_regions(lab, off, stats, cents, kept(stats, min_area, max_area), shape)
+    return full_labels(lab, off, m01.shape[:2]), regs
 
 
 def picking_point(r: Region, stem_offset_px: float = 2.0, method: str = "below") -> tuple[float, float]:
@@ -136,5 +209,6 @@ def find_targets(mask: np.ndarray, min_area: int = 40, max_area: int = 200_000,
     """Connected regions of ``mask`` (nonzero = tender) within the area limits,
     in a deterministic order (top-to-bottom, then left-to-right by box)."""
     m = clean_mask(mask, open_px, close_px)
-    _, regs = regions(m, min_area, max_area)
+    lab, off, stats, cents = components(m)
+    regs = build_regions(lab, off, stats, cents, kept(stats, min_area, max_area), shape=pick != "below")
     return sort_targets([to_target(r, shape_confidence(r, min_area), stem_offset_px, pick) for r in regs])

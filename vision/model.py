@@ -3,19 +3,18 @@
 * :class:`LinearModel` -- the paper's rule (Eq. 1/4), full resolution, exact.
 * :class:`ColourRegionModel` -- the stronger model: a quantised-colour
   likelihood table (32 levels per channel, log-likelihood ratio of tender vs
-  background, looked up with ``cv2.calcBackProject`` at half resolution to
-  stay within the frame budget) proposes regions; a logistic region
-  classifier on shape, colour and texture features (log area, elongation,
-  fill, perimeter ratio, colour means and spreads, mean likelihood, mean
-  |Laplacian|) accepts them and gives a calibrated probability, used as the
-  target's confidence.
+  background, ``cv2.calcBackProject``), box-smoothed, proposes regions; a
+  boosted-tree region classifier on vectorised shape, colour and texture
+  features (:mod:`.regionfeat`, evaluated in numpy) accepts them and gives
+  the probability used as the target's confidence.
 
 Model file format (``.npz``, written by ``teapluck-vision fit``): key ``meta``
 is a JSON string ``{"format": "teapluck-vision-model", "version": 1,
-"kind": "linear" | "colour-region", ...}``; a linear model stores x, y, z, t
-in ``meta``; a colour-region model adds arrays ``table`` (32x32x32 uint8,
-128 + 16*LLR, B,G,R order), ``mean``, ``std``, ``w`` (feature scaling and
-weights) and ``b``, with ``pixel_thr``, ``region_thr``, ``scale`` in ``meta``.
+"kind": "linear" | "colour-region", ...}``; a linear model (version 1) stores
+x, y, z, t in ``meta``; a colour-region model (version 2) adds arrays
+``table`` (32x32x32 uint8, 128 + 16*LLR, B,G,R order) and the tree arrays of
+:meth:`TreeEnsemble.arrays`, with ``pixel_thr``, ``region_thr``, ``scale``,
+``blur`` in ``meta``.
 """
 from __future__ import annotations
 
@@ -27,13 +26,14 @@ from typing import Any, Protocol
 import cv2
 import numpy as np
 
-from teapluck.vision.detect import Region, clean_mask, regions, shape_confidence
+from teapluck.vision.detect import (Region, build_regions, clean_mask, components, find_targets, full_labels, kept,
+                                    regions, shape_confidence)
+from teapluck.vision.regionfeat import FEATURES, TreeEnsemble, region_features
 from teapluck.vision.segment import LinearColorRule, check_frame
+from teapluck.vision.targets import Target
 
 FORMAT = "teapluck-vision-model"
 BINS = 32
-FEATURES = ("log_area", "elongation", "fill", "perim_ratio", "mean_b", "mean_g", "mean_r",
-            "std_b", "std_g", "std_r", "mean_llr", "mean_lap", "exg")
 
 
 class ModelFileError(ValueError):
@@ -64,48 +64,37 @@ class LinearModel:
         labels, regs = regions(clean_mask(m, open_px), min_area, max_area)
         return m, labels, regs, [shape_confidence(r, min_area) for r in regs]
 
+    def targets(self, bgr: np.ndarray, min_area: int, max_area: int, open_px: int = 3,
+                pick: str = "below") -> tuple[Target, ...]:
+        """The runtime's path: mask -> :func:`find_targets` (no label image)."""
+        return find_targets(self.mask(bgr), min_area, max_area, open_px, pick=pick)
+
     def meta(self) -> dict[str, Any]:
         r = self.rule
         return {"kind": "linear", "x": r.x, "y": r.y, "z": r.z, "t": r.t}
 
 
-def region_features(bgr: np.ndarray, llr: np.ndarray, lap: np.ndarray, labels: np.ndarray,
-                    r: Region) -> np.ndarray:
-    x, y, w, h = r.box
-    sub = (labels[y:y + h, x:x + w] == r.label).astype(np.uint8)
-    roi = bgr[y:y + h, x:x + w]
-    mean, std = cv2.meanStdDev(roi, mask=sub)
-    ml = cv2.mean(llr[y:y + h, x:x + w], mask=sub)[0]
-    mp = cv2.mean(lap[y:y + h, x:x + w], mask=sub)[0]
-    cnts, _ = cv2.findContours(sub, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    perim = sum(cv2.arcLength(c, True) for c in cnts)
-    m = mean.ravel()
-    exg = (2 * m[1] - m[0] - m[2]) / 255.0
-    return np.array([np.log(r.area), min(r.elongation, 10.0), r.fill,
-                     perim / (2 * np.sqrt(np.pi * r.area)),
-                     *(m / 255.0), *(std.ravel() / 255.0), (ml - 128) / 16.0, mp / 32.0, exg], np.float64)
-
-
 @dataclass
 class ColourRegionModel:
-    table: np.ndarray  # 32x32x32 uint8, 128 + 16*LLR
-    mean: np.ndarray
-    std: np.ndarray
-    w: np.ndarray
-    b: float
-    pixel_thr: int = 128
+    """Colour LLR table -> candidate regions -> tree-ensemble region classifier.
+
+    Pixels: ``table`` (32x32x32 uint8, 128 + 16*LLR, B,G,R index order),
+    looked up with ``cv2.calcBackProject`` at 1/``scale`` resolution,
+    optionally box-smoothed (``blur`` px), kept where >= ``pixel_thr``.
+    Regions: opening, fast components, area limits, then the vectorised
+    features of :mod:`.regionfeat` and a boosted-tree ensemble (numpy
+    evaluation) giving the probability; kept when >= ``region_thr``."""
+
+    table: np.ndarray
+    trees: TreeEnsemble
+    pixel_thr: int = 144
     region_thr: float = 0.5
-    scale: int = 2
+    scale: int = 1
+    blur: int = 1
     kind: str = "colour-region"
 
     def __post_init__(self) -> None:
         self._hist = cv2.Mat(np.ascontiguousarray(self.table, np.float32), wrap_channels=False)
-
-    def llr_map(self, bgr: np.ndarray) -> np.ndarray:
-        """Quantised LLR (uint8, 128 + 16*LLR) at 1/scale resolution."""
-        check_frame(bgr)
-        small = self.downscale(bgr)
-        return cv2.calcBackProject([small], [0, 1, 2], self._hist, [0, 256, 0, 256, 0, 256], 1)
 
     def downscale(self, bgr: np.ndarray) -> np.ndarray:
         if self.scale == 1:
@@ -113,75 +102,73 @@ class ColourRegionModel:
         h, w = bgr.shape[:2]
         return cv2.resize(bgr, (max(1, w // self.scale), max(1, h // self.scale)), interpolation=cv2.INTER_AREA)
 
+    def llr_map(self, small: np.ndarray) -> np.ndarray:
+        llr = cv2.calcBackProject([small], [0, 1, 2], self._hist, [0, 256, 0, 256, 0, 256], 1)
+        return cv2.blur(llr, (self.blur, self.blur)) if self.blur > 1 else llr
+
     def mask(self, bgr: np.ndarray) -> np.ndarray:
-        """Pixel mask (0/255) of the colour table, upscaled to the frame."""
-        llr = self.llr_map(bgr)
-        _, m = cv2.threshold(llr, self.pixel_thr - 1, 255, cv2.THRESH_BINARY)
+        """Pixel mask (0/255) of the colour table, at frame size."""
+        check_frame(bgr)
+        _, m = cv2.threshold(self.llr_map(self.downscale(bgr)), self.pixel_thr - 1, 255, cv2.THRESH_BINARY)
         if self.scale != 1:
             m = cv2.resize(m, (bgr.shape[1], bgr.shape[0]), interpolation=cv2.INTER_NEAREST)
         return m
 
-    def candidates(self, bgr: np.ndarray, min_area: int, max_area: int, open_px: int = 3
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[Region]]:
-        """(small image, llr, |laplacian|, labels, regions) at 1/scale resolution."""
+    def candidates(self, bgr: np.ndarray, min_area: int, max_area: int, open_px: int = 3):
+        """(small, llr, kept-label crop, crop offset, kept stats, kept centroids, features)."""
         small = self.downscale(bgr)
-        llr = cv2.calcBackProject([small], [0, 1, 2], self._hist, [0, 256, 0, 256, 0, 256], 1)
+        llr = self.llr_map(small)
         _, m = cv2.threshold(llr, self.pixel_thr - 1, 1, cv2.THRESH_BINARY)
         s2 = self.scale * self.scale
-        labels, regs = regions(clean_mask(m, max(1, open_px)), max(1, min_area // s2), max_area // s2)
-        gray = cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
-        lap = cv2.convertScaleAbs(cv2.Laplacian(gray, cv2.CV_16S, ksize=3))
-        return small, llr, lap, labels, regs
-
-    def probabilities(self, feats: np.ndarray) -> np.ndarray:
-        if len(feats) == 0:
-            return np.zeros(0)
-        z = ((feats - self.mean) / self.std) @ self.w + self.b
-        return 1.0 / (1.0 + np.exp(-np.clip(z, -30, 30)))
+        lab, off, stats, cents = components(clean_mask(m, max(1, open_px)))
+        idx = kept(stats, max(1, min_area // s2), max(1, max_area // s2))
+        lut = np.zeros(len(stats), np.int32)
+        lut[idx] = np.arange(1, len(idx) + 1, dtype=np.int32)
+        klab = lut[lab] if lab.size else lab.astype(np.int32)
+        st, ce = stats[idx], cents[idx]
+        fm = np.array(cv2.mean(small)[:3])
+        feats = region_features(small, llr, klab, off, st, ce, fm)
+        return small, llr, klab, off, st, ce, feats
 
     def detect(self, bgr: np.ndarray, min_area: int, max_area: int, open_px: int = 3
                ) -> tuple[np.ndarray, np.ndarray, list[Region], list[float]]:
         """Accepted regions with probabilities, mapped back to frame pixels."""
         check_frame(bgr)
-        small, llr, lap, labels, regs = self.candidates(bgr, min_area, max_area, open_px)
-        feats = np.array([region_features(small, llr, lap, labels, r) for r in regs]).reshape(len(regs), -1)
-        p = self.probabilities(feats)
-        keep = [i for i in range(len(regs)) if p[i] >= self.region_thr]
-        s = self.scale
+        small, llr, klab, off, st, ce, feats = self.candidates(bgr, min_area, max_area, open_px)
+        p = self.trees.proba(feats)
+        acc = np.flatnonzero(p >= self.region_thr)
+        lut = np.zeros(len(st) + 1, np.int32)
+        lut[acc + 1] = np.arange(1, len(acc) + 1, dtype=np.int32)
         h, w = bgr.shape[:2]
-        keep_lab = np.zeros(len(regs) + 1, np.int32)
-        lut = {}
-        for n, i in enumerate(keep, 1):
-            lut[regs[i].label] = n
-        lab_small = np.zeros_like(labels)
-        out_regs: list[Region] = []
-        for i in keep:
-            r = regs[i]
-            n = lut[r.label]
-            x, y, bw, bh = r.box
-            sub = labels[y:y + bh, x:x + bw]
-            lab_small[y:y + bh, x:x + bw][sub == r.label] = n
-            out_regs.append(Region(n, (x * s, y * s, bw * s, bh * s), r.area * s * s,
-                                   ((r.centroid[0] + 0.5) * s - 0.5, (r.centroid[1] + 0.5) * s - 0.5),
-                                   r.axis, r.elongation, r.length * s,
-                                   ((r.bottom[0] + 0.5) * s - 0.5, (r.bottom[1] + 0.5) * s - 0.5), r.fill,
-                                   (r.lowest + 1) * s - 1))
-        del keep_lab
-        lab = cv2.resize(lab_small, (w, h), interpolation=cv2.INTER_NEAREST) if s != 1 else lab_small
+        lab_small = full_labels(klab, off, small.shape[:2], lut if len(st) else None)
+        stats = np.vstack([np.zeros((1, 5), np.int32), st[acc]]) if len(st) else np.zeros((1, 5), np.int32)
+        cents = np.vstack([np.zeros((1, 2)), ce[acc]]) if len(st) else np.zeros((1, 2))
+        crop = klab if not len(st) else (lut[klab] if klab.size else klab)
+        regs = build_regions(crop, off, stats, cents, np.arange(1, len(acc) + 1), shape=True)
+        s = self.scale
+        if s != 1:
+            regs = [Region(r.label, tuple(v * s for v in r.box), r.area * s * s,  # type: ignore[arg-type]
+                           ((r.centroid[0] + 0.5) * s - 0.5, (r.centroid[1] + 0.5) * s - 0.5),
+                           r.axis, r.elongation, r.length * s,
+                           ((r.bottom[0] + 0.5) * s - 0.5, (r.bottom[1] + 0.5) * s - 0.5), r.fill,
+                           (r.lowest + 1) * s - 1) for r in regs]
+            lab = cv2.resize(lab_small, (w, h), interpolation=cv2.INTER_NEAREST)
+        else:
+            lab = lab_small
         m = ((lab > 0).astype(np.uint8)) * 255
-        return m, lab, out_regs, [float(p[i]) for i in keep]
+        return m, lab, regs, [float(v) for v in p[acc]]
 
     def meta(self) -> dict[str, Any]:
         return {"kind": self.kind, "pixel_thr": int(self.pixel_thr), "region_thr": float(self.region_thr),
-                "scale": int(self.scale), "features": list(FEATURES)}
+                "scale": int(self.scale), "blur": int(self.blur), "features": list(FEATURES)}
 
 
 def save_model(model: LinearModel | ColourRegionModel, path: Path | str, extra: dict[str, Any] | None = None) -> None:
     meta = {"format": FORMAT, "version": 1, **model.meta(), **(extra or {})}
     arrays: dict[str, np.ndarray] = {}
     if isinstance(model, ColourRegionModel):
-        arrays = {"table": model.table.astype(np.uint8), "mean": model.mean, "std": model.std,
-                  "w": model.w, "b": np.array([model.b])}
+        meta["version"] = 2
+        arrays = {"table": model.table.astype(np.uint8), **model.trees.arrays()}
     with open(path, "wb") as f:
         np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
 
@@ -199,7 +186,7 @@ def load_model(path: Path | str) -> LinearModel | ColourRegionModel:
         raise ModelFileError(f"{path}: not a teapluck-vision model file ({type(e).__name__}: {e})") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise ModelFileError(f"{path}: not a teapluck-vision model file (missing format tag)")
-    if meta.get("version") != 1:
+    if meta.get("version") not in (1, 2) or (meta.get("kind") == "colour-region" and meta.get("version") != 2):
         raise ModelFileError(f"{path}: unsupported model version {meta.get('version')!r}")
     kind = meta.get("kind")
     try:
@@ -209,8 +196,8 @@ def load_model(path: Path | str) -> LinearModel | ColourRegionModel:
             tbl = arrays["table"]
             if tbl.shape != (BINS, BINS, BINS):
                 raise ModelFileError(f"{path}: colour table has shape {tbl.shape}, expected 32x32x32")
-            return ColourRegionModel(tbl, arrays["mean"], arrays["std"], arrays["w"], float(arrays["b"][0]),
-                                     int(meta["pixel_thr"]), float(meta["region_thr"]), int(meta["scale"]))
+            return ColourRegionModel(tbl, TreeEnsemble.from_arrays(arrays), int(meta["pixel_thr"]),
+                                     float(meta["region_thr"]), int(meta["scale"]), int(meta.get("blur", 1)))
     except KeyError as e:
         raise ModelFileError(f"{path}: model file lacks {e}") from None
     raise ModelFileError(f"{path}: unknown model kind {kind!r}")

@@ -55,4 +55,9 @@ class VisionStage:
         return Analysis(m, lab, regs, tuple(p[0] for p in pairs), tuple(p[1] for p in pairs))
 
     def __call__(self, bgr: np.ndarray) -> tuple[Target, ...]:
+        """Targets of one frame (same as ``analyse(bgr).targets``, without
+        building the label image when the model has a fast path)."""
+        fast = getattr(self.model, "targets", None)
+        if fast is not None:
+            return fast(bgr, self.min_area, self.max_area, self.open_px, self.pick)
         return sort_targets(list(self.analyse(bgr).targets))

@@ -22,7 +22,9 @@ import cv2
 import numpy as np
 
 from teapluck.vision.dataset import Item, instance_masks, read_image
-from teapluck.vision.model import BINS, ColourRegionModel, region_features
+from teapluck.vision.detect import full_labels
+from teapluck.vision.model import BINS, ColourRegionModel
+from teapluck.vision.regionfeat import TreeEnsemble
 
 Progress = Callable[[str], None]
 
@@ -55,7 +57,7 @@ def logistic_fit(X: np.ndarray, y: np.ndarray, lam: float = 1e-2, iters: int = 5
 class _Cand:
     feats: np.ndarray  # n_regions x d
     pos: np.ndarray  # region overlaps a shoot
-    cover: list[list[int]]  # per shoot: indices of regions overlapping it
+    cover: list[np.ndarray]  # per shoot: indices of regions overlapping it
     group: str
 
 
@@ -73,9 +75,41 @@ def _load(items: Sequence[Item], scale: int) -> list[tuple[Item, np.ndarray, lis
     return out
 
 
-def fit_colour_region(items: Sequence[Item], min_area: int = 40, max_area: int = 200_000, scale: int = 2,
-                      lam: float = 1e-2, progress: Progress | None = None) -> ColourRegionModel:
-    """Fit the colour table and region classifier on ``items`` (seconds)."""
+def _boosted(X: np.ndarray, y: np.ndarray, seed: int = 0):  # noqa: ANN202 - sklearn is optional
+    try:
+        from sklearn.ensemble import HistGradientBoostingClassifier
+    except ImportError as e:  # pragma: no cover - depends on the environment
+        raise RuntimeError("fitting the colour-region model needs scikit-learn (pip install scikit-learn)") from e
+    return HistGradientBoostingClassifier(max_iter=200, learning_rate=0.1, max_leaf_nodes=15,
+                                          l2_regularization=1.0, random_state=seed).fit(X, y)
+
+
+def _score(cands: Sequence[_Cand], probs: Sequence[np.ndarray], thr: float) -> tuple[float, float]:
+    ident = mis = n = 0
+    for c, p in zip(cands, probs):
+        acc = p >= thr
+        n += len(c.cover)
+        ident += sum(1 for cv in c.cover if len(cv) and acc[cv].any())
+        mis += int(np.count_nonzero(acc & ~c.pos))
+    return ident / max(n, 1), mis / max(n, 1)
+
+
+def choose_threshold(cands: Sequence[_Cand], probs: Sequence[np.ndarray], max_rm: float = 0.08) -> float:
+    """Highest R_i with R_m <= ``max_rm`` on out-of-fold probabilities (else
+    the best R_i - R_m)."""
+    grid = np.round(np.arange(0.02, 0.99, 0.01), 2)
+    res = [(t, *_score(cands, probs, t)) for t in grid]
+    ok = [r for r in res if r[2] <= max_rm]
+    if ok:
+        return float(max(ok, key=lambda r: (r[1], r[0]))[0])
+    return float(max(res, key=lambda r: r[1] - r[2])[0])
+
+
+def fit_colour_region(items: Sequence[Item], min_area: int = 40, max_area: int = 200_000, scale: int = 1,
+                      blur: int = 5, pixel_llr: float = 0.0, max_rm: float = 0.08,
+                      progress: Progress | None = None) -> ColourRegionModel:
+    """Fit the colour table and region classifier on ``items`` (about a
+    minute for 130 tiles; needs scikit-learn at fit time only)."""
     if not items:
         raise ValueError("fit_colour_region: no training images")
     data = _load(items, scale)
@@ -88,57 +122,47 @@ def fit_colour_region(items: Sequence[Item], min_area: int = 40, max_area: int =
         idx = _quant_index(img)
         ht += np.bincount(idx[gt], minlength=BINS ** 3)
         hb += np.bincount(idx[~gt], minlength=BINS ** 3)
-    a = 1.0
+    a = 1.0  # Laplace smoothing
     llr = np.log((ht + a) / (ht.sum() + a * ht.size)) - np.log((hb + a) / (hb.sum() + a * hb.size))
     table = np.clip(np.round(128 + 16 * llr), 0, 255).astype(np.uint8).reshape(BINS, BINS, BINS)
+    pixel_thr = int(round(128 + 16 * pixel_llr))
     if progress:
         progress(f"colour table from {int(ht.sum())} tender / {int(hb.sum())} background pixels")
-    d = 13
-    proto = ColourRegionModel(table, np.zeros(d), np.ones(d), np.zeros(d), 0.0, 128, 0.5, 1)
+    proto = ColourRegionModel(table, TreeEnsemble(np.array([-1]), np.zeros(1), np.zeros(1, np.int64),
+                                                  np.zeros(1, np.int64), np.zeros(1), np.zeros(1, np.int64), 0.0),
+                              pixel_thr, 0.5, 1, blur)
     cands: list[_Cand] = []
     for it, img, shoots in data:
-        small, ll, lap, labels, regs = proto.candidates(img, max(1, min_area // scale ** 2) * 1,
-                                                        max_area // scale ** 2)
-        feats = np.array([region_features(small, ll, lap, labels, r) for r in regs]).reshape(len(regs), d)
-        pos = np.zeros(len(regs), bool)
-        index = {r.label: k for k, r in enumerate(regs)}
+        _, _, klab, off, st, _, feats = proto.candidates(img, max(1, min_area // scale ** 2), max_area // scale ** 2)
+        lab = full_labels(klab, off, img.shape[:2])
+        pos = np.zeros(len(st), bool)
         cover = []
         for s in shoots:
-            ls = [index[int(v)] for v in np.unique(labels[s > 0]) if int(v) in index]
+            ls = np.unique(lab[s > 0])
+            ls = ls[ls > 0] - 1
             pos[ls] = True
             cover.append(ls)
         cands.append(_Cand(feats, pos, cover, it.group))
     X = np.vstack([c.feats for c in cands])
-    y = np.concatenate([c.pos for c in cands]).astype(np.float64)
+    y = np.concatenate([c.pos for c in cands])
     if len(X) == 0 or y.min() == y.max():
         raise ValueError("fit_colour_region: need both shoot and non-shoot candidate regions")
-    mean, std = X.mean(0), X.std(0) + 1e-9
     groups = sorted({c.group for c in cands})
-    # out-of-fold probabilities for the threshold
-    oof = [np.zeros(len(c.feats)) for c in cands]
-    folds = groups if len(groups) >= 2 else [str(k % 3) for k in range(3)]
     fold_of = [c.group if len(groups) >= 2 else str(k % 3) for k, c in enumerate(cands)]
-    for f in folds:
+    oof = [np.zeros(len(c.feats)) for c in cands]
+    for f in sorted(set(fold_of)):
         tr = [k for k in range(len(cands)) if fold_of[k] != f]
-        te = [k for k in range(len(cands)) if fold_of[k] == f]
-        Xtr = np.vstack([cands[k].feats for k in tr])
-        ytr = np.concatenate([cands[k].pos for k in tr]).astype(np.float64)
-        if len(te) == 0 or ytr.min() == ytr.max():
+        ytr = np.concatenate([cands[k].pos for k in tr])
+        if ytr.min() == ytr.max():
             continue
-        w, b = logistic_fit((Xtr - mean) / std, ytr, lam)
-        for k in te:
-            oof[k] = 1 / (1 + np.exp(-np.clip(((cands[k].feats - mean) / std) @ w + b, -30, 30)))
-    best = (-1e9, 0.5)
-    for thr in np.arange(0.05, 0.96, 0.01):
-        ident = mis = 0
-        for c, p in zip(cands, oof):
-            acc = p >= thr
-            ident += sum(1 for cv in c.cover if any(acc[i] for i in cv))
-            mis += int(np.count_nonzero(acc & ~c.pos))
-        score = ident - mis
-        if score > best[0]:
-            best = (score, float(thr))
-    w, b = logistic_fit((X - mean) / std, y, lam)
+        clf = TreeEnsemble.from_sklearn(_boosted(np.vstack([cands[k].feats for k in tr]), ytr))
+        for k in range(len(cands)):
+            if fold_of[k] == f:
+                oof[k] = clf.proba(cands[k].feats)
+    thr = choose_threshold(cands, oof, max_rm)
+    trees = TreeEnsemble.from_sklearn(_boosted(X, y))
     if progress:
-        progress(f"region classifier on {len(X)} regions ({int(y.sum())} shoot), threshold {best[1]:.2f}")
-    return ColourRegionModel(table, mean, std, w, b, 128, round(best[1], 2), scale)
+        ri, rm = _score(cands, oof, thr)
+        progress(f"region classifier on {len(X)} regions ({int(y.sum())} shoot), threshold {thr:.2f} "
+                 f"(out-of-fold R_i {ri:.3f} R_m {rm:.3f})")
+    return ColourRegionModel(table, trees, pixel_thr, thr, scale, blur)

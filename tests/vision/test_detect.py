@@ -33,3 +33,34 @@ def test_synthetic_scene_picking_points():
         if near:
             px, py = near[0].picking_point
             assert abs(px - s.pick[0]) < 0.6 * s.size and abs(py - s.pick[1]) < 0.6 * s.size
+
+
+def _ref_stats(m01):
+    import cv2
+    return cv2.connectedComponentsWithStats(m01, connectivity=8, ltype=cv2.CV_32S)
+
+
+def test_fast_components_equal_opencv_reference():
+    import cv2
+    from teapluck.vision.detect import components, full_labels
+    rng = np.random.default_rng(5)
+    for k in range(30):
+        h, w = int(rng.integers(1, 90)), int(rng.integers(1, 90))
+        m = (rng.random((h, w)) < rng.uniform(0.01, 0.6)).astype(np.uint8)
+        if k % 3 == 0:
+            m[: int(rng.integers(0, h + 1))] = 0
+            m[:, : int(rng.integers(0, w + 1))] = 0
+        n, lab, st, ce = _ref_stats(m)
+        flab, off, fst, fce = components(m)
+        assert len(fst) == n
+        if n > 1:
+            assert np.array_equal(fst[1:], st[1:]) and np.array_equal(fce[1:], ce[1:])
+            assert np.array_equal(full_labels(flab, off, m.shape), lab)
+
+
+def test_find_targets_fast_path_equals_analysis():
+    rng = np.random.default_rng(11)
+    img, _ = Scene.random(rng, 640, 480, n=10).render()
+    for pick in ("below", "axis"):
+        st = VisionStage(LinearColorRule(), pick=pick)
+        assert st(img) == st.analyse(img).targets

@@ -1,0 +1,46 @@
+import numpy as np
+import pytest
+
+from teapluck.drivers.scenes import Scene
+from teapluck.vision.regionfeat import TreeEnsemble
+
+
+def test_tree_ensemble_equals_sklearn():
+    sk = pytest.importorskip("sklearn.ensemble")
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(800, 5))
+    y = (X[:, 0] + X[:, 1] ** 2 + rng.normal(size=800)) > 1
+    m = sk.HistGradientBoostingClassifier(max_iter=30, max_leaf_nodes=15, random_state=0).fit(X, y)
+    t = TreeEnsemble.from_sklearn(m)
+    assert np.allclose(t.proba(X), m.predict_proba(X)[:, 1], atol=1e-12)
+    t2 = TreeEnsemble.from_arrays(t.arrays())
+    assert np.array_equal(t2.proba(X), t.proba(X))
+
+
+def test_colour_region_fit_save_load_detect(tmp_path):
+    pytest.importorskip("sklearn")
+    import cv2
+    from teapluck.vision.dataset import load_dataset
+    from teapluck.vision.evaluate import evaluate
+    from teapluck.vision.model import load_model, save_model
+    from teapluck.vision.stage import VisionStage
+    from teapluck.vision.train import fit_colour_region
+    rng = np.random.default_rng(7)
+    for i in range(6):
+        img, mask = Scene.random(rng, 320, 240, n=6).render()
+        col = [int(v) for v in np.median(img[mask > 0], axis=0)]
+        for _ in range(4):  # unlabelled tender-coloured distractors: false candidates
+            c = (int(rng.integers(10, 310)), int(rng.integers(10, 230)))
+            if not mask[max(0, c[1] - 12):c[1] + 12, max(0, c[0] - 12):c[0] + 12].any():
+                cv2.circle(img, c, 6, col, -1)
+        cv2.imwrite(str(tmp_path / f"cam{i % 3}_{i}.png"), img)
+        cv2.imwrite(str(tmp_path / f"cam{i % 3}_{i}_mask.png"), mask)
+    ds = load_dataset(tmp_path)
+    m = fit_colour_region(ds.items, min_area=20)
+    save_model(m, tmp_path / "cr.npz")
+    m2 = load_model(tmp_path / "cr.npz")
+    st = VisionStage(m2, min_area=20)
+    rep = evaluate(st, ds).total.summary()
+    assert rep["R_i"] > 0.7 and rep["R_m"] < 0.5
+    img, _ = Scene.random(np.random.default_rng(1), 320, 240, n=6).render()
+    assert st(img) == st.analyse(img).targets == VisionStage(m, min_area=20).analyse(img).targets

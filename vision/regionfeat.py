@@ -1,0 +1,144 @@
+"""Vectorised per-region features and a numpy tree-ensemble evaluator for
+the colour-region model (no per-region Python loop, no scikit-learn at run
+time).
+
+Features (:data:`FEATURES`), per kept component of the candidate mask, all
+from ``np.bincount`` over the component labels of the candidate pixels:
+log area, box aspect (w/h), fill (area / box area), log elongation and log
+major variance of the second moments, per channel B, G, R the mean, spread
+and mean minus the frame's mean (a per-frame white-balance reference: it is
+what carries over to an unseen camera), ExG of the means, mean and spread of
+the pixel log-likelihood ratio, mean |Laplacian| (texture).
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+FEATURES = ("log_area", "aspect", "fill", "log_elong", "log_major", "mean_b", "std_b", "rel_b",
+            "mean_g", "std_g", "rel_g", "mean_r", "std_r", "rel_r", "exg", "mean_llr", "std_llr", "mean_lap")
+
+
+def region_features(img: np.ndarray, llr: np.ndarray, klab: np.ndarray, off: tuple[int, int],
+                    stats: np.ndarray, cents: np.ndarray, frame_mean: np.ndarray) -> np.ndarray:
+    """n x len(FEATURES) features of the kept regions 1..n.
+
+    ``klab`` is the label image of the crop at ``off`` (0 = not kept, k =
+    k-th kept region), ``stats``/``cents`` the kept regions' rows (frame
+    coordinates), ``img`` (BGR) and ``llr`` (float LLR or uint8 128 + 16 LLR)
+    frame-sized at the same scale."""
+    k = len(stats)
+    if k == 0:
+        return np.zeros((0, len(FEATURES)))
+    x0, y0 = off
+    h, w = klab.shape
+    flat = klab.ravel()
+    sel = np.flatnonzero(flat)
+    lab = flat[sel].astype(np.intp)
+    ys, xs = np.divmod(sel, w)
+    crop = img[y0:y0 + h, x0:x0 + w]
+    px = crop.reshape(-1, 3)[sel].astype(np.float64)
+    ll = llr[y0:y0 + h, x0:x0 + w].ravel()[sel].astype(np.float64)
+    if llr.dtype == np.uint8:
+        ll = (ll - 128.0) / 16.0
+    gray = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY)
+    lap = np.abs(cv2.Laplacian(gray, cv2.CV_16S, ksize=3)).ravel()[sel].astype(np.float64)
+
+    def bc(v: np.ndarray) -> np.ndarray:
+        return np.bincount(lab, weights=v, minlength=k + 1)[1:]
+
+    a = stats[:, 4].astype(np.float64)
+    bw, bh = stats[:, 2].astype(np.float64), stats[:, 3].astype(np.float64)
+    dx = xs + (x0 - cents[:, 0])[lab - 1]
+    dy = ys + (y0 - cents[:, 1])[lab - 1]
+    mxx, myy, mxy = bc(dx * dx) / a, bc(dy * dy) / a, bc(dx * dy) / a
+    tr, det = mxx + myy, mxx * myy - mxy * mxy
+    disc = np.sqrt(np.maximum(tr * tr / 4 - det, 0.0))
+    l1 = tr / 2 + disc
+    l2 = np.maximum(tr / 2 - disc, 1e-3)
+    f = [np.log(a), bw / bh, a / (bw * bh), 0.5 * np.log(np.maximum(l1, 1e-3) / l2), np.log(np.maximum(l1, 1e-3))]
+    mus = []
+    for c in range(3):
+        mu = bc(px[:, c]) / a
+        sd = np.sqrt(np.maximum(bc(px[:, c] ** 2) / a - mu * mu, 0.0))
+        mus.append(mu)
+        f += [mu / 255, sd / 255, (mu - frame_mean[c]) / 255]
+    f.append((2 * mus[1] - mus[0] - mus[2]) / 255)
+    ml = bc(ll) / a
+    f += [ml, np.sqrt(np.maximum(bc(ll * ll) / a - ml * ml, 0.0)), bc(lap) / a / 32]
+    return np.stack(f, 1)
+
+
+class TreeEnsemble:
+    """Sum of regression trees (+ baseline) -> logistic probability, evaluated
+    with numpy for all rows and all trees at once (depth iterations).
+
+    Arrays (one row per node, trees concatenated; child indices global):
+    ``feature`` (int, -1 for a leaf), ``threshold`` (go left when x <=
+    threshold), ``left``, ``right``, ``value``; ``roots`` the first node of
+    each tree; ``baseline`` the raw-score offset."""
+
+    def __init__(self, feature: np.ndarray, threshold: np.ndarray, left: np.ndarray, right: np.ndarray,
+                 value: np.ndarray, roots: np.ndarray, baseline: float) -> None:
+        self.feature = np.asarray(feature, np.int64)
+        self.threshold = np.asarray(threshold, np.float64)
+        self.left = np.asarray(left, np.int64)
+        self.right = np.asarray(right, np.int64)
+        self.value = np.asarray(value, np.float64)
+        self.roots = np.asarray(roots, np.int64)
+        self.baseline = float(baseline)
+        leaf = self.feature < 0
+        # leaves point to themselves so the descent can run a fixed number of steps
+        self.left = np.where(leaf, np.arange(len(leaf)), self.left)
+        self.right = np.where(leaf, np.arange(len(leaf)), self.right)
+        self._feat = np.where(leaf, 0, self.feature)
+        self._thr = np.where(leaf, np.inf, self.threshold)
+        self.depth = self._max_depth()
+
+    def _max_depth(self) -> int:
+        """Longest root-to-leaf path (parents are stored before children)."""
+        depth = np.zeros(len(self.feature), np.int64)
+        for i in np.flatnonzero(self.feature >= 0).tolist():
+            depth[self.left[i]] = depth[self.right[i]] = depth[i] + 1
+        return int(depth.max()) if len(depth) else 0
+
+    @classmethod
+    def from_sklearn(cls, model) -> "TreeEnsemble":  # noqa: ANN001 - sklearn is optional
+        feats, thrs, lefts, rights, vals, roots = [], [], [], [], [], []
+        base = 0
+        for (pred,) in model._predictors:
+            nd = pred.nodes
+            roots.append(base)
+            leaf = nd["is_leaf"].astype(bool)
+            feats.append(np.where(leaf, -1, nd["feature_idx"]))
+            thrs.append(nd["num_threshold"])
+            lefts.append(nd["left"].astype(np.int64) + base)
+            rights.append(nd["right"].astype(np.int64) + base)
+            vals.append(nd["value"])
+            base += len(nd)
+        return cls(np.concatenate(feats), np.concatenate(thrs), np.concatenate(lefts), np.concatenate(rights),
+                   np.concatenate(vals), np.array(roots), float(np.ravel(model._baseline_prediction)[0]))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {"t_feature": self.feature, "t_threshold": self.threshold, "t_left": self.left,
+                "t_right": self.right, "t_value": self.value, "t_roots": self.roots,
+                "t_baseline": np.array([self.baseline])}
+
+    @classmethod
+    def from_arrays(cls, a: dict[str, np.ndarray]) -> "TreeEnsemble":
+        return cls(a["t_feature"], a["t_threshold"], a["t_left"], a["t_right"], a["t_value"], a["t_roots"],
+                   float(a["t_baseline"][0]))
+
+    def raw(self, X: np.ndarray) -> np.ndarray:
+        n = len(X)
+        if n == 0:
+            return np.zeros(0)
+        node = np.broadcast_to(self.roots, (n, len(self.roots))).copy()
+        rows = np.arange(n)[:, None]
+        for _ in range(self.depth):
+            go_left = X[rows, self._feat[node]] <= self._thr[node]
+            node = np.where(go_left, self.left[node], self.right[node])
+        return self.value[node].sum(1) + self.baseline
+
+    def proba(self, X: np.ndarray) -> np.ndarray:
+        return 1.0 / (1.0 + np.exp(-np.clip(self.raw(X), -30, 30)))
