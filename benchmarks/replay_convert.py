@@ -108,19 +108,20 @@ def synthesise(path: Path, minutes: float) -> dict:
             "jpeg_bytes": sum(map(len, frames)) // len(frames)}
 
 
-def convert_child(log: str, out: str) -> None:
+def convert_child(log: str, out: str, extra: list[str]) -> None:
     """In the measuring subprocess: convert, then report time and peak RSS."""
     from teapluck.replays.cli import main
 
     t0 = time.perf_counter()
-    rc = main(["--save", out, "--quiet", "--progress", "never", log])
+    rc = main(["--save", out, "--quiet", "--progress", "never", *extra, log])
     dt = time.perf_counter() - t0
-    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    print(json.dumps({"rc": rc, "seconds": dt, "peak_rss_mb": peak_kb / 1024}))
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    print(json.dumps({"rc": rc, "seconds": dt, "peak_rss_mb": ru.ru_maxrss / 1024,
+                      "cpu_s": ru.ru_utime + ru.ru_stime}))
 
 
-def measure(log: Path, out: Path) -> dict:
-    p = subprocess.run([sys.executable, __file__, "--child", str(log), str(out)],
+def measure(log: Path, out: Path, extra: list[str]) -> dict:
+    p = subprocess.run([sys.executable, __file__, "--child", str(log), str(out), *extra],
                        capture_output=True, text=True)
     if p.returncode != 0:
         raise SystemExit(f"conversion failed: {p.stderr[-2000:]}")
@@ -133,10 +134,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--keep", metavar="DIR", help="keep (and reuse) the synthesised logs here")
     ap.add_argument("--rrd-dir", metavar="DIR", help="write the .rrd files here (e.g. /dev/shm, to measure "
                     "the converter rather than the disk); default: next to the logs")
-    ap.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
+    ap.add_argument("--max-fps", type=float, metavar="N", help="convert with --max-fps N (frames thinned in "
+                    "the recording)")
+    ap.add_argument("--repeat", type=int, default=1, help="convert each log this many times; the median is "
+                    "reported (the machine is shared and noisy)")
+    ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
-        convert_child(*args.child)
+        convert_child(args.child[0], args.child[1], args.child[2:])
         return 0
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="teapluck-bench-"))
     work.mkdir(parents=True, exist_ok=True)
@@ -149,15 +154,23 @@ def main(argv: list[str] | None = None) -> int:
             print(f"synthesised {log} ({info['bytes'] / 1e9:.2f} GB, {info['frames']} frames of "
                   f"~{info['jpeg_bytes'] / 1e3:.0f} kB) in {time.perf_counter() - t0:.0f} s", flush=True)
         out = Path(args.rrd_dir or work) / f"synth_{minutes:g}min.rrd"
-        r = measure(log, out)
-        speed = minutes * 60 / r["seconds"]
-        rows.append((minutes, log.stat().st_size, r["seconds"], speed, r["peak_rss_mb"], out.stat().st_size))
-        print(f"{minutes:g} min: converted in {r['seconds']:.2f} s = {speed:.0f}x real time, "
-              f"peak RSS {r['peak_rss_mb']:.0f} MB (rc {r['rc']})", flush=True)
-        out.unlink()
+        extra = ["--max-fps", f"{args.max_fps:g}"] if args.max_fps else []
+        runs = []
+        for _ in range(max(1, args.repeat)):
+            r = measure(log, out, extra)
+            speed = minutes * 60 / r["seconds"]
+            print(f"{minutes:g} min: converted in {r['seconds']:.2f} s = {speed:.0f}x real time, "
+                  f"peak RSS {r['peak_rss_mb']:.0f} MB, CPU {r['cpu_s']:.1f} s (rc {r['rc']})", flush=True)
+            runs.append((r, out.stat().st_size))
+            out.unlink()
+        runs.sort(key=lambda x: x[0]["seconds"])
+        r, rrd_bytes = runs[len(runs) // 2]
+        rows.append((minutes, log.stat().st_size, r["seconds"], minutes * 60 / r["seconds"],
+                     max(x[0]["peak_rss_mb"] for x in runs), rrd_bytes))
         if not args.keep:
             log.unlink()
-    print("\nminutes  log GB  seconds  x realtime  peak RSS MB  rrd GB")
+    print("\n(median seconds, highest peak RSS over the repeats)")
+    print("minutes  log GB  seconds  x realtime  peak RSS MB  rrd GB")
     for m, b, s, x, rss, rb in rows:
         print(f"{m:>7g}  {b / 1e9:>6.2f}  {s:>7.2f}  {x:>10.0f}  {rss:>11.0f}  {rb / 1e9:>6.2f}")
     return 0

@@ -46,6 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--masks", choices=("attempts", "all", "none"), default="attempts",
                    help="segmentation masks in the view: for the frames targets were chosen from "
                         "(default), every frame (slow: decodes each), or none")
+    p.add_argument("--max-fps", type=float, metavar="N",
+                   help="viewing/--save: put at most N frames per second of log time in the recording "
+                        "(the log keeps them all; default: every frame)")
     p.add_argument("--json", action="store_true", help="with --summary/--what-if: JSON on stdout")
     p.add_argument("--quiet", action="store_true", help="print only problems")
     p.add_argument("--progress", choices=("auto", "always", "never"), default="auto",
@@ -100,6 +103,9 @@ def main(argv: list[str] | None = None) -> int:
     if not logs:
         parser.print_usage(sys.stderr)
         print("teapluck-replay: give at least one LOG (or a folder of them)", file=sys.stderr)
+        return EXIT_USAGE
+    if args.max_fps is not None and not args.max_fps > 0:
+        print("teapluck-replay: --max-fps must be a number > 0", file=sys.stderr)
         return EXIT_USAGE
     if args.json and not (args.summary or args.what_if):
         print("teapluck-replay: --json goes with --summary or --what-if", file=sys.stderr)
@@ -257,14 +263,15 @@ def _view(args: argparse.Namespace, logs: list[Path]) -> int:
             bar = _bar(args, log)
             t0 = time.perf_counter()
             try:
-                st = log_to_rerun(log, rec, progress=bar, masks=args.masks)
+                st = log_to_rerun(log, rec, progress=bar, masks=args.masks, max_fps=args.max_fps)
             finally:
                 bar.close()
             _warn(log, st.problems)
             if st.problems:
                 status = EXIT_DIVERGED
             if not args.quiet:
-                print(f"{log}: {st.force_samples} force samples, {st.frames} frames, {st.masks} masks, "
+                shown = f" ({st.frames_recorded} in the recording)" if st.frames_recorded != st.frames else ""
+                print(f"{log}: {st.force_samples} force samples, {st.frames} frames{shown}, {st.masks} masks, "
                       f"{st.transitions} transitions, {st.attempts} attempts "
                       f"({time.perf_counter() - t0:.1f} s)")
         rec.flush()

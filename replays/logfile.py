@@ -24,12 +24,16 @@ skipped", and the CLIs exit non-zero on it.
 from __future__ import annotations
 
 import json
+import queue
 import struct
+import threading
 import zlib
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO, Callable, Iterator
+
+import numpy as np
 
 from teapluck.runtime.recorder import IMAGE_TOPIC, LOG_FORMAT_VERSION, METADATA_NAME
 
@@ -133,39 +137,110 @@ class LogReader:
         topics are yielded undecoded (``data`` is the message's bytes), for
         callers that decode many at once faster than one by one."""
         self._raw = raw
+        self._start()
+        for unit in self._units(stop_after_metadata, progress):
+            kind = unit[0]
+            if kind == "recs":
+                yield from self._inner(unit[1], topics)
+            elif kind == "chunk":
+                yield from self._inner(_split(unit[1], strict=True), topics)
+            elif kind == "call":
+                unit[1]()
+        self._finish(progress)
+
+    def batches(self, *, bulk: frozenset[str] | set[str] = frozenset(), progress: Progress | None = None,
+                prefetch: bool = True) -> Iterator[Batch]:
+        """The same messages as :meth:`messages` (same damage handling and
+        :attr:`problems`), a chunk at a time, for bulk consumers: messages on
+        ``bulk`` topics come undecoded in :attr:`Batch.bulk` (per topic, in
+        file order), the others decoded in :attr:`Batch.messages` (in file
+        order; image data are zero-copy views). With ``prefetch`` the file is
+        read, decompressed and CRC-checked on a worker thread (zstd and crc32
+        release the GIL) a few chunks ahead of the caller: bounded memory."""
+        self._raw = frozenset()
+        self._start()
+        units = self._units(False, None)
+        if prefetch:
+            units = _prefetch(units, PREFETCH_UNITS)
+        try:
+            for unit in units:
+                kind = unit[0]
+                if kind == "chunk":
+                    b = self._chunk_batch(unit[1], unit[2], unit[3], unit[4], bulk)
+                elif kind == "recs":
+                    b = self._recs_batch(unit[1], bulk)
+                else:
+                    if kind == "pos":
+                        if progress is not None:
+                            progress(unit[1], self.size)
+                    else:
+                        unit[1]()
+                    continue
+                if b.messages or b.bulk:
+                    yield b
+        finally:
+            close = getattr(units, "close", None)
+            if close is not None:
+                close()
+        self._finish(progress)
+
+    def _start(self) -> None:
         self.problems, self.count, self.lost, self.complete = [], 0, 0, False
         self._channels = {}
         self._unknown: Counter[int] = Counter()
         self._summary_tried = False
+
+    def _finish(self, progress: Progress | None) -> None:
+        if self._unknown:
+            n = sum(self._unknown.values())
+            self._problem(f"{n} messages on channels whose definition was lost were skipped")
+        if progress is not None:
+            progress(self.size, self.size)
+
+    def _units(self, stop_after_metadata: bool, progress: Progress | None) -> Iterator[tuple[Any, ...]]:
+        """The file walk, as units the consumers apply in order:
+        ``("recs", [(op, body), ...])`` -- records to interpret;
+        ``("chunk", raw, cids, offsets, ends)`` -- a chunk whose message
+        indexes account for every byte of its records (so they need no
+        record-by-record walk); ``("call", fn)`` -- a state change or a
+        problem, applied in file order; ``("pos", bytes_read)`` -- progress.
+        It touches no consumer state itself, so it can run on a worker thread
+        (:meth:`batches`)."""
+        call = self._call
         with open(self.path, "rb") as fh:
             fh.seek(8)
             pos, next_report = 8, 0
             while True:
-                if progress is not None and pos >= next_report:
-                    progress(pos, self.size)
+                if pos >= next_report:
+                    if progress is not None:
+                        progress(pos, self.size)
+                    else:
+                        yield ("pos", pos)
                     next_report = pos + (4 << 20)
                 head = fh.read(9)
                 if len(head) < 9:
-                    if not self.complete:
-                        self._problem(f"log is truncated (no end record) after {self.count} messages")
+                    yield call(self._truncated_at_end)
                     break
                 op, length = _REC.unpack(head)
                 sane = op in KNOWN_OPCODES and length <= MAX_RECORD
                 if sane and pos + 9 + length > self.size and not self._has_tail:
                     # the file ends inside this record: recover a chunk's intact prefix
                     if op == OP_CHUNK:
-                        yield from self._truncated_chunk(fh, topics)
-                    self._problem(f"log is truncated (cut inside the record at byte {pos}); "
-                                  f"{self.count} messages before the cut were read")
+                        recs = self._truncated_chunk(fh)
+                        if recs:
+                            yield ("recs", recs)
+                    at = pos
+                    yield call(lambda: self._problem(f"log is truncated (cut inside the record at byte {at}); "
+                                                     f"{self.count} messages before the cut were read"))
                     break
                 if not sane or pos + 9 + length > self.size:
                     new = self._resync(fh, pos + 1)
                     if new is None:
-                        self._problem(f"damaged record at byte {pos} (opcode {op:#x}, length {length}); "
-                                      f"nothing readable after it: {self.size - pos} bytes skipped")
+                        yield call(self._problem, f"damaged record at byte {pos} (opcode {op:#x}, length "
+                                   f"{length}); nothing readable after it: {self.size - pos} bytes skipped")
                         break
-                    self._problem(f"damaged record at byte {pos}: skipped {new - pos} bytes to the "
-                                  f"next chunk at byte {new}")
+                    yield call(self._problem, f"damaged record at byte {pos}: skipped {new - pos} bytes to the "
+                               f"next chunk at byte {new}")
                     pos = new
                     fh.seek(pos)
                     continue
@@ -175,34 +250,47 @@ class LogReader:
                     return  # the recorder writes its metadata before any data
                 if op == OP_CHUNK:
                     try:
-                        recs = self._chunk_records(body)
+                        raw = self._chunk_data(body)
                     except _Damage as e:
-                        self._skip_bad_chunk(fh, at, body, str(e))
+                        yield call(self._bad_chunk, at, body, str(e), self._read_indexes(fh))
                         pos = fh.tell()
                         continue
-                    yield from self._inner(recs, topics)
+                    indexes = self._read_indexes(fh)
+                    pos = fh.tell()
+                    tiled = _tiling(raw, indexes)
+                    if tiled is not None:
+                        yield ("chunk", raw, *tiled)
+                        continue
+                    try:
+                        recs = _split(raw, strict=True)
+                    except _Damage as e:
+                        yield call(self._bad_chunk, at, body, str(e), indexes)
+                        continue
+                    yield ("recs", recs)
                 elif op == OP_METADATA:
-                    self._metadata_record(body)
-                    if stop_after_metadata and self.metadata:
-                        return
+                    if stop_after_metadata:
+                        self._metadata_record(body)
+                        if self.metadata:
+                            return
+                    else:
+                        yield call(self._metadata_record, body)
                 elif op in (OP_CHANNEL, OP_MESSAGE, OP_SCHEMA):
-                    yield from self._inner([(op, body)], topics)
-                elif op == OP_DATA_END:
-                    self.complete = True
+                    yield ("recs", [(op, body)])
+                elif op in (OP_DATA_END, OP_FOOTER):
+                    yield call(setattr, self, "complete", True)
                     break  # the summary section repeats what the data had
-                elif op == OP_FOOTER:
-                    self.complete = True
-                    break
-            if stop_after_metadata:
-                return
-        if self._unknown:
-            n = sum(self._unknown.values())
-            self._problem(f"{n} messages on channels whose definition was lost were skipped")
-        if progress is not None:
-            progress(self.size, self.size)
+
+    @staticmethod
+    def _call(fn: Callable[..., Any], *args: Any) -> tuple[str, Callable[[], Any]]:
+        return ("call", (lambda: fn(*args)) if args else fn)
+
+    def _truncated_at_end(self) -> None:
+        if not self.complete:
+            self._problem(f"log is truncated (no end record) after {self.count} messages")
 
     # -- records ---------------------------------------------------------------
-    def _chunk_records(self, body: bytes) -> list[tuple[int, bytes]]:
+    def _chunk_data(self, body: bytes) -> bytes:
+        """A chunk's decompressed, CRC-checked records."""
         try:
             _s, _e, usize, crc = _CHUNK_HEAD.unpack_from(body, 0)
             comp, off = _string(body, 28)
@@ -216,7 +304,7 @@ class LogReader:
 
                 raw = zstandard.ZstdDecompressor().decompress(data, max_output_size=usize)
             elif comp == "":
-                raw = data
+                raw = bytes(data)
             elif comp == "lz4":
                 import lz4.frame
 
@@ -231,19 +319,96 @@ class LogReader:
             raise _Damage(f"decompressed to {len(raw)} bytes, expected {usize}")
         if self.validate_crcs and crc and zlib.crc32(raw) != crc:
             raise _Damage("CRC mismatch")
-        return _split(raw, strict=True)
+        return raw
 
-    def _inner(self, recs: list[tuple[int, bytes]], topics: set[str] | None) -> Iterator[LogMessage]:
+    def _read_indexes(self, fh: BinaryIO) -> list[bytes]:
+        """The message index records right after a chunk (leaves ``fh``
+        after them; anything else is left for the walk)."""
+        out: list[bytes] = []
+        while True:
+            here = fh.tell()
+            head = fh.read(9)
+            if len(head) < 9:
+                fh.seek(here)
+                break
+            op, length = _REC.unpack(head)
+            if op != OP_MESSAGE_INDEX or here + 9 + length > self.size:
+                fh.seek(here)
+                break
+            b = fh.read(length)
+            if len(b) != length:
+                fh.seek(here)
+                break
+            out.append(b)
+        return out
+
+    def _known(self, cid: int) -> _Channel | None:
+        ch = self._channels.get(cid)
+        if ch is None and not self._summary_tried:
+            self._summary_tried = True
+            for c in self._summary_channels():
+                self._channels.setdefault(c.id, c)
+            ch = self._channels.get(cid)
+        return ch
+
+    def _chunk_batch(self, raw: bytes, cids: Any, offs: Any, ends: Any, bulk: frozenset[str] | set[str]) -> Batch:
+        """A tiled chunk: bulk topics' bodies sliced out with the message
+        index's offsets (no record walk); the rest decoded one by one."""
+        b = Batch([], {})
+        other = None
+        for cid in set(cids.tolist()):
+            ch = self._known(cid)
+            sel = cids == cid
+            if ch is None:
+                self._unknown[cid] += int(sel.sum())
+            elif ch.topic in bulk:
+                s, e = (offs[sel] + 31).tolist(), ends[sel].tolist()
+                b.bulk.setdefault(ch.topic, []).extend([raw[i:j] for i, j in zip(s, e)])
+                self.count += len(s)
+            else:
+                continue
+            other = sel if other is None else other | sel
+        keep = range(len(offs)) if other is None else np.flatnonzero(~other).tolist()
+        if len(keep):
+            mv = memoryview(raw)
+            o, e = offs.tolist(), ends.tolist()
+            b.messages = list(self._inner([(OP_MESSAGE, mv[o[i] + 9:e[i]]) for i in keep], None, copy=False))
+        return b
+
+    def _recs_batch(self, recs: list[tuple[int, Any]], bulk: frozenset[str] | set[str]) -> Batch:
+        b = Batch([], {})
+        if not bulk:
+            b.messages = list(self._inner(recs, None, copy=False))
+            return b
+        rest: list[tuple[int, Any]] = []
+        for op, body in recs:
+            if op == OP_CHANNEL:  # defines a channel for the records after it
+                b.messages += self._inner(rest + [(op, body)], None, copy=False)
+                rest = []
+                continue
+            if op == OP_MESSAGE and len(body) >= 22:
+                ch = self._channels.get(_U16.unpack_from(body, 0)[0])
+                if ch is not None and ch.topic in bulk:
+                    b.bulk.setdefault(ch.topic, []).append(bytes(body[22:]))
+                    self.count += 1
+                    continue
+            rest.append((op, body))
+        b.messages += self._inner(rest, None, copy=False)
+        return b
+
+    def _inner(self, recs: list[tuple[int, Any]], topics: set[str] | None, copy: bool = True
+               ) -> Iterator[LogMessage]:
         chans = self._channels
         for op, body in recs:
             if op == OP_MESSAGE:
-                cid, _seq, log_time, _pub = _MSG.unpack_from(body, 0)
+                try:
+                    cid, _seq, log_time, _pub = _MSG.unpack_from(body, 0)
+                except struct.error:
+                    self._problem("a message record too short to read was skipped")
+                    continue
                 ch = chans.get(cid)
-                if ch is None and not self._summary_tried:
-                    self._summary_tried = True
-                    for c in self._summary_channels():
-                        chans.setdefault(c.id, c)
-                    ch = chans.get(cid)
+                if ch is None:
+                    ch = self._known(cid)
                 if ch is None:
                     self._unknown[cid] += 1
                     continue
@@ -254,7 +419,7 @@ class LogReader:
                     yield LogMessage(ch.topic, log_time, body[22:])
                     continue
                 try:
-                    data = _decode(ch, body[22:])
+                    data = _decode(ch, body[22:], copy)
                 except ValueError as e:
                     self._problem(f"undecodable message on {ch.topic} at t={log_time} skipped: {e}")
                     continue
@@ -320,20 +485,11 @@ class LogReader:
                           f"version {LOG_FORMAT_VERSION}: only what this version understands is used "
                           f"(upgrade teapluck for the rest)")
 
-    def _skip_bad_chunk(self, fh: BinaryIO, at: int, body: bytes, why: str) -> None:
+    def _bad_chunk(self, at: int, body: bytes, why: str, indexes: list[bytes]) -> None:
         """Report a damaged chunk, counting its messages from the message
-        index records that follow it (leaves ``fh`` after them)."""
+        index records that followed it."""
         lost: Counter[int] = Counter()
-        while True:
-            here = fh.tell()
-            head = fh.read(9)
-            if len(head) < 9:
-                break
-            op, length = _REC.unpack(head)
-            if op != OP_MESSAGE_INDEX or here + 9 + length > self.size:
-                fh.seek(here)
-                break
-            b = fh.read(length)
+        for b in indexes:
             try:
                 cid = _U16.unpack_from(b, 0)[0]
                 (n,) = _U32.unpack_from(b, 2)
@@ -355,7 +511,7 @@ class LogReader:
             what = "its messages were lost (count unknown)"
         self._problem(f"damaged chunk at byte {at}{span}: {why}; skipped, {what}")
 
-    def _truncated_chunk(self, fh: BinaryIO, topics: set[str] | None) -> Iterator[LogMessage]:
+    def _truncated_chunk(self, fh: BinaryIO) -> list[tuple[int, Any]]:
         body = fh.read()
         try:
             comp, off = _string(body, 28)
@@ -372,10 +528,10 @@ class LogReader:
             elif comp == "":
                 raw = data
             else:
-                return
+                return []
         except (struct.error, UnicodeDecodeError):
-            return
-        yield from self._inner(_split(raw, strict=False), topics)
+            return []
+        return _split(raw, strict=False)
 
     def _resync(self, fh: BinaryIO, start: int) -> int | None:
         """The offset of the next plausible chunk record at or after ``start``."""
@@ -463,13 +619,17 @@ def _map(b: Any, off: int) -> dict[str, str]:
     return out
 
 
-def _decode(ch: _Channel, data: Any) -> Any:
+def _decode(ch: _Channel, data: Any, copy: bool = True) -> Any:
     if ch.encoding == "json":
         try:
             return json.loads(bytes(data))
         except (ValueError, UnicodeDecodeError) as e:
             raise ValueError(f"bad JSON: {e}") from e
     if ch.topic == IMAGE_TOPIC:
+        fast = _compressed_image(data)
+        if fast is not None:
+            fmt, blob, t_ns = fast
+            return (fmt, bytes(blob) if copy else blob, t_ns)
         from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 
         msg = CompressedImage()
@@ -479,3 +639,178 @@ def _decode(ch: _Channel, data: Any) -> Any:
             raise ValueError(f"bad CompressedImage: {e}") from e
         return (msg.format, msg.data, msg.timestamp.ToNanoseconds())
     return bytes(data)
+
+
+@dataclass(slots=True)
+class Batch:
+    """The messages of one chunk (or a few loose records), from
+    :meth:`LogReader.batches`."""
+    messages: list[LogMessage]  # decoded, in file order
+    bulk: dict[str, list[bytes]]  # topic -> undecoded message bodies, in file order
+
+
+PREFETCH_UNITS = 8  # chunks (about 1 MB each) decoded ahead of the consumer
+
+
+def _tiling(raw: bytes, indexes: list[bytes]) -> tuple[Any, Any, Any] | None:
+    """``(channel ids, offsets, ends)`` of every message record of a chunk,
+    in file order, from its message index records -- but only when they
+    account for every byte of the records exactly (each indexed offset holds
+    a message record of the indexed channel, back to back from 0 to the
+    end); otherwise ``None`` and the chunk is walked record by record."""
+    if not indexes:
+        return None
+    try:
+        cid_parts, off_parts = [], []
+        for b in indexes:
+            cid = _U16.unpack_from(b, 0)[0]
+            (n,) = _U32.unpack_from(b, 2)
+            if n % 16 or 6 + n > len(b):
+                return None
+            pairs = np.frombuffer(b, "<u8", n // 8, 6)
+            off_parts.append(pairs[1::2])
+            cid_parts.append(np.full(n // 16, cid, np.int64))
+        offs = np.concatenate(off_parts).astype(np.int64)
+        cids = np.concatenate(cid_parts)
+    except (struct.error, ValueError):
+        return None
+    size = len(raw)
+    if not len(offs) or offs.min() < 0 or offs.max() + 31 > size:
+        return None
+    if len(off_parts) > 1:
+        order = np.argsort(offs, kind="stable")
+        offs, cids = offs[order], cids[order]
+    buf = np.frombuffer(raw, np.uint8)
+    head = buf[offs[:, None] + _HEAD_COLS]  # opcode, length, channel id of each record
+    lengths = head[:, 1:9].copy().view("<u8")[:, 0].astype(np.int64)
+    ends = offs + 9 + lengths
+    if ((head[:, 0] != OP_MESSAGE).any() or offs[0] != 0 or ends[-1] != size or (ends[:-1] != offs[1:]).any()
+            or (head[:, 9:11].copy().view("<u2")[:, 0] != cids).any() or (lengths < 22).any()):
+        return None
+    return cids, offs, ends
+
+
+_HEAD_COLS = np.arange(11)
+
+
+def _gather_le(buf: Any, at: Any, width: int) -> Any:
+    """Little-endian unsigned ``width``-byte integers at offsets ``at``."""
+    out = np.zeros(len(at), np.int64)
+    for k in range(width - 1, -1, -1):
+        out = (out << 8) | buf[at + k]
+    return out
+
+
+def _prefetch(units: Iterator[Any], depth: int) -> Iterator[Any]:
+    """Run the iterator ``units`` on a worker thread, ``depth`` items ahead.
+    Closing the returned generator stops the worker."""
+    q: queue.Queue[Any] = queue.Queue(depth)
+    stop = threading.Event()
+    end = object()
+
+    def put(item: Any) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def work() -> None:
+        try:
+            for item in units:
+                if not put(item):
+                    return
+            put(end)
+        except BaseException as e:  # handed to the consumer
+            put(_Failed(e))
+        finally:
+            close = getattr(units, "close", None)
+            if close is not None:
+                close()
+
+    t = threading.Thread(target=work, name="teapluck-log-reader", daemon=True)
+    t.start()
+
+    def gen() -> Iterator[Any]:
+        try:
+            while True:
+                item = q.get()
+                if item is end:
+                    return
+                if isinstance(item, _Failed):
+                    raise item.error
+                yield item
+        finally:
+            stop.set()
+            t.join()
+    return gen()
+
+
+@dataclass(frozen=True, slots=True)
+class _Failed:
+    error: BaseException
+
+
+def _varint(b: Any, i: int) -> tuple[int, int]:
+    v = shift = 0
+    while True:
+        c = b[i]
+        i += 1
+        v |= (c & 0x7F) << shift
+        if c < 0x80:
+            return v, i
+        shift += 7
+        if shift > 63:
+            raise IndexError("varint too long")
+
+
+def _compressed_image(data: Any) -> tuple[str, memoryview, int] | None:
+    """A ``foxglove.CompressedImage`` (timestamp = 1, data = 2, format = 3,
+    frame_id = 4) read straight from the protobuf wire format, the data as a
+    view (no copy); ``None`` on anything unexpected (the caller then uses
+    the protobuf library, which has the last word)."""
+    mv = memoryview(data)
+    n = len(mv)
+    i = 0
+    fmt, blob, t_ns = "", None, 0
+    try:
+        while i < n:
+            key, i = _varint(mv, i)
+            field, wire = key >> 3, key & 7
+            if wire != 2:
+                return None
+            ln, i = _varint(mv, i)
+            j = i + ln
+            if j > n:
+                return None
+            if field == 1:
+                sec = nanos = 0
+                k = i
+                while k < j:
+                    tkey, k = _varint(mv, k)
+                    if tkey & 7 != 0:
+                        return None
+                    v, k = _varint(mv, k)
+                    if v >= 1 << 63:
+                        v -= 1 << 64
+                    if tkey >> 3 == 1:
+                        sec = v
+                    elif tkey >> 3 == 2:
+                        nanos = v
+                if k != j:
+                    return None
+                t_ns = sec * 1_000_000_000 + nanos
+            elif field == 2:
+                blob = mv[i:j]
+            elif field == 3:
+                fmt = str(mv[i:j], "utf-8")
+            elif field != 4:
+                return None
+            i = j
+    except (IndexError, UnicodeDecodeError):
+        return None
+    if blob is None or i != n:
+        return None
+    return fmt, blob, t_ns

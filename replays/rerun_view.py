@@ -45,7 +45,8 @@ from teapluck.runtime.recorder import DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, OUTPUT_T
 from teapluck.replays.logfile import LogReader, Progress
 
 BATCH = 20_000  # samples per send_columns call: bounded memory for any log length
-IMAGE_BATCH = 16  # frames per send_columns call
+IMAGE_BATCH = 16  # frames per send_columns call (~2 MB of 720p JPEG)
+FLUSH_BYTES = 256 << 20  # frame bytes handed to Rerun between waits for its sink (bounds its queue)
 FRAME_RING = 64  # encoded frames kept for lazy masks (detections lag their frames)
 STATE_COLOURS = {
     "idle": 0x9E9E9EFF, "cycle_detect": 0x42A5F5FF, "cycle_approach": 0x26C6DAFF,
@@ -105,6 +106,7 @@ class ConvertStats:
     force_samples: int = 0
     motor_samples: int = 0
     frames: int = 0
+    frames_recorded: int = 0  # fewer than ``frames`` with ``max_fps``
     masks: int = 0
     transitions: int = 0
     attempts: int = 0
@@ -143,15 +145,25 @@ class _Columns:
 
 
 class _Images:
-    """Encoded frames, batched into ``send_columns`` calls."""
+    """Encoded frames, batched into ``send_columns`` calls; the blobs go to
+    Rerun as one Arrow list array (one copy of the bytes, no per-frame
+    conversion)."""
 
-    def __init__(self, rec: Any) -> None:
+    def __init__(self, rec: Any, max_fps: float | None = None) -> None:
         self.rec = rec
         self.t: list[int] = []
-        self.blobs: list[bytes] = []
+        self.blobs: list[Any] = []
         self.types: list[str] = []
+        self.min_gap = int(1e9 / max_fps) if max_fps else 0
+        self.last_t: int | None = None
+        self.sent = 0
+        self.unflushed = 0
 
-    def add(self, t_ns: int, data: bytes, fmt: str) -> None:
+    def add(self, t_ns: int, data: Any, fmt: str) -> None:
+        if self.min_gap:
+            if self.last_t is not None and 0 <= t_ns - self.last_t < self.min_gap:
+                return
+            self.last_t = t_ns
         self.t.append(t_ns)
         self.blobs.append(data)
         self.types.append(_media(fmt))
@@ -159,15 +171,28 @@ class _Images:
             self.flush()
 
     def flush(self) -> None:
+        import pyarrow as pa
         import rerun as rr
 
         if not self.t:
             return
-        rr.send_columns("camera/image",
-                        indexes=[rr.TimeColumn("run_time", duration=np.asarray(self.t, np.int64)
-                                               .astype("timedelta64[ns]"))],
-                        columns=rr.EncodedImage.columns(blob=self.blobs, media_type=self.types),
-                        recording=self.rec)
+        offsets = np.zeros(len(self.blobs) + 1, np.int64)
+        np.cumsum([len(b) for b in self.blobs], out=offsets[1:])
+        if offsets[-1] < 1 << 31:
+            values = pa.Array.from_buffers(pa.uint8(), int(offsets[-1]), [None, pa.py_buffer(b"".join(self.blobs))])
+            blobs = pa.Array.from_buffers(rr.components.BlobBatch._ARROW_DATATYPE, len(self.blobs),
+                                          [None, pa.py_buffer(offsets.astype(np.int32))], children=[values])
+        else:  # pragma: no cover - 2 GB of frames in one batch
+            blobs = [bytes(b) for b in self.blobs]
+        rr.send_columns("camera/image", indexes=[_time_col(self.t)],
+                        columns=rr.EncodedImage.columns(blob=blobs, media_type=self.types), recording=self.rec)
+        self.sent += len(self.t)
+        self.unflushed += int(offsets[-1])
+        if self.unflushed >= FLUSH_BYTES:
+            # Rerun's sink queue is unbounded: wait for it to write what it has, or
+            # a slow disk would let a fast converter pile the frames up in memory
+            self.rec.flush()
+            self.unflushed = 0
         self.t, self.blobs, self.types = [], [], []
 
 
@@ -191,8 +216,8 @@ class _Bulk:
         self.first_t: int | None = None
         self.last_t = 0
 
-    def add(self, body: Any) -> None:
-        self.bodies.append(bytes(body))
+    def extend(self, bodies: list[bytes]) -> None:
+        self.bodies += bodies
         if len(self.bodies) >= BATCH:
             self.flush()
 
@@ -288,7 +313,10 @@ def _time_col(t: list[int] | np.ndarray) -> Any:
 
 
 class _Masks:
-    """Lazy segmentation masks with the logged configuration's vision stage."""
+    """Lazy segmentation masks with the logged configuration's vision stage,
+    computed on a worker thread (JPEG decoding and the segmentation release
+    the GIL) so they overlap the rest of the conversion; a short queue keeps
+    memory bounded. :meth:`close` waits for the last and re-raises a failure."""
 
     def __init__(self, rec: Any, cfg: dict[str, Any], mode: str) -> None:
         if mode not in MASK_MODES:
@@ -302,10 +330,13 @@ class _Masks:
         self.count = 0
         self._stage: Any = None
         self._vision = cfg.get("vision", {})
+        self._queue: Any = None
+        self._thread: Any = None
+        self._error: BaseException | None = None
 
     def frame(self, t_ns: int, fmt: str, data: bytes) -> None:
         if self.mode == "all":
-            self._mask(t_ns, fmt, data)
+            self._submit(t_ns, fmt, data)
         elif self.mode == "attempts":
             self.frames[t_ns] = (fmt, data)
             while len(self.frames) > FRAME_RING:
@@ -322,7 +353,39 @@ class _Masks:
             return
         seq, t = self.last_det
         if d.get("seq") == seq and t not in self.done and t in self.frames:
-            self._mask(t, *self.frames[t])
+            self.done.add(t)
+            self._submit(t, *self.frames[t])
+
+    def _submit(self, t_ns: int, fmt: str, data: bytes) -> None:
+        import queue
+        import threading
+
+        if self._error is not None:
+            raise self._error
+        if self._thread is None:
+            self._queue = queue.Queue(4)
+            self._thread = threading.Thread(target=self._work, name="teapluck-masks", daemon=True)
+            self._thread.start()
+        self._queue.put((t_ns, fmt, data))
+
+    def _work(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            if self._error is None:
+                try:
+                    self._mask(*item)
+                except BaseException as e:  # re-raised on the converting thread
+                    self._error = e
+
+    def close(self) -> None:
+        if self._thread is not None:
+            self._queue.put(None)
+            self._thread.join()
+            self._thread = None
+        if self._error is not None:
+            raise self._error
 
     def _mask(self, t_ns: int, fmt: str, data: bytes) -> None:
         import cv2
@@ -339,12 +402,12 @@ class _Masks:
             self._stage = VisionStage.from_config(
                 VisionConfig(**{k: v for k, v in self._vision.items() if k in known}))
         mask = (self._stage.segment(img) > 0).astype(np.uint8)
+        # set_time is per thread: this worker's clock, not the converter's
         rr.set_time("run_time", duration=np.timedelta64(t_ns, "ns"), recording=self.rec)
         rr.log("camera/image/mask", rr.SegmentationImage(mask, opacity=0.45), recording=self.rec)
         if self.mode == "attempts":
             rr.set_time("run_time", duration=np.timedelta64(t_ns + self.period_ns, "ns"), recording=self.rec)
             rr.log("camera/image/mask", rr.Clear(recursive=False), recording=self.rec)
-        self.done.add(t_ns)
         self.count += 1
 
 
@@ -359,9 +422,13 @@ def _fields(d: dict[str, Any], skip: tuple[str, ...] = ("seq", "t_ns", "kind")) 
 
 
 def log_to_rerun(path: str | Path, rec: Any, progress: Progress | None = None,
-                 masks: str = "attempts") -> ConvertStats:
+                 masks: str = "attempts", max_fps: float | None = None) -> ConvertStats:
     """Stream one log into the recording stream ``rec`` (constant memory:
-    bulk series are flushed every :data:`BATCH` samples)."""
+    bulk series are flushed every :data:`BATCH` samples). ``max_fps``: put
+    at most that many frames per second of log time in the recording
+    (``stats.frames`` still counts the log's; masks still use every frame)."""
+    if max_fps is not None and not max_fps > 0:
+        raise ValueError(f"max_fps: must be > 0, got {max_fps!r}")
     import rerun as rr
 
     stats = ConvertStats()
@@ -389,61 +456,65 @@ def log_to_rerun(path: str | Path, rec: Any, progress: Progress | None = None,
             rr.log(f"force/{key}", rr.SeriesLines(names=f"{name} {ctl[key]} N", colors=[colour]),
                    static=True, recording=rec)
     force, motors = _Bulk(rec, "force"), _Bulk(rec, "motors")
-    images, dets = _Images(rec), _Detections(rec)
+    images, dets = _Images(rec, max_fps), _Detections(rec)
     events, attempts = _TextRows(rec, "events"), _TextRows(rec, "attempts")
     lazy = _Masks(rec, cfg, masks)
     topics_out = {v: k for k, v in OUTPUT_TOPICS.items()}
     seen_states: list[str] = []
-    raw = {"/finger/force", "/finger/motors"}
-    for m in reader.messages(progress=progress, raw=raw):
-        stats.messages += 1
-        d = m.data
-        topic = m.topic
-        if topic == "/finger/force":
-            force.add(d)
-        elif topic == "/finger/motors":
-            motors.add(d)
-        elif topic == IMAGE_TOPIC:
-            fmt, data, t_ns = d
-            images.add(t_ns, data, fmt)
-            lazy.frame(t_ns, fmt, data)
-            stats.frames += 1
-        elif topic == "/vision/detections":
-            dets.add(d["frame_t_ns"], d.get("targets", []))
-            lazy.detections(d)
-        elif topic in topics_out:
-            kind = topics_out[topic]
-            t = d["t_ns"]
-            if kind == "transition":
-                stats.transitions += 1
-                if not d.get("internal"):
-                    _t(rec, t)
-                    rr.log("machine/state", rr.StateChange(state=d["dest"]), recording=rec)
-                    if d["dest"] not in seen_states:
-                        seen_states.append(d["dest"])
-                lazy.transition(d)
-                events.add(t, f"{d['source']} -> {d['dest']} on {d['trigger']}: {d.get('why', '')}", "INFO")
-            elif kind == "attempt":
-                stats.attempts += 1
-                outcome = str(d.get("outcome"))
-                attempts.add(t, f"attempt {d.get('attempt')}: {outcome}"
-                             + (f" ({d['detail']})" if d.get("detail") else ""),
-                             "INFO" if outcome == "success" else "WARN")
-                peak = d.get("peak_force_n") or d.get("clamp_force_n") or 0.0
-                _t(rec, t)
-                rr.log("force/attempts", rr.Scalars(float(peak)),
-                       rr.SeriesPoints(colors=[OUTCOME_COLOURS.get(outcome, 0x212121FF)],
-                                       names=f"attempt {d.get('attempt')}: {outcome}"), recording=rec)
-            elif kind == "error":
-                events.add(t, f"error in {d.get('where')}: {d.get('error')}", "ERROR")
-            else:
-                events.add(t, f"{kind}: {_fields(d)}", "DEBUG")
-        elif topic == DEFAULT_INPUT_TOPIC:
-            events.add(d["t_ns"], f"input {d.get('kind')}: {_fields(d)}",
-                       "INFO" if d.get("kind") == "start" else "WARN")
+    bulk = {"/finger/force": force, "/finger/motors": motors}
+    try:
+        for batch in reader.batches(bulk=bulk.keys(), progress=progress):
+            for topic, bodies in batch.bulk.items():
+                bulk[topic].extend(bodies)
+                stats.messages += len(bodies)
+            for m in batch.messages:
+                stats.messages += 1
+                d = m.data
+                topic = m.topic
+                if topic == IMAGE_TOPIC:
+                    fmt, data, t_ns = d
+                    images.add(t_ns, data, fmt)
+                    lazy.frame(t_ns, fmt, data)
+                    stats.frames += 1
+                elif topic == "/vision/detections":
+                    dets.add(d["frame_t_ns"], d.get("targets", []))
+                    lazy.detections(d)
+                elif topic in topics_out:
+                    kind = topics_out[topic]
+                    t = d["t_ns"]
+                    if kind == "transition":
+                        stats.transitions += 1
+                        if not d.get("internal"):
+                            _t(rec, t)
+                            rr.log("machine/state", rr.StateChange(state=d["dest"]), recording=rec)
+                            if d["dest"] not in seen_states:
+                                seen_states.append(d["dest"])
+                        lazy.transition(d)
+                        events.add(t, f"{d['source']} -> {d['dest']} on {d['trigger']}: {d.get('why', '')}", "INFO")
+                    elif kind == "attempt":
+                        stats.attempts += 1
+                        outcome = str(d.get("outcome"))
+                        attempts.add(t, f"attempt {d.get('attempt')}: {outcome}"
+                                     + (f" ({d['detail']})" if d.get("detail") else ""),
+                                     "INFO" if outcome == "success" else "WARN")
+                        peak = d.get("peak_force_n") or d.get("clamp_force_n") or 0.0
+                        _t(rec, t)
+                        rr.log("force/attempts", rr.Scalars(float(peak)),
+                               rr.SeriesPoints(colors=[OUTCOME_COLOURS.get(outcome, 0x212121FF)],
+                                               names=f"attempt {d.get('attempt')}: {outcome}"), recording=rec)
+                    elif kind == "error":
+                        events.add(t, f"error in {d.get('where')}: {d.get('error')}", "ERROR")
+                    else:
+                        events.add(t, f"{kind}: {_fields(d)}", "DEBUG")
+                elif topic == DEFAULT_INPUT_TOPIC:
+                    events.add(d["t_ns"], f"input {d.get('kind')}: {_fields(d)}",
+                               "INFO" if d.get("kind") == "start" else "WARN")
+    finally:
+        lazy.close()
     for b in (force, motors, images, dets, events, attempts):
         b.flush()
     stats.force_samples, stats.motor_samples = force.count, motors.count
+    stats.frames_recorded = images.sent
     if force.first_t is not None:
         for key, v in thresholds.items():
             c = _Columns(rec, f"force/{key}", False)
