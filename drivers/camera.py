@@ -54,27 +54,43 @@ class Camera(ABC):
 
 
 class SyntheticCamera(Camera):
-    """Renders a scene; re-renders only when the scene changes, and adds
-    per-frame sensor noise from a seeded generator."""
+    """Renders a scene, and adds sensor noise from a seeded generator.
 
-    def __init__(self, scene: Scene, rng: np.random.Generator, noise: float = 3.0) -> None:
+    Rendering and noise are paid once per scene (the scene changes only when
+    a shoot is plucked): ``noise_frames`` noisy versions are made then and
+    handed out in turn. Per frame the camera costs nothing, as a real
+    camera's capture (done in C, outside the GIL) costs the host nothing --
+    so a simulated or paced run loads the core as a real rig would.
+    """
+
+    def __init__(self, scene: Scene, rng: np.random.Generator, noise: float = 3.0,
+                 noise_frames: int = 4) -> None:
         self.scene = scene
         self.rng = rng
         self.noise = noise
+        self.noise_frames = max(1, noise_frames)
         self._index = 0
-        self._image: np.ndarray | None = None
+        self._frames: list[np.ndarray] | None = None
 
     def set_scene(self, scene: Scene) -> None:
         self.scene = scene
-        self._image = None
+        self._frames = None
+
+    def _render(self) -> list[np.ndarray]:
+        img = self.scene.render()[0]
+        if self.noise <= 0:
+            return [img]
+        k = int(self.noise)
+        out = []
+        for _ in range(self.noise_frames):
+            n = self.rng.integers(-k, k + 1, size=img.shape, dtype=np.int16)
+            out.append(np.clip(img.astype(np.int16) + n, 0, 255).astype(np.uint8))
+        return out
 
     def read(self, t_ns: int | None = None) -> Frame:
-        if self._image is None:
-            self._image = self.scene.render()[0]
-        img = self._image
-        if self.noise > 0:
-            n = self.rng.integers(-int(self.noise), int(self.noise) + 1, size=img.shape, dtype=np.int16)
-            img = np.clip(img.astype(np.int16) + n, 0, 255).astype(np.uint8)
+        if self._frames is None:
+            self._frames = self._render()
+        img = self._frames[self._index % len(self._frames)]
         f = Frame(self._index, int(t_ns or 0), img)
         self._index += 1
         return f
