@@ -11,10 +11,12 @@
 Model file format (``.npz``, written by ``teapluck-vision fit``): key ``meta``
 is a JSON string ``{"format": "teapluck-vision-model", "version": 1,
 "kind": "linear" | "colour-region", ...}``; a linear model (version 1) stores
-x, y, z, t in ``meta``; a colour-region model (version 2) adds arrays
-``table`` (32x32x32 uint8, 128 + 16*LLR, B,G,R order) and the tree arrays of
-:meth:`TreeEnsemble.arrays`, with ``pixel_thr``, ``region_thr``, ``scale``,
-``blur`` in ``meta``.
+x, y, z, t in ``meta``; a colour-region model (version 3) adds arrays
+``table`` (32x32x32 float32 natural-log LLR in 1/256 steps, B,G,R order) and
+the tree arrays of :meth:`TreeEnsemble.arrays`, with ``pixel_llr``,
+``region_thr``, ``scale``, ``blur``, ``split_levels``, ``features`` in
+``meta``. Version 2 files (uint8 table, 18 features) are refused with a
+message saying to refit.
 """
 from __future__ import annotations
 
@@ -34,6 +36,7 @@ from teapluck.vision.targets import Target
 
 FORMAT = "teapluck-vision-model"
 BINS = 32
+COLOUR_REGION_VERSION = 3
 
 
 class ModelFileError(ValueError):
@@ -74,27 +77,48 @@ class LinearModel:
         return {"kind": "linear", "x": r.x, "y": r.y, "z": r.z, "t": r.t}
 
 
+LLR_STEP = 256  # the table is stored in 1/256 LLR steps (|LLR| < 128): a float map in effect
+SPLIT_LEVELS = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0)
+
+
+def quantise_table(llr: np.ndarray) -> np.ndarray:
+    """float32 LLR table rounded to the lookup's 1/256 steps (what inference sees)."""
+    code = np.clip(np.round(np.asarray(llr, np.float64) * LLR_STEP), -32768, 32767)
+    return (code / LLR_STEP).astype(np.float32)
+
+
 @dataclass
 class ColourRegionModel:
     """Colour LLR table -> candidate regions -> tree-ensemble region classifier.
 
-    Pixels: ``table`` (32x32x32 uint8, 128 + 16*LLR, B,G,R index order),
-    looked up with ``cv2.calcBackProject`` at 1/``scale`` resolution,
-    optionally box-smoothed (``blur`` px), kept where >= ``pixel_thr``.
-    Regions: opening, fast components, area limits, then the vectorised
-    features of :mod:`.regionfeat` and a boosted-tree ensemble (numpy
-    evaluation) giving the probability; kept when >= ``region_thr``."""
+    Pixels: ``table`` (32x32x32 float32 natural-log LLR tender/background,
+    B,G,R index order, in 1/256 steps) looked up at 1/``scale`` resolution
+    with two ``cv2.calcBackProject`` passes (high and low byte of the 16-bit
+    code) into a float32 map; the map is box-smoothed (``blur`` px) and
+    pixels with smoothed LLR >= ``pixel_llr`` are candidates.
+    Regions: opening, fast components; a component larger than ``max_area``
+    (typically a whole sunlit patch of canopy joined through leaf-coloured
+    background) is re-thresholded inside at the next of ``split_levels``
+    (smoothed LLR) until it falls apart or the levels run out; then the area
+    limits, the vectorised features of :mod:`.regionfeat` (taken from the
+    *unsmoothed* LLR map) and a boosted-tree ensemble (numpy evaluation)
+    giving the probability; kept when >= ``region_thr``."""
 
     table: np.ndarray
     trees: TreeEnsemble
-    pixel_thr: int = 144
+    pixel_llr: float = 0.0
     region_thr: float = 0.5
     scale: int = 1
-    blur: int = 1
+    blur: int = 5
+    split_levels: tuple[float, ...] = SPLIT_LEVELS
     kind: str = "colour-region"
 
     def __post_init__(self) -> None:
-        self._hist = cv2.Mat(np.ascontiguousarray(self.table, np.float32), wrap_channels=False)
+        self.table = quantise_table(self.table)
+        code = (np.round(self.table.astype(np.float64) * LLR_STEP) + 32768).astype(np.int64)
+        self._hi = cv2.Mat(np.ascontiguousarray(code >> 8, np.float32), wrap_channels=False)
+        self._lo = cv2.Mat(np.ascontiguousarray(code & 255, np.float32), wrap_channels=False)
+        self.split_levels = tuple(float(v) for v in self.split_levels)
 
     def downscale(self, bgr: np.ndarray) -> np.ndarray:
         if self.scale == 1:
@@ -102,33 +126,63 @@ class ColourRegionModel:
         h, w = bgr.shape[:2]
         return cv2.resize(bgr, (max(1, w // self.scale), max(1, h // self.scale)), interpolation=cv2.INTER_AREA)
 
+    def llr_raw(self, small: np.ndarray) -> np.ndarray:
+        """Per-pixel float32 LLR (equal to ``table`` at each pixel's colour)."""
+        rng = [0, 256, 0, 256, 0, 256]
+        hi = cv2.calcBackProject([small], [0, 1, 2], self._hi, rng, 1)
+        lo = cv2.calcBackProject([small], [0, 1, 2], self._lo, rng, 1)
+        return cv2.addWeighted(hi, 1.0, lo, 1.0 / LLR_STEP, -32768.0 / LLR_STEP, dtype=cv2.CV_32F)
+
+    def smooth(self, raw: np.ndarray) -> np.ndarray:
+        return cv2.blur(raw, (self.blur, self.blur)) if self.blur > 1 else raw
+
     def llr_map(self, small: np.ndarray) -> np.ndarray:
-        llr = cv2.calcBackProject([small], [0, 1, 2], self._hist, [0, 256, 0, 256, 0, 256], 1)
-        return cv2.blur(llr, (self.blur, self.blur)) if self.blur > 1 else llr
+        """Smoothed float32 LLR map (what is thresholded)."""
+        return self.smooth(self.llr_raw(small))
+
+    def _binary(self, sm: np.ndarray, level: float) -> np.ndarray:
+        # sm >= level as 0/1 (THRESH_BINARY is '>'; nextafter makes it '>=')
+        _, m = cv2.threshold(sm, float(np.nextafter(np.float32(level), np.float32(-np.inf))), 1, cv2.THRESH_BINARY)
+        return m.astype(np.uint8)
 
     def mask(self, bgr: np.ndarray) -> np.ndarray:
         """Pixel mask (0/255) of the colour table, at frame size."""
         check_frame(bgr)
-        _, m = cv2.threshold(self.llr_map(self.downscale(bgr)), self.pixel_thr - 1, 255, cv2.THRESH_BINARY)
+        m = self._binary(self.llr_map(self.downscale(bgr)), self.pixel_llr) * np.uint8(255)
         if self.scale != 1:
             m = cv2.resize(m, (bgr.shape[1], bgr.shape[0]), interpolation=cv2.INTER_NEAREST)
         return m
 
     def candidates(self, bgr: np.ndarray, min_area: int, max_area: int, open_px: int = 3):
-        """(small, llr, kept-label crop, crop offset, kept stats, kept centroids, features)."""
+        """(small, raw llr, kept-label crop, crop offset, kept stats, kept centroids, features)."""
         small = self.downscale(bgr)
-        llr = self.llr_map(small)
-        _, m = cv2.threshold(llr, self.pixel_thr - 1, 1, cv2.THRESH_BINARY)
+        raw = self.llr_raw(small)
+        sm = self.smooth(raw)
         s2 = self.scale * self.scale
-        lab, off, stats, cents = components(clean_mask(m, max(1, open_px)))
-        idx = kept(stats, max(1, min_area // s2), max(1, max_area // s2))
+        lo_a, hi_a = max(1, min_area // s2), max(1, max_area // s2)
+        opx = max(1, open_px)
+        m = clean_mask(self._binary(sm, self.pixel_llr), opx)
+        lab, off, stats, cents = components(m)
+        for level in self.split_levels:
+            big = np.flatnonzero(stats[1:, 4] > hi_a) + 1
+            if not len(big):
+                break
+            sel = np.zeros(len(stats), bool)
+            sel[big] = True
+            x0, y0 = off
+            h, w = lab.shape
+            weak = sel[lab] & (sm[y0:y0 + h, x0:x0 + w] < level)  # inside the nonzero crop only
+            m[y0:y0 + h, x0:x0 + w][weak] = 0
+            m = clean_mask(m, opx)
+            lab, off, stats, cents = components(m)
+        idx = kept(stats, lo_a, hi_a)
         lut = np.zeros(len(stats), np.int32)
         lut[idx] = np.arange(1, len(idx) + 1, dtype=np.int32)
         klab = lut[lab] if lab.size else lab.astype(np.int32)
         st, ce = stats[idx], cents[idx]
         fm = np.array(cv2.mean(small)[:3])
-        feats = region_features(small, llr, klab, off, st, ce, fm)
-        return small, llr, klab, off, st, ce, feats
+        feats = region_features(small, raw, klab, off, st, ce, fm)
+        return small, raw, klab, off, st, ce, feats
 
     def detect(self, bgr: np.ndarray, min_area: int, max_area: int, open_px: int = 3
                ) -> tuple[np.ndarray, np.ndarray, list[Region], list[float]]:
@@ -159,16 +213,17 @@ class ColourRegionModel:
         return m, lab, regs, [float(v) for v in p[acc]]
 
     def meta(self) -> dict[str, Any]:
-        return {"kind": self.kind, "pixel_thr": int(self.pixel_thr), "region_thr": float(self.region_thr),
-                "scale": int(self.scale), "blur": int(self.blur), "features": list(FEATURES)}
+        return {"kind": self.kind, "pixel_llr": float(self.pixel_llr), "region_thr": float(self.region_thr),
+                "scale": int(self.scale), "blur": int(self.blur), "split_levels": list(self.split_levels),
+                "features": list(FEATURES)}
 
 
 def save_model(model: LinearModel | ColourRegionModel, path: Path | str, extra: dict[str, Any] | None = None) -> None:
     meta = {"format": FORMAT, "version": 1, **model.meta(), **(extra or {})}
     arrays: dict[str, np.ndarray] = {}
     if isinstance(model, ColourRegionModel):
-        meta["version"] = 2
-        arrays = {"table": model.table.astype(np.uint8), **model.trees.arrays()}
+        meta["version"] = COLOUR_REGION_VERSION
+        arrays = {"table": model.table.astype(np.float32), **model.trees.arrays()}
     with open(path, "wb") as f:
         np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
 
@@ -186,7 +241,12 @@ def load_model(path: Path | str) -> LinearModel | ColourRegionModel:
         raise ModelFileError(f"{path}: not a teapluck-vision model file ({type(e).__name__}: {e})") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise ModelFileError(f"{path}: not a teapluck-vision model file (missing format tag)")
-    if meta.get("version") not in (1, 2) or (meta.get("kind") == "colour-region" and meta.get("version") != 2):
+    if meta.get("kind") == "colour-region" and meta.get("version") in (1, 2):
+        raise ModelFileError(f"{path}: colour-region model version {meta.get('version')} (uint8 LLR table, "
+                             f"{len(meta.get('features', [])) or 'old'} features) is no longer supported; refit it "
+                             "with 'teapluck-vision fit DATASET --kind colour-region' (version 3)")
+    if meta.get("version") not in (1, COLOUR_REGION_VERSION) or (
+            meta.get("kind") == "colour-region" and meta.get("version") != COLOUR_REGION_VERSION):
         raise ModelFileError(f"{path}: unsupported model version {meta.get('version')!r}")
     kind = meta.get("kind")
     try:
@@ -196,8 +256,12 @@ def load_model(path: Path | str) -> LinearModel | ColourRegionModel:
             tbl = arrays["table"]
             if tbl.shape != (BINS, BINS, BINS):
                 raise ModelFileError(f"{path}: colour table has shape {tbl.shape}, expected 32x32x32")
-            return ColourRegionModel(tbl, TreeEnsemble.from_arrays(arrays), int(meta["pixel_thr"]),
-                                     float(meta["region_thr"]), int(meta["scale"]), int(meta.get("blur", 1)))
+            if meta.get("features") not in (None, list(FEATURES)):
+                raise ModelFileError(f"{path}: model features {meta['features']} differ from this version's "
+                                     f"{list(FEATURES)}; refit it")
+            return ColourRegionModel(tbl.astype(np.float32), TreeEnsemble.from_arrays(arrays),
+                                     float(meta["pixel_llr"]), float(meta["region_thr"]), int(meta["scale"]),
+                                     int(meta["blur"]), tuple(meta["split_levels"]))
     except KeyError as e:
         raise ModelFileError(f"{path}: model file lacks {e}") from None
     raise ModelFileError(f"{path}: unknown model kind {kind!r}")

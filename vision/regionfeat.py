@@ -8,7 +8,10 @@ log area, box aspect (w/h), fill (area / box area), log elongation and log
 major variance of the second moments, per channel B, G, R the mean, spread
 and mean minus the frame's mean (a per-frame white-balance reference: it is
 what carries over to an unseen camera), ExG of the means, mean and spread of
-the pixel log-likelihood ratio, mean |Laplacian| (texture).
+the pixel log-likelihood ratio (the *unsmoothed* per-pixel map: smoothing
+is for proposing regions, it flattens exactly the contrast the classifier
+needs), mean |Laplacian| (texture), and the HSV means (hue, saturation,
+value on OpenCV's 0..180 / 0..255 scales, divided by 255).
 """
 from __future__ import annotations
 
@@ -16,7 +19,8 @@ import cv2
 import numpy as np
 
 FEATURES = ("log_area", "aspect", "fill", "log_elong", "log_major", "mean_b", "std_b", "rel_b",
-            "mean_g", "std_g", "rel_g", "mean_r", "std_r", "rel_r", "exg", "mean_llr", "std_llr", "mean_lap")
+            "mean_g", "std_g", "rel_g", "mean_r", "std_r", "rel_r", "exg", "mean_llr", "std_llr", "mean_lap",
+            "mean_h", "mean_s", "mean_v")
 
 
 def region_features(img: np.ndarray, llr: np.ndarray, klab: np.ndarray, off: tuple[int, int],
@@ -25,8 +29,9 @@ def region_features(img: np.ndarray, llr: np.ndarray, klab: np.ndarray, off: tup
 
     ``klab`` is the label image of the crop at ``off`` (0 = not kept, k =
     k-th kept region), ``stats``/``cents`` the kept regions' rows (frame
-    coordinates), ``img`` (BGR) and ``llr`` (float LLR or uint8 128 + 16 LLR)
-    frame-sized at the same scale."""
+    coordinates), ``img`` (BGR) and ``llr`` (float per-pixel LLR, unsmoothed)
+    frame-sized at the same scale. Only the kept regions' pixels are read
+    (HSV is converted for those pixels only)."""
     k = len(stats)
     if k == 0:
         return np.zeros((0, len(FEATURES)))
@@ -37,10 +42,10 @@ def region_features(img: np.ndarray, llr: np.ndarray, klab: np.ndarray, off: tup
     lab = flat[sel].astype(np.intp)
     ys, xs = np.divmod(sel, w)
     crop = img[y0:y0 + h, x0:x0 + w]
-    px = crop.reshape(-1, 3)[sel].astype(np.float64)
+    pxu = crop.reshape(-1, 3)[sel]
+    px = pxu.astype(np.float64)
+    hsv = cv2.cvtColor(pxu.reshape(-1, 1, 3), cv2.COLOR_BGR2HSV).reshape(-1, 3).astype(np.float64)
     ll = llr[y0:y0 + h, x0:x0 + w].ravel()[sel].astype(np.float64)
-    if llr.dtype == np.uint8:
-        ll = (ll - 128.0) / 16.0
     gray = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY)
     lap = np.abs(cv2.Laplacian(gray, cv2.CV_16S, ksize=3)).ravel()[sel].astype(np.float64)
 
@@ -66,6 +71,7 @@ def region_features(img: np.ndarray, llr: np.ndarray, klab: np.ndarray, off: tup
     f.append((2 * mus[1] - mus[0] - mus[2]) / 255)
     ml = bc(ll) / a
     f += [ml, np.sqrt(np.maximum(bc(ll * ll) / a - ml * ml, 0.0)), bc(lap) / a / 32]
+    f += [bc(hsv[:, c]) / a / 255 for c in range(3)]
     return np.stack(f, 1)
 
 

@@ -3,15 +3,16 @@ labelled tiles.
 
 1. Colour table: tender and background histograms (32 levels per channel)
    over the training images at the model's working scale, Laplace-smoothed;
-   the table stores 128 + 16*log(p_tender / p_background). Pixels with
-   LLR >= 0 are candidates.
+   the table stores log(p_tender / p_background) as float32 (1/256 steps).
+   Pixels whose 5x5-smoothed LLR is >= 0 are candidates; over-large
+   components are split by re-thresholding (see :class:`~.model.ColourRegionModel`).
 2. Region classifier: candidate regions of the training images, labelled
    positive when they overlap a labelled shoot (the evaluation's overlap
-   rule); features per :data:`~.model.FEATURES`; L2-regularised logistic
-   regression fitted by Newton's method (numpy only).
+   rule); features per :data:`~.regionfeat.FEATURES`; scikit-learn's
+   ``HistGradientBoostingClassifier`` exported to numpy arrays.
 3. The region threshold is chosen on *out-of-fold* probabilities (grouped by
-   camera inside the training set when it has several cameras) to maximise
-   identified minus misidentified shoots -- never on an evaluation split.
+   camera inside the training set when it has several cameras): the highest
+   R_i with R_m <= ``max_rm`` -- never on an evaluation split.
 """
 from __future__ import annotations
 
@@ -124,13 +125,12 @@ def fit_colour_region(items: Sequence[Item], min_area: int = 40, max_area: int =
         hb += np.bincount(idx[~gt], minlength=BINS ** 3)
     a = 1.0  # Laplace smoothing
     llr = np.log((ht + a) / (ht.sum() + a * ht.size)) - np.log((hb + a) / (hb.sum() + a * hb.size))
-    table = np.clip(np.round(128 + 16 * llr), 0, 255).astype(np.uint8).reshape(BINS, BINS, BINS)
-    pixel_thr = int(round(128 + 16 * pixel_llr))
+    table = llr.astype(np.float32).reshape(BINS, BINS, BINS)
     if progress:
         progress(f"colour table from {int(ht.sum())} tender / {int(hb.sum())} background pixels")
     proto = ColourRegionModel(table, TreeEnsemble(np.array([-1]), np.zeros(1), np.zeros(1, np.int64),
                                                   np.zeros(1, np.int64), np.zeros(1), np.zeros(1, np.int64), 0.0),
-                              pixel_thr, 0.5, 1, blur)
+                              pixel_llr, 0.5, 1, blur)
     cands: list[_Cand] = []
     for it, img, shoots in data:
         _, _, klab, off, st, _, feats = proto.candidates(img, max(1, min_area // scale ** 2), max_area // scale ** 2)
@@ -165,4 +165,4 @@ def fit_colour_region(items: Sequence[Item], min_area: int = 40, max_area: int =
         ri, rm = _score(cands, oof, thr)
         progress(f"region classifier on {len(X)} regions ({int(y.sum())} shoot), threshold {thr:.2f} "
                  f"(out-of-fold R_i {ri:.3f} R_m {rm:.3f})")
-    return ColourRegionModel(table, trees, pixel_thr, thr, scale, blur)
+    return ColourRegionModel(table, trees, pixel_llr, thr, scale, blur)

@@ -44,3 +44,38 @@ def test_colour_region_fit_save_load_detect(tmp_path):
     assert rep["R_i"] > 0.7 and rep["R_m"] < 0.5
     img, _ = Scene.random(np.random.default_rng(1), 320, 240, n=6).render()
     assert st(img) == st.analyse(img).targets == VisionStage(m, min_area=20).analyse(img).targets
+
+
+def test_old_colour_region_file_is_refused_clearly(tmp_path):
+    import json
+    from teapluck.vision.model import ModelFileError, load_model
+    p = tmp_path / "old.npz"
+    meta = {"format": "teapluck-vision-model", "version": 2, "kind": "colour-region", "pixel_thr": 128}
+    with open(p, "wb") as f:
+        np.savez(f, meta=np.array(json.dumps(meta)), table=np.zeros((32, 32, 32), np.uint8))
+    with pytest.raises(ModelFileError, match=r"old\.npz: colour-region model version 2 .*refit"):
+        load_model(p)
+
+
+def test_float_table_lookup_is_exact_and_large_components_split():
+    from teapluck.vision.model import ColourRegionModel
+    rng = np.random.default_rng(0)
+    t = rng.normal(0, 5, (32, 32, 32)).astype(np.float32)
+    stub = TreeEnsemble(np.array([-1]), np.zeros(1), np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1),
+                        np.zeros(1, np.int64), 0.0)
+    m = ColourRegionModel(t, stub)
+    img = rng.integers(0, 256, (60, 70, 3), dtype=np.uint8)
+    ref = m.table[img[..., 0] >> 3, img[..., 1] >> 3, img[..., 2] >> 3]
+    assert np.array_equal(m.llr_raw(img), ref) and np.abs(m.table - t).max() <= 1 / 512
+    # two strong blobs joined by a weakly positive bridge: one component at LLR >= 0, two after the split
+    t2 = np.full((32, 32, 32), -5.0, np.float32)
+    t2[0, 31, 0] = 4.0  # strong green (B, G, R) = (0, 255, 0)
+    t2[0, 16, 0] = 0.3  # weak green
+    img = np.zeros((40, 100, 3), np.uint8)
+    img[10:30, 10:40] = (0, 255, 0)
+    img[10:30, 60:90] = (0, 255, 0)
+    img[15:25, 40:60] = (0, 128, 0)
+    m2 = ColourRegionModel(t2, stub, split_levels=())
+    assert len(m2.candidates(img, 20, 900)[4]) == 0  # one 1400 px component, over max_area
+    m3 = ColourRegionModel(t2, stub)
+    assert len(m3.candidates(img, 20, 900)[4]) == 2
