@@ -121,6 +121,7 @@ class Plucker:
         self._why = ""
         self._end_trigger = ""
         self._end_why = ""
+        self._held = False
         self._sep: DropFromPeak | None = None
         self.machine = build_machine(self)
         core.attach(self)
@@ -150,6 +151,10 @@ class Plucker:
         f = self.core.last_force.newtons if self.core.last_force is not None else 0.0
         if trigger == "contact":  # touched before the slow-down gap: slow now
             trigger = "near"
+        elif trigger in ("force_reached", "overforce") and self.state == "cycle_clamp":
+            # The stop is the time-critical act of the control law: it leaves
+            # before any of the machine's bookkeeping for the transition.
+            self._hold()
         why = {
             "overforce": f"overforce: {f:.2f} N > {self.cfg.control.overforce_n} N",
             "stalled": "a motor reports a stall",
@@ -308,6 +313,7 @@ class Plucker:
         the clamping force reaches its target (force mode) or the jaws reach
         the preset gap (stroke mode, the earlier design without feedback)."""
         c = self.cfg.control
+        self._held = False
         self._phase_timeout("clamp")
         near = self._steps(c.gap_open_mm - c.slow_gap_mm)
         arm = self.core.arm_detector
@@ -334,9 +340,14 @@ class Plucker:
         for m in ("a_switch", "b_switch"):
             self.core.command(MoveTo(m, stroke, self._sps(c.slow_close_mm_s)))
 
+    def _hold(self) -> None:
+        """Both pairs stop where they are; the lower pair stays put from here on."""
+        if not self._held:
+            self._held = True
+            self.core.command(Stop(("a_switch", "b_switch")))
+
     def on_exit_cycle_clamp(self, event: Any) -> None:
-        # Hold: both pairs stop where they are; the lower pair stays put from here on.
-        self.core.command(Stop(("a_switch", "b_switch")))
+        self._hold()
         if self._attempt is not None and self.core.last_force is not None:
             self._attempt["clamp_force_n"] = round(self.core.last_force.newtons, 4)
         self._end_phase()
