@@ -294,7 +294,9 @@ class SimSource(EventSource):
             self.next_status += self.finger.status_period_ns
             return MotorStatus(t, t // 1000, ph.motor_states())
         self.next_frame += self.frame_period_ns
-        return self.on_frame(self.camera.read(t))
+        ev = self.on_frame(self.camera.read(t))
+        # no detections for this frame (the vision stage was not wanted): go on
+        return ev if ev is not None else self.next_event(until_ns)
 
     def _set_clock(self, t: int) -> None:
         if self.clock is not None:

@@ -26,7 +26,7 @@ from teapluck.runtime.core import Core, QueueSource
 from teapluck.runtime.events import PositionerArrived, Start, StopRequest
 from teapluck.runtime.machine import Plucker
 from teapluck.runtime.recorder import McapRecorder, NullRecorder, Recorder
-from teapluck.runtime.run import FramePipeline, RunResult, run_metadata
+from teapluck.runtime.run import FramePipeline, RunResult, looking, run_metadata
 from teapluck.vision.stage import VisionStage
 
 SIGNALS = {signal.SIGINT: 130, signal.SIGTERM: 143}
@@ -59,7 +59,9 @@ class CameraThread:
                 return
             if frame is None:
                 continue
-            self.source.put(self.pipeline(frame))
+            det = self.pipeline(frame)
+            if det is not None:
+                self.source.put(det)
             self.frames += 1
 
     def close(self) -> None:
@@ -213,7 +215,7 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
         core = Core(source, finger, positioner, recorder, stale_after_ns=ms(cfg.timeouts.sensor_stale_ms))
         machine = Plucker(core, cfg)
         pipeline = FramePipeline(VisionStage.from_config(cfg.vision), recorder,
-                                 cfg.camera.encoding, cfg.camera.jpeg_quality)
+                                 cfg.camera.encoding, cfg.camera.jpeg_quality, looking(machine))
         cam_thread = CameraThread(camera, pipeline, source).start()
 
         if install_signals and threading.current_thread() is threading.main_thread():

@@ -49,22 +49,34 @@ class FramePipeline:
     """Frame -> (record the encoded frame) -> vision -> Detections event.
 
     Runs on whichever thread delivers frames (the camera's own in a live run),
-    so the core only ever sees detections.
+    so the core only ever sees detections. Every frame is recorded; the
+    vision stage runs only while ``wanted()`` says the machine is looking
+    (detecting a target, or checking a pluck): during the clamp and the pull
+    the camera thread then does nothing but encode, and leaves the CPU (and
+    the GIL) to the force path.
     """
 
     def __init__(self, stage: VisionStage, recorder: Recorder, encoding: str = "jpeg",
-                 jpeg_quality: int = 90) -> None:
+                 jpeg_quality: int = 90, wanted: Callable[[], bool] | None = None) -> None:
         self.stage, self.recorder = stage, recorder
         self.encoding, self.quality = encoding, jpeg_quality
+        self.wanted = wanted
 
-    def __call__(self, frame: Frame) -> Detections:
+    def __call__(self, frame: Frame) -> Detections | None:
         ext = ".png" if self.encoding == "png" else ".jpg"
         params = [cv2.IMWRITE_JPEG_QUALITY, self.quality] if ext == ".jpg" else []
         ok, buf = cv2.imencode(ext, frame.image, params)
         if ok:
             self.recorder.frame(frame.index, frame.t_ns, buf.tobytes(), self.encoding)
+        if self.wanted is not None and not self.wanted():
+            return None
         targets = self.stage(frame.image)
         return Detections(frame.t_ns, frame.index, frame.t_ns, targets)
+
+
+def looking(machine: Any) -> Callable[[], bool]:
+    """The machine wants detections only while it detects (or is about to)."""
+    return lambda: machine.state in ("idle", "cycle_detect")
 
 
 def run_metadata(cfg: Config, mode: str, extra: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -105,6 +117,7 @@ def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None
     core = Core(core_source, core_finger, positioner, recorder,
                 stale_after_ns=ms(cfg.timeouts.sensor_stale_ms))
     machine = Plucker(core, cfg)
+    pipeline.wanted = looking(machine)
     finger.connect(None)
     return core, machine, source, world
 
