@@ -226,10 +226,10 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
 
         source.put(Start(clock.now_ns()))
         errors: list[BaseException] = []
-        # Hand the GIL over every 0.5 ms instead of 5 ms, so a force sample
+        # Hand the GIL over every 0.1 ms instead of 5 ms, so a force sample
         # waits less behind the camera and writer threads' Python code.
         switch = sys.getswitchinterval()
-        sys.setswitchinterval(min(switch, 0.0005))
+        sys.setswitchinterval(min(switch, 0.0001))
 
         def run_core() -> None:
             try:
