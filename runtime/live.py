@@ -9,6 +9,7 @@ takes it -- well within 100 ms of the signal.
 """
 from __future__ import annotations
 
+import gc
 import math
 import signal
 import sys
@@ -230,6 +231,10 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
         # waits less behind the camera and writer threads' Python code.
         switch = sys.getswitchinterval()
         sys.setswitchinterval(min(switch, 0.0001))
+        # Everything built so far lives for the whole run: move it out of the
+        # cyclic collector's way, so a collection pause stays short.
+        gc.collect()
+        gc.freeze()
 
         def run_core() -> None:
             try:
@@ -256,6 +261,7 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
     finally:
         if "switch" in locals():
             sys.setswitchinterval(switch)
+            gc.unfreeze()
         for sg, h in old_handlers.items():
             signal.signal(sg, h)
         finger.close()  # motors stop, grippers open
