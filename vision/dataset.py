@@ -29,6 +29,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from teapluck.vision.segment import ImageFormatError, check_frame
+
 IMAGE_EXT = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
 
 
@@ -79,14 +81,10 @@ def read_image(path: Path | str) -> np.ndarray:
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise DatasetError(f"{path}: not a readable image")
-    if img.dtype != np.uint8:
-        raise DatasetError(f"{path}: {img.dtype} image; need 8 bits per channel")
-    if img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 1):
-        raise DatasetError(f"{path}: grayscale image; need a colour (3-channel) image")
-    if img.ndim == 3 and img.shape[2] == 4:
-        raise DatasetError(f"{path}: 4-channel image; need 3 channels (drop the alpha channel)")
-    if img.ndim != 3 or img.shape[2] != 3:
-        raise DatasetError(f"{path}: unexpected image shape {img.shape}")
+    try:
+        check_frame(img, str(path))  # the one place that says what a frame must be
+    except ImageFormatError as e:
+        raise DatasetError(str(e)) from e
     return img
 
 
