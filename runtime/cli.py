@@ -128,15 +128,14 @@ class _Status:
         self.on = not args.quiet and (args.status or sys.stderr.isatty())
         self.tty = sys.stderr.isatty()
         self.plucks = plucks
-        self.finger: Any = None
         self.shown = False
 
-    def __call__(self, core: Any, machine: Any) -> None:
+    def __call__(self, core: Any, machine: Any, camera: Any = None) -> None:
         if not self.on:
             return
         from teapluck.runtime.status import status_line
 
-        line = status_line(core, machine, self.plucks, self.finger or core.finger)
+        line = status_line(core, machine, self.plucks, core.finger, camera)
         sys.stderr.write(("\r" + line[:200] + "\x1b[K") if self.tty else line + "\n")
         sys.stderr.flush()
         self.shown = True

@@ -67,16 +67,16 @@ class QueueSource(EventSource):
     inject = put
 
     def next_event(self, until_ns: int | None) -> Event | None:
-        if until_ns is None:
-            timeout = 0.5
-        else:
-            timeout = max(0.0, (until_ns - self.clock.now_ns()) / 1e9)
-        try:
-            return self.queue.get(timeout=timeout)
-        except queue.Empty:
-            if until_ns is not None and self.clock.now_ns() >= until_ns:
-                return None
-            return self.next_event(until_ns)
+        while True:  # a loop, not recursion: a run may sit idle for hours
+            if until_ns is None:
+                timeout = 0.5
+            else:
+                timeout = max(0.0, (until_ns - self.clock.now_ns()) / 1e9)
+            try:
+                return self.queue.get(timeout=timeout)
+            except queue.Empty:
+                if until_ns is not None and self.clock.now_ns() >= until_ns:
+                    return None
 
 
 class Core:

@@ -155,13 +155,15 @@ class _PacedSynthetic(Camera):
 
 def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
              camera: Camera | None = None, positioner_ask: Callable | None = None,
-             on_status: Callable[[Core, Plucker], None] | None = None,
+             on_status: Callable[..., None] | None = None,
              status_period_s: float = 0.25, install_signals: bool = True,
              clock: MonotonicClock | None = None, stop_event: threading.Event | None = None,
              recorder_wrap: Callable[[Recorder], Recorder] | None = None) -> tuple[RunResult, int]:
     """Run on real hardware (or the emulator) until done, a fault, or a stop.
 
     Returns the result and the exit status (0 done, 1 fault, 130/143 signal).
+    ``on_status(core, machine, camera)`` is called from the main thread every
+    ``status_period_s`` (display only).
     ``finger`` defaults to :class:`~teapluck.drivers.serial_finger.SerialFinger`
     on ``cfg.finger.port``. Raises :class:`LiveError` when it cannot start;
     whatever happens after the start, the finger is left safe and the log is
@@ -251,7 +253,7 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
                 got.append(0)
                 source.put(StopRequest(clock.now_ns(), "operator"))
             if on_status is not None:
-                on_status(core, machine)
+                on_status(core, machine, camera)
         summary = {**machine.summary(), "exit_reason": core.exit_reason, "t_ns": core.now_ns,
                    "counters": finger.counters(), "dropped_frames": getattr(camera, "dropped", 0)}
         recorder.summary(summary)

@@ -178,23 +178,18 @@ def load_dataset(root: Path | str, group_by: str = "prefix") -> Dataset:
     if img_dir.is_dir() and (lab_dir.is_dir() or mask_dir.is_dir()):
         imgs = {p.stem: p for p in sorted(img_dir.rglob("*")) if p.suffix.lower() in IMAGE_EXT}
         if lab_dir.is_dir():
-            labs = {p.stem: p for p in sorted(lab_dir.rglob("*.txt"))}
-            for stem in sorted(set(labs) - set(imgs)):
-                warnings.append(f"{labs[stem]}: label without its image, skipped")
-            for stem in sorted(imgs):
-                if stem in labs:
-                    items.append(Item(stem, imgs[stem], label_path=labs[stem]))
-                else:
-                    warnings.append(f"{imgs[stem]}: image without its label file, skipped")
+            others = {p.stem: p for p in sorted(lab_dir.rglob("*.txt"))}
+            kind, field_, missing = "label", "label_path", "label file"
         else:
-            masks = {p.stem: p for p in sorted(mask_dir.rglob("*")) if p.suffix.lower() in IMAGE_EXT}
-            for stem in sorted(set(masks) - set(imgs)):
-                warnings.append(f"{masks[stem]}: mask without its image, skipped")
-            for stem in sorted(imgs):
-                if stem in masks:
-                    items.append(Item(stem, imgs[stem], mask_path=masks[stem]))
-                else:
-                    warnings.append(f"{imgs[stem]}: image without its mask, skipped")
+            others = {p.stem: p for p in sorted(mask_dir.rglob("*")) if p.suffix.lower() in IMAGE_EXT}
+            kind, field_, missing = "mask", "mask_path", "mask"
+        for stem in sorted(set(others) - set(imgs)):
+            warnings.append(f"{others[stem]}: {kind} without its image, skipped")
+        for stem in sorted(imgs):
+            if stem in others:
+                items.append(Item(stem, imgs[stem], **{field_: others[stem]}))
+            else:
+                warnings.append(f"{imgs[stem]}: image without its {missing}, skipped")
     else:
         files = sorted(p for p in root.rglob("*") if p.suffix.lower() in IMAGE_EXT)
         by_key = {(p.parent, p.stem): p for p in files}

@@ -38,7 +38,7 @@ def test_full_pluck_over_pty(tmp_path):
 
 
 def test_disconnect_during_clamp_is_safe(tmp_path):
-    def pull_cable(core, machine):
+    def pull_cable(core, machine, camera=None):
         if machine.state == "cycle_clamp":
             emu.disconnect()
 
