@@ -62,37 +62,83 @@ def clean_mask(mask: np.ndarray, open_px: int = 3, close_px: int = 0) -> np.ndar
         _, m = cv2.threshold(mask, 0, 1, cv2.THRESH_BINARY)
     else:
         m = (mask > 0).astype(np.uint8)
+    return _morph(m, open_px, close_px)
+
+
+def _morph(m: np.ndarray, open_px: int, close_px: int) -> np.ndarray:
+    """Opening, then optional closing, with elliptic kernels. On a uint8 mask
+    of any nonzero values this is grey-level morphology, whose nonzero
+    support is exactly the binary result (erosion is a minimum, dilation a
+    maximum), so the runtime path skips the 0/1 conversion."""
     if open_px > 1:
-        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (open_px, open_px))
-        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, k)
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (open_px, open_px)))
     if close_px > 1:
-        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (close_px, close_px))
-        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, k)
+        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (close_px, close_px)))
     return m
 
 
-def components(m01: np.ndarray) -> tuple[np.ndarray, tuple[int, int], np.ndarray, np.ndarray]:
-    """8-connected components of a 0/1 mask, fast: (labels of the crop,
-    (x0, y0) of the crop, stats, centroids), stats and centroids in frame
-    coordinates, row 0 = background (its stats are those of the crop).
+def components(m01: np.ndarray, labels: bool = True
+               ) -> tuple[np.ndarray, tuple[int, int], np.ndarray, np.ndarray]:
+    """8-connected components of a 0/1 (or 0/255) mask, fast: (labels of the
+    crop, (x0, y0) of the crop, stats, centroids), stats and centroids in
+    frame coordinates, row 0 = background (its stats are those of the crop).
 
     Equal to ``cv2.connectedComponentsWithStats(m01, 8, CV_32S)`` on every
-    foreground row (tested): the crop is the bounding box of the nonzero
-    pixels aligned to even coordinates (the block-based BBDT labelling then
-    numbers components in the same order), 16-bit labels when the crop cannot
-    hold more than 65535 components, and centroids recomputed from the exact
-    integer sums so they are the same doubles as on the full frame. OpenCV's
-    default labelling with stats at 32 bits costs 7-14 ms per 1080p frame,
-    this 1-4 ms (most canopy masks are sparse)."""
-    x0, y0, w, h = cv2.boundingRect(m01)
+    foreground row (tested). Why it is faster: OpenCV's default labelling
+    with stats at 32 bits costs 7-14 ms per 1080p frame, and its stats pass
+    costs about 1 ns per pixel of the image, foreground or not, while canopy
+    masks are mostly empty. So
+
+    * with ``labels=False`` the image is cut into *tiles* (:func:`_tiles`)
+      separated by at least ``_BAND_GAP`` empty pixel pairs (components
+      cannot cross an empty gap), each labelled on the bounding box of its
+      foreground. Stats rows then come tile by tile (bands top to bottom,
+      tiles left to right): the same rows as OpenCV's, in another
+      deterministic order.
+    * labels are 16-bit when the crop holds fewer than 65535 foreground
+      pixels (BBDT makes at most one provisional label per foreground
+      block, so they cannot overflow), else 32-bit;
+    * centroids are recomputed from the exact integer sums so they are the
+      same doubles as on the full frame.
+
+    With ``labels=False`` only stats and centroids are computed (the
+    runtime's path: the ``below`` picking point needs no label image) and
+    the returned label crop is empty. With ``labels=True`` the crop is the
+    bounding box of the foreground aligned to even coordinates, so OpenCV's
+    block-based labelling (BBDT, 2x2 blocks) sees the same block grid and
+    numbers components as on the whole frame."""
+    if labels:
+        x0, y0, w, h = _even_rect(m01)
+        if w == 0:
+            return _EMPTY_LABELS, (0, 0), np.zeros((1, 5), np.int32), np.zeros((1, 2), np.float64)
+        lab, stats, cents = _label(m01[y0:y0 + h, x0:x0 + w], x0, y0)
+        return lab, (x0, y0), stats, cents
+    parts_s, parts_c = [np.zeros((1, 5), np.int32)], [np.zeros((1, 2), np.float64)]
+    for tx0, ty0, tx1, ty1 in _tiles(m01):
+        sub = m01[ty0:ty1, tx0:tx1]
+        x0, y0, w, h = _even_rect(sub)
+        _, st, ce = _label(sub[y0:y0 + h, x0:x0 + w], tx0 + x0, ty0 + y0)
+        parts_s.append(st[1:])
+        parts_c.append(ce[1:])
+    return _EMPTY_LABELS, (0, 0), np.concatenate(parts_s), np.concatenate(parts_c)
+
+
+_BAND_GAP = 8  # empty pixel pairs that separate tiles (narrower gaps: a call costs more than the pixels)
+_EMPTY_LABELS = np.zeros((0, 0), np.uint16)
+
+
+def _even_rect(m: np.ndarray) -> tuple[int, int, int, int]:
+    """Bounding box of the nonzero pixels, grown to start on even coordinates."""
+    x0, y0, w, h = cv2.boundingRect(m)
     if w == 0:
-        return (np.zeros((0, 0), np.uint16), (0, 0), np.zeros((1, 5), np.int32), np.zeros((1, 2), np.float64))
-    w += x0 & 1
-    h += y0 & 1
-    x0 -= x0 & 1
-    y0 -= y0 & 1
-    crop = m01[y0:y0 + h, x0:x0 + w]
-    lt = cv2.CV_16U if ((w + 1) // 2) * ((h + 1) // 2) < 65535 else cv2.CV_32S
+        return 0, 0, 0, 0
+    return x0 - (x0 & 1), y0 - (y0 & 1), w + (x0 & 1), h + (y0 & 1)
+
+
+def _label(crop: np.ndarray, x0: int, y0: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """BBDT labelling with stats of a crop at (x0, y0), stats and centroids
+    moved to frame coordinates."""
+    lt = cv2.CV_16U if cv2.countNonZero(crop) < 65535 else cv2.CV_32S
     _, lab, stats, cents = cv2.connectedComponentsWithStatsWithAlgorithm(crop, 8, lt, cv2.CCL_BBDT)
     if x0 or y0:
         stats = stats.copy()
@@ -102,7 +148,52 @@ def components(m01: np.ndarray) -> tuple[np.ndarray, tuple[int, int], np.ndarray
         cents = cents.copy()
         cents[1:, 0] = (np.round(cents[1:, 0] * ar) + x0 * ar) / ar
         cents[1:, 1] = (np.round(cents[1:, 1] * ar) + y0 * ar) / ar
-    return lab, (x0, y0), stats, cents
+    return lab, stats, cents
+
+
+def _runs(occ: np.ndarray, n: int) -> list[tuple[int, int]]:
+    """[(start, stop)) pixel ranges covering the occupied pairs ``occ``
+    (one flag per pixel pair of an axis of length ``n``), split where
+    ``_BAND_GAP`` or more pairs are empty."""
+    nz = np.flatnonzero(occ)
+    if not len(nz):
+        return []
+    cut = np.flatnonzero(np.diff(nz) > _BAND_GAP)
+    starts = np.concatenate(([nz[0]], nz[cut + 1]))
+    ends = np.concatenate((nz[cut], [nz[-1]]))
+    return [(2 * int(a), min(n, 2 * int(b) + 2)) for a, b in zip(starts, ends)]
+
+
+def _pair_occupancy(v: np.ndarray) -> np.ndarray:
+    """Per pixel pair of a 1-D occupancy vector: any set (odd tail included)."""
+    n = len(v)
+    occ = v[: n - (n & 1)].reshape(-1, 2).max(axis=1) != 0
+    return np.append(occ, bool(v[-1])) if n & 1 else occ
+
+
+def _tiles(m: np.ndarray) -> list[tuple[int, int, int, int]]:
+    """(x0, y0, x1, y1) tiles holding all the foreground of ``m``, separated
+    from each other by at least ``_BAND_GAP`` empty pixel pairs, so no
+    component crosses a tile border; all start on even coordinates.
+
+    Horizontal bands of row pairs, read as 64-bit words when the width
+    allows (0.05 ms per 1080p mask, where ``cv2.reduce`` along rows takes
+    5 ms), then column runs inside each band. (Cutting deeper, XY-cut
+    style, costs more in calls than it saves in labelling.)"""
+    h, w = m.shape
+    if h < 2:
+        rows = np.array([bool(m.max())] if m.size else [], bool)
+    else:
+        pairs = h // 2
+        body = m[: 2 * pairs]
+        if w % 4 == 0 and body.flags.c_contiguous:
+            rows = body.reshape(pairs, 2 * w).view(np.uint64).max(axis=1) != 0
+        else:
+            rows = body.reshape(pairs, 2 * w).max(axis=1) != 0
+        if h & 1:
+            rows = np.append(rows, bool(m[-1].max()))
+    return [(x0, y0, x1, y1) for y0, y1 in _runs(rows, h)
+            for x0, x1 in _runs(_pair_occupancy(m[y0:y1].max(axis=0)), w)]
 
 
 def full_labels(lab: np.ndarray, off: tuple[int, int], shape: tuple[int, int],
@@ -199,8 +290,14 @@ def to_target(r: Region, confidence: float, stem_offset_px: float = 2.0, pick: s
                   picking_point=(round(px, 3), round(py, 3)), confidence=round(float(confidence), 4))
 
 
+def target_order(t: Target) -> tuple:
+    """Sort key of targets: top-to-bottom, then left-to-right by box, then
+    box size, area and centroid (never the label number)."""
+    return (t.box[1], t.box[0], t.box[3], t.box[2], t.area, t.centroid[0], t.centroid[1])
+
+
 def sort_targets(ts: list[Target]) -> tuple[Target, ...]:
-    return tuple(sorted(ts, key=lambda t: (t.box[1], t.box[0], t.box[3], t.box[2])))
+    return tuple(sorted(ts, key=target_order))
 
 
 def find_targets(mask: np.ndarray, min_area: int = 40, max_area: int = 200_000,
@@ -208,7 +305,36 @@ def find_targets(mask: np.ndarray, min_area: int = 40, max_area: int = 200_000,
                  pick: str = "below") -> tuple[Target, ...]:
     """Connected regions of ``mask`` (nonzero = tender) within the area limits,
     in a deterministic order (top-to-bottom, then left-to-right by box)."""
-    m = clean_mask(mask, open_px, close_px)
-    lab, off, stats, cents = components(m)
-    regs = build_regions(lab, off, stats, cents, kept(stats, min_area, max_area), shape=pick != "below")
+    shape = pick != "below"
+    if shape or mask.dtype != np.uint8 or mask.ndim != 2 or (open_px <= 1 and close_px <= 1):
+        m = clean_mask(mask, open_px, close_px)
+    else:
+        m = _morph(mask, open_px, close_px)  # 0/255 in, nonzero = foreground throughout
+    lab, off, stats, cents = components(m, labels=shape)
+    idx = kept(stats, min_area, max_area)
+    if not shape:
+        return _targets_below(stats[idx], cents[idx], min_area, stem_offset_px)
+    regs = build_regions(lab, off, stats, cents, idx, shape=True)
     return sort_targets([to_target(r, shape_confidence(r, min_area), stem_offset_px, pick) for r in regs])
+
+
+def _targets_below(st: np.ndarray, ce: np.ndarray, min_area: int, stem_offset_px: float) -> tuple[Target, ...]:
+    """``below`` targets straight from the stats rows, without a
+    :class:`Region` per component: a canopy frame can hold a hundred regions
+    and the per-object path costs ~40 us each. Same numbers as
+    :func:`to_target` with :func:`shape_confidence` (the same float64
+    operations; rounding stays Python's ``round``), the order of
+    :func:`sort_targets` (y, x, h, w of the box), ties broken by area and
+    centroid rather than by label, as tiles number their labels apart."""
+    if not len(st):
+        return ()
+    order = np.lexsort((ce[:, 1], ce[:, 0], st[:, 4], st[:, 2], st[:, 3], st[:, 0], st[:, 1]))
+    st, ce = st[order], ce[order]
+    area = st[:, 4].astype(np.float64)
+    fill = area / (st[:, 2] * st[:, 3]).astype(np.float64)
+    conf = np.minimum(1.0, 0.5 + 0.5 * fill) * np.minimum(1.0, area / (4.0 * max(min_area, 1)))
+    low = (st[:, 1] + st[:, 3] - 1).astype(np.float64) + stem_offset_px
+    return tuple(
+        Target(box=(x, y, w, h), area=a, centroid=(round(cx, 3), round(cy, 3)),
+               picking_point=(round(cx, 3), round(py, 3)), confidence=round(c, 4))
+        for (x, y, w, h, a), (cx, cy), py, c in zip(st.tolist(), ce.tolist(), low.tolist(), conf.tolist()))

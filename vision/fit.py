@@ -25,9 +25,9 @@ combination whose feasible band of separating planes is widest in RGB units,
 ``(A - B) / |(i, j, l)|``, with T in the middle of its feasible range. The
 max-margin combination is the default (it does not depend on iteration order
 and tolerates colour noise best). When Eq. 2 cannot be met, the relaxed rule
-``n > (1 - e) N, m < e M`` is solved for the smallest e (bisection to 0.01; each step is a full
-search, so an infeasible fit takes several times longer)
-and its max-margin combination is returned with ``feasible = False`` and
+``n > (1 - e) N, m < e M`` is solved for the smallest e (bisection to 0.01
+on yes/no searches that stop at the first feasible combination, then one
+full search at that level) and its max-margin combination is returned with ``feasible = False`` and
 the achieved n/N and m/M.
 """
 from __future__ import annotations
@@ -97,7 +97,11 @@ def _lexkey(c: np.ndarray) -> np.ndarray:
     return ((c[:, 0] + IDX) * 121 + (c[:, 1] + IDX)) * 121 + (c[:, 2] + IDX)
 
 
-def _solve(P_t: np.ndarray, P_b: np.ndarray, e_milli: int) -> dict[str, Any] | None:
+def _solve(P_t: np.ndarray, P_b: np.ndarray, e_milli: int, witness: bool = False) -> dict[str, Any] | None:
+    """Branch-and-bound at level ``e_milli``/1000: None when nothing is
+    feasible, else the first-found and max-margin answers. With
+    ``witness=True`` it stops at the first feasible combination it scores
+    (a yes/no answer for the bisection: the margin search is what costs)."""
     ka, kb = _ranks(P_t.shape[1], P_b.shape[1], e_milli)
     lo = np.array([[-IDX] * 3], np.int64)
     hi = np.array([[IDX] * 3], np.int64)
@@ -111,6 +115,8 @@ def _solve(P_t: np.ndarray, P_b: np.ndarray, e_milli: int) -> dict[str, Any] | N
         evaluated += len(c)
         kmin, kmax = _krange(A, B)
         ok = kmin <= kmax
+        if witness and ok.any():
+            return {"witness": True}
         if ok.any():
             norm = np.sqrt((c[ok] ** 2).sum(1)).astype(float)
             marg = np.where(norm > 0, (A[ok] - B[ok]) / np.maximum(norm, 1e-12), -np.inf)
@@ -180,19 +186,19 @@ def fit_grid(tender_rgb: np.ndarray, background_rgb: np.ndarray, eps: float = 0.
     feasible = sol is not None
     e = e0
     if not feasible:
+        # bisection on yes/no answers (cheap), then one full search at the level found
         lo_e, hi_e = e0, 500
-        sol_hi = _solve(P_t, P_b, hi_e)
-        while sol_hi is None and hi_e < 1000:
-            hi_e = min(1000, hi_e + 250)
-            sol_hi = _solve(P_t, P_b, hi_e)
-        while hi_e - lo_e > 10:  # resolution 0.01: each step is a full search
+        ok_hi = _solve(P_t, P_b, hi_e, witness=True) is not None
+        while not ok_hi and hi_e < 1000:
+            lo_e, hi_e = hi_e, min(1000, hi_e + 250)
+            ok_hi = _solve(P_t, P_b, hi_e, witness=True) is not None
+        while ok_hi and hi_e - lo_e > 10:  # resolution 0.01
             mid = (lo_e + hi_e) // 2
-            s = _solve(P_t, P_b, mid)
-            if s is None:
+            if _solve(P_t, P_b, mid, witness=True) is None:
                 lo_e = mid
             else:
-                hi_e, sol_hi = mid, s
-        sol, e = sol_hi, hi_e
+                hi_e = mid
+        sol, e = (_solve(P_t, P_b, hi_e) if ok_hi else None), hi_e
     if sol is None:
         return FitResult(False, 1.0, None, None, 0.0, 0.0, 0.0, 0, P_t.shape[1], P_b.shape[1])
     best = _params(*sol["best"])

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from teapluck.vision.detect import Region, sort_targets, to_target
+from teapluck.vision.detect import Region, sort_targets, target_order, to_target
 from teapluck.vision.model import ColourRegionModel, LinearModel, load_model
 from teapluck.vision.segment import LinearColorRule
 from teapluck.vision.targets import Target
@@ -51,7 +51,7 @@ class VisionStage:
     def analyse(self, bgr: np.ndarray) -> Analysis:
         m, lab, regs, conf = self.model.detect(bgr, self.min_area, self.max_area, self.open_px)
         pairs = sorted(((to_target(r, c, pick=self.pick), r.label) for r, c in zip(regs, conf)),
-                       key=lambda p: (p[0].box[1], p[0].box[0], p[0].box[3], p[0].box[2]))
+                       key=lambda p: target_order(p[0]))
         return Analysis(m, lab, regs, tuple(p[0] for p in pairs), tuple(p[1] for p in pairs))
 
     def __call__(self, bgr: np.ndarray) -> tuple[Target, ...]:

@@ -41,7 +41,6 @@ def _ref_stats(m01):
 
 
 def test_fast_components_equal_opencv_reference():
-    import cv2
     from teapluck.vision.detect import components, full_labels
     rng = np.random.default_rng(5)
     for k in range(30):
@@ -56,6 +55,32 @@ def test_fast_components_equal_opencv_reference():
         if n > 1:
             assert np.array_equal(fst[1:], st[1:]) and np.array_equal(fce[1:], ce[1:])
             assert np.array_equal(full_labels(flab, off, m.shape), lab)
+
+
+def test_banded_stats_equal_opencv_reference():
+    """The stats-only path labels tiles separately; with empty row and
+    column gaps of every width (odd and even, below and above the tile gap)
+    and odd image sizes it must still give exactly OpenCV's stats."""
+    from teapluck.vision.detect import components
+    rng = np.random.default_rng(7)
+    for k in range(60):
+        h, w = int(rng.integers(1, 160)), int(rng.integers(1, 120))
+        m = (rng.random((h, w)) < rng.uniform(0.005, 0.4)).astype(np.uint8)
+        for _ in range(int(rng.integers(0, 5))):  # empty row gaps
+            a = int(rng.integers(0, h))
+            m[a:a + int(rng.integers(1, 30))] = 0
+        if k % 4 == 0:
+            m *= 255  # 0/255 masks are accepted as they are
+        for _ in range(int(rng.integers(0, 4))):  # empty column gaps
+            a = int(rng.integers(0, w))
+            m[:, a:a + int(rng.integers(1, 30))] = 0
+        n, _, st, ce = _ref_stats(m)
+        _, _, fst, fce = components(m, labels=False)
+        assert len(fst) == n
+        # the same rows (tiles number their components apart, so sort both)
+        ref = sorted(zip(map(tuple, st[1:].tolist()), map(tuple, ce[1:].tolist())))
+        got = sorted(zip(map(tuple, fst[1:].tolist()), map(tuple, fce[1:].tolist())))
+        assert got == ref
 
 
 def test_find_targets_fast_path_equals_analysis():

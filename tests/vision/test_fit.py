@@ -46,3 +46,17 @@ def test_infeasible_returns_trade_off():
     r = fit_grid(same[:40], same[40:])
     assert not r.feasible and r.best is not None and r.eps > 0.02
     assert 0 <= r.n_frac <= 1 and 0 <= r.m_frac <= 1
+
+
+def test_infeasible_level_is_the_smallest_at_one_percent():
+    """The bisection's answer: Eq. 2 relaxed to e is met by the returned
+    combination, and no combination meets it at e - 0.01 (a full search)."""
+    from teapluck.vision.fit import _pixels, _solve
+    rng = np.random.default_rng(4)
+    t = rng.integers(0, 256, (60, 3))
+    b = np.clip(t + rng.integers(-40, 41, (60, 3)), 0, 255)
+    r = fit_grid(t, b)
+    assert not r.feasible and r.best is not None
+    e = round(r.eps * 1000)
+    assert r.n_frac > 1 - r.eps and r.m_frac < r.eps
+    assert _solve(_pixels(t, "t"), _pixels(b, "b"), e - 10) is None
