@@ -1,7 +1,9 @@
 """Speed of segmentation (item 1) and segmentation + detection (item 2) per
 1920x1080 frame on one core, against the naive numpy float path in the same
 run. Frames: the tea_shoot dev tiles resized to 1080p (random noise if the
-data set is absent). Prints medians in ms.
+data set is absent). Each figure is the median over frames of each frame's
+median time (ms); segment + detect also gives the 90th percentile and the
+maximum over frames, as its cost grows with the targets found.
 
     /tmp/venv/bin/python benchmarks/vision_speed.py [--model FILE]
 """
@@ -14,25 +16,37 @@ import cv2
 import numpy as np
 
 from teapluck.vision.dataset import default_root, load_dataset, read_image
-from teapluck.vision.model import LinearModel, load_model
+from teapluck.vision.model import load_model
 from teapluck.vision.segment import LinearColorRule, naive_mask
 from teapluck.vision.stage import VisionStage
 
 
-def med(fn, frames, reps):
-    ts = []
-    for _ in range(reps):
-        for f in frames:
+def per_frame(fn, frames, reps):
+    """Per frame, the median of ``reps`` timed calls (ms): a frame's cost
+    without the machine's noise."""
+    ts = np.empty((reps, len(frames)))
+    for r in range(reps):
+        for i, f in enumerate(frames):
             t = time.perf_counter()
             fn(f)
-            ts.append(time.perf_counter() - t)
-    return 1e3 * float(np.median(ts))
+            ts[r, i] = time.perf_counter() - t
+    return 1e3 * np.median(ts, axis=0)
+
+
+def med(fn, frames, reps):
+    return float(np.median(per_frame(fn, frames, reps)))
+
+
+def dist(fn, frames, reps) -> str:
+    """Median and 90th percentile over frames of the per-frame medians."""
+    pf = per_frame(fn, frames, reps)
+    return f"{np.median(pf):7.2f} ms   (p90 over frames {np.percentile(pf, 90):.2f}, max {pf.max():.2f})"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--model")
-    ap.add_argument("--frames", type=int, default=8)
+    ap.add_argument("--frames", type=int, default=24)
     a = ap.parse_args()
     cv2.setNumThreads(1)
     root = default_root()
@@ -53,16 +67,16 @@ def main() -> None:
     table = med(rule.mask_table, frames, 3)
     fast = med(rule.mask, frames, 20)
     st = VisionStage(rule)
-    full = med(st, frames, 10)
+    full = dist(st, frames, 10)
     print(f"frames: {src}; one OpenCV thread; masks verified equal to the float64 reference")
     print(f"naive numpy float64 mask   {naive:7.2f} ms")
     print(f"(G,B)->R table (numpy)     {table:7.2f} ms")
     print(f"fast exact mask            {fast:7.2f} ms   {naive / fast:5.1f}x naive")
-    print(f"segment + detect (paper)   {full:7.2f} ms")
+    print(f"segment + detect (paper)   {full}")
     if a.model:
         m = load_model(a.model)
         st2 = VisionStage(m)
-        print(f"segment + detect ({m.kind:12s}) {med(st2, frames, 10):7.2f} ms")
+        print(f"segment + detect ({m.kind}) {dist(st2, frames, 10)}")
 
 
 if __name__ == "__main__":
