@@ -5,49 +5,72 @@ time).
 Features (:data:`FEATURES`), per kept component of the candidate mask, all
 from ``np.bincount`` over the component labels of the candidate pixels:
 log area, box aspect (w/h), fill (area / box area), log elongation and log
-major variance of the second moments, per channel B, G, R the mean, spread
-and mean minus the frame's mean (a per-frame white-balance reference: it is
-what carries over to an unseen camera), ExG of the means, mean and spread of
-the pixel log-likelihood ratio (the *unsmoothed* per-pixel map: smoothing
-is for proposing regions, it flattens exactly the contrast the classifier
-needs), mean |Laplacian| (texture), and the HSV means (hue, saturation,
-value on OpenCV's 0..180 / 0..255 scales, divided by 255).
+major variance of the second moments, per channel B, G, R (of the
+colour-normalised image) the mean, spread, mean minus the frame's mean and
+mean minus the mean of its 9x9 surround (contrast with the ring around it:
+what carries over to an unseen camera), ExG of the means, mean and spread
+of the pixel log-likelihood ratio (the *unsmoothed* per-pixel map:
+smoothing is for proposing regions, it flattens exactly the contrast the
+classifier needs) and its contrast with the surround, mean |Laplacian|
+(texture) absolute and relative to the frame's, and the HSV means (hue,
+saturation, value on OpenCV's 0..180 / 0..255 scales, divided by 255).
 """
 from __future__ import annotations
 
 import cv2
 import numpy as np
 
-FEATURES = ("log_area", "aspect", "fill", "log_elong", "log_major", "mean_b", "std_b", "rel_b",
-            "mean_g", "std_g", "rel_g", "mean_r", "std_r", "rel_r", "exg", "mean_llr", "std_llr", "mean_lap",
+FEATURES = ("log_area", "aspect", "fill", "log_elong", "log_major",
+            "mean_b", "std_b", "rel_b", "ring_b", "mean_g", "std_g", "rel_g", "ring_g",
+            "mean_r", "std_r", "rel_r", "ring_r", "exg", "mean_llr", "std_llr", "ring_llr", "mean_lap", "rel_lap",
             "mean_h", "mean_s", "mean_v")
+RING = 9  # px at the working scale: the local surround a region is compared with
 
 
 def region_features(img: np.ndarray, llr: np.ndarray, klab: np.ndarray, off: tuple[int, int],
-                    stats: np.ndarray, cents: np.ndarray, frame_mean: np.ndarray) -> np.ndarray:
+                    stats: np.ndarray, cents: np.ndarray, frame_mean: np.ndarray | None = None,
+                    ring: int = RING) -> np.ndarray:
     """n x len(FEATURES) features of the kept regions 1..n.
 
     ``klab`` is the label image of the crop at ``off`` (0 = not kept, k =
     k-th kept region), ``stats``/``cents`` the kept regions' rows (frame
-    coordinates), ``img`` (BGR) and ``llr`` (float per-pixel LLR, unsmoothed)
-    frame-sized at the same scale. Only the kept regions' pixels are read
-    (HSV is converted for those pixels only)."""
+    coordinates), ``img`` (BGR, colour-normalised) and ``llr`` (float
+    per-pixel LLR, unsmoothed) frame-sized at the same scale. Only the crop
+    is filtered and only the kept regions' pixels are read (HSV is
+    converted for those pixels only). ``ring_*``: region mean minus the mean
+    over the region's pixels of the ``ring`` x ``ring`` box mean, i.e. the
+    contrast of the region with its immediate surround."""
     k = len(stats)
     if k == 0:
         return np.zeros((0, len(FEATURES)))
+    if frame_mean is None:
+        frame_mean = np.array(cv2.mean(img)[:3])
     x0, y0 = off
     h, w = klab.shape
-    flat = klab.ravel()
-    sel = np.flatnonzero(flat)
-    lab = flat[sel].astype(np.intp)
+    # the crop plus a margin for the filters (so values equal whole-frame filtering)
+    mg = ring // 2 + 1
+    H, W = img.shape[:2]
+    ax0, ay0, ax1, ay1 = max(0, x0 - mg), max(0, y0 - mg), min(W, x0 + w + mg), min(H, y0 + h + mg)
+    big = np.ascontiguousarray(img[ay0:ay1, ax0:ax1])
+    bw_ = ax1 - ax0
+    sel = np.flatnonzero(klab.ravel() > 0)
+    lab = klab.ravel()[sel].astype(np.intp)
     ys, xs = np.divmod(sel, w)
-    crop = img[y0:y0 + h, x0:x0 + w]
-    pxu = crop.reshape(-1, 3)[sel]
-    px = pxu.astype(np.float64)
-    hsv = cv2.cvtColor(pxu.reshape(-1, 1, 3), cv2.COLOR_BGR2HSV).reshape(-1, 3).astype(np.float64)
-    ll = llr[y0:y0 + h, x0:x0 + w].ravel()[sel].astype(np.float64)
-    gray = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY)
-    lap = np.abs(cv2.Laplacian(gray, cv2.CV_16S, ksize=3)).ravel()[sel].astype(np.float64)
+    bidx = (ys + (y0 - ay0)) * bw_ + (xs + (x0 - ax0))
+
+    def take(a: np.ndarray) -> np.ndarray:  # region pixels of a (crop+margin)-sized image, float64
+        return np.take(a.reshape(len(a) * a.shape[1], -1), bidx, axis=0).astype(np.float64)
+
+    px = take(big)
+    loc = take(cv2.blur(big, (ring, ring), borderType=cv2.BORDER_REFLECT_101))
+    hsv = take(cv2.cvtColor(big, cv2.COLOR_BGR2HSV))
+    lb = np.ascontiguousarray(llr[ay0:ay1, ax0:ax1])
+    ll = take(lb)[:, 0]
+    locl = take(cv2.blur(lb, (ring, ring), borderType=cv2.BORDER_REFLECT_101))[:, 0]
+    lapb = cv2.Laplacian(cv2.cvtColor(big, cv2.COLOR_BGR2GRAY), cv2.CV_32F, ksize=3)
+    cv2.absdiff(lapb, 0.0, lapb)
+    lap_ref = max(float(cv2.mean(lapb)[0]), 1e-3)
+    lap = take(lapb)[:, 0]
 
     def bc(v: np.ndarray) -> np.ndarray:
         return np.bincount(lab, weights=v, minlength=k + 1)[1:]
@@ -67,10 +90,12 @@ def region_features(img: np.ndarray, llr: np.ndarray, klab: np.ndarray, off: tup
         mu = bc(px[:, c]) / a
         sd = np.sqrt(np.maximum(bc(px[:, c] ** 2) / a - mu * mu, 0.0))
         mus.append(mu)
-        f += [mu / 255, sd / 255, (mu - frame_mean[c]) / 255]
+        f += [mu / 255, sd / 255, (mu - frame_mean[c]) / 255, (mu - bc(loc[:, c]) / a) / 255]
     f.append((2 * mus[1] - mus[0] - mus[2]) / 255)
     ml = bc(ll) / a
-    f += [ml, np.sqrt(np.maximum(bc(ll * ll) / a - ml * ml, 0.0)), bc(lap) / a / 32]
+    f += [ml, np.sqrt(np.maximum(bc(ll * ll) / a - ml * ml, 0.0)), ml - bc(locl) / a]
+    ml = bc(lap) / a
+    f += [ml / 32, ml / lap_ref]
     f += [bc(hsv[:, c]) / a / 255 for c in range(3)]
     return np.stack(f, 1)
 
@@ -100,6 +125,7 @@ class TreeEnsemble:
         self._feat = np.where(leaf, 0, self.feature)
         self._thr = np.where(leaf, np.inf, self.threshold)
         self.depth = self._max_depth()
+        self._child = np.stack([self.left, self.right], 1).ravel()
 
     def _max_depth(self) -> int:
         """Longest root-to-leaf path (parents are stored before children)."""
@@ -139,11 +165,13 @@ class TreeEnsemble:
         n = len(X)
         if n == 0:
             return np.zeros(0)
+        Xf = np.ascontiguousarray(X, np.float64).ravel()
+        base = (np.arange(n, dtype=np.int64) * X.shape[1])[:, None]
         node = np.broadcast_to(self.roots, (n, len(self.roots))).copy()
-        rows = np.arange(n)[:, None]
         for _ in range(self.depth):
-            go_left = X[rows, self._feat[node]] <= self._thr[node]
-            node = np.where(go_left, self.left[node], self.right[node])
+            # right when not (x <= threshold): NaN goes right, as in the sklearn trees' default
+            right = ~(Xf[base + self._feat[node]] <= self._thr[node])
+            node = self._child[2 * node + right]
         return self.value[node].sum(1) + self.baseline
 
     def proba(self, X: np.ndarray) -> np.ndarray:

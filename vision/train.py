@@ -2,17 +2,19 @@
 labelled tiles.
 
 1. Colour table: tender and background histograms (32 levels per channel)
-   over the training images at the model's working scale, Laplace-smoothed;
+   of the training images' *working frames* (shrunk by ``scale``, colour
+   normalised per frame), every camera weighted equally, Laplace-smoothed;
    the table stores log(p_tender / p_background) as float32 (1/256 steps).
-   Pixels whose 5x5-smoothed LLR is >= 0 are candidates; over-large
+   Pixels whose 3x3-smoothed LLR is >= 0 are candidates; over-large
    components are split by re-thresholding (see :class:`~.model.ColourRegionModel`).
 2. Region classifier: candidate regions of the training images, labelled
    positive when they overlap a labelled shoot (the evaluation's overlap
    rule); features per :data:`~.regionfeat.FEATURES`; scikit-learn's
    ``HistGradientBoostingClassifier`` exported to numpy arrays.
-3. The region threshold is chosen on *out-of-fold* probabilities (grouped by
-   camera inside the training set when it has several cameras): the highest
-   R_i with R_m <= ``max_rm`` -- never on an evaluation split.
+3. The region threshold is chosen on *out-of-fold* probabilities of nested
+   folds (one training camera held out at a time; table, candidates and
+   classifier refitted without it): the highest R_i with R_m <= ``max_rm``
+   -- never on an evaluation split.
 """
 from __future__ import annotations
 
@@ -62,18 +64,57 @@ class _Cand:
     group: str
 
 
-def _load(items: Sequence[Item], scale: int) -> list[tuple[Item, np.ndarray, list[np.ndarray]]]:
+def _load(items: Sequence[Item], proto: ColourRegionModel) -> list[tuple[Item, np.ndarray, np.ndarray, list[np.ndarray]]]:
+    """(item, working frame, tender fraction per working pixel, shoot masks at the working scale).
+
+    A shoot's working mask holds every working pixel whose frame block (the
+    nearest-neighbour enlargement the label image uses) touches the shoot,
+    so "a candidate overlaps a shoot" here is the evaluation's overlap rule."""
     out = []
     for it in items:
         img = read_image(it.image_path)
+        H, W = img.shape[:2]
         shoots = instance_masks(it, img.shape[:2])
-        if scale != 1:
-            size = (img.shape[1] // scale, img.shape[0] // scale)
-            img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
-            shoots = [cv2.resize(s, size, interpolation=cv2.INTER_NEAREST) for s in shoots]
-            shoots = [s for s in shoots if s.any()]
-        out.append((it, img, shoots))
+        small = proto.downscale(img)
+        h, w = small.shape[:2]
+        gt = np.zeros((H, W), np.uint8)
+        ws = []
+        for s in shoots:
+            gt |= (s > 0).astype(np.uint8)
+            ys, xs = np.nonzero(s)
+            z = np.zeros((h, w), np.uint8)
+            z[np.minimum(ys * h // H, h - 1), np.minimum(xs * w // W, w - 1)] = 1
+            ws.append(z)
+        frac = cv2.resize(gt.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA) if (h, w) != (H, W) \
+            else gt.astype(np.float32)
+        out.append((it, small, frac, ws))
     return out
+
+
+def colour_table(data: Sequence[tuple[Item, np.ndarray, np.ndarray, list[np.ndarray]]]) -> np.ndarray:
+    """LLR table with every camera (group) weighted equally: per-group
+    tender and background histograms (working pixels at least half inside a
+    shoot are tender) normalised to sum 1, summed, Laplace-smoothed with one
+    pixel of an average group."""
+    by: dict[str, list[np.ndarray]] = {}
+    for it, small, frac, _ in data:
+        idx = _quant_index(small)
+        gt = frac >= 0.5
+        t = np.bincount(idx[gt], minlength=BINS ** 3).astype(np.float64)
+        b = np.bincount(idx[~gt], minlength=BINS ** 3).astype(np.float64)
+        acc = by.setdefault(it.group, [np.zeros(BINS ** 3), np.zeros(BINS ** 3)])
+        acc[0] += t
+        acc[1] += b
+    ht, hb = np.zeros(BINS ** 3), np.zeros(BINS ** 3)
+    nt, nb = [], []
+    for t, b in by.values():
+        nt.append(t.sum())
+        nb.append(b.sum())
+        ht += t / max(t.sum(), 1.0)
+        hb += b / max(b.sum(), 1.0)
+    at, ab = 1.0 / max(np.mean(nt), 1.0), 1.0 / max(np.mean(nb), 1.0)
+    llr = np.log((ht + at) / (ht.sum() + at * ht.size)) - np.log((hb + ab) / (hb.sum() + ab * hb.size))
+    return llr.astype(np.float32).reshape(BINS, BINS, BINS)
 
 
 def _boosted(X: np.ndarray, y: np.ndarray, seed: int = 0):  # noqa: ANN202 - sklearn is optional
@@ -81,7 +122,8 @@ def _boosted(X: np.ndarray, y: np.ndarray, seed: int = 0):  # noqa: ANN202 - skl
         from sklearn.ensemble import HistGradientBoostingClassifier
     except ImportError as e:  # pragma: no cover - depends on the environment
         raise RuntimeError("fitting the colour-region model needs scikit-learn (pip install scikit-learn)") from e
-    return HistGradientBoostingClassifier(max_iter=200, learning_rate=0.1, max_leaf_nodes=15,
+    # depth <= 6: the numpy evaluation walks every tree to the deepest leaf, so depth is run time
+    return HistGradientBoostingClassifier(max_iter=200, learning_rate=0.1, max_leaf_nodes=15, max_depth=6,
                                           l2_regularization=1.0, random_state=seed).fit(X, y)
 
 
@@ -106,63 +148,74 @@ def choose_threshold(cands: Sequence[_Cand], probs: Sequence[np.ndarray], max_rm
     return float(max(res, key=lambda r: r[1] - r[2])[0])
 
 
-def fit_colour_region(items: Sequence[Item], min_area: int = 40, max_area: int = 200_000, scale: int = 1,
-                      blur: int = 5, pixel_llr: float = 0.0, max_rm: float = 0.08,
-                      progress: Progress | None = None) -> ColourRegionModel:
-    """Fit the colour table and region classifier on ``items`` (about a
-    minute for 130 tiles; needs scikit-learn at fit time only)."""
+def _stub() -> TreeEnsemble:
+    return TreeEnsemble(np.array([-1]), np.zeros(1), np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1),
+                        np.zeros(1, np.int64), 0.0)
+
+
+def fit_colour_region(items: Sequence[Item], min_area: int = 40, max_area: int = 200_000, scale: int = 6,
+                      blur: int = 1, pixel_llr: float = 0.0, max_rm: float = 0.08, norm: str = "median",
+                      open_px: int = 3, min_px: int = 3, progress: Progress | None = None) -> ColourRegionModel:
+    """Fit the colour table and region classifier on ``items`` (seconds to
+    a minute for 130 tiles; needs scikit-learn at fit time only).
+
+    The threshold comes from out-of-fold probabilities of *nested* folds
+    (one camera of the training set held out at a time when it has several;
+    else three interleaved folds) in which the colour table, the candidates
+    and the classifier are all refitted without the held-out part -- so the
+    out-of-fold scores see an unseen camera the way the final model will."""
     if not items:
         raise ValueError("fit_colour_region: no training images")
-    data = _load(items, scale)
-    ht = np.zeros(BINS ** 3)
-    hb = np.zeros(BINS ** 3)
-    for _, img, shoots in data:
-        gt = np.zeros(img.shape[:2], bool)
-        for s in shoots:
-            gt |= s > 0
-        idx = _quant_index(img)
-        ht += np.bincount(idx[gt], minlength=BINS ** 3)
-        hb += np.bincount(idx[~gt], minlength=BINS ** 3)
-    a = 1.0  # Laplace smoothing
-    llr = np.log((ht + a) / (ht.sum() + a * ht.size)) - np.log((hb + a) / (hb.sum() + a * hb.size))
-    table = llr.astype(np.float32).reshape(BINS, BINS, BINS)
+    proto = ColourRegionModel(np.zeros((BINS, BINS, BINS), np.float32), _stub(), pixel_llr, 0.5, scale, blur,
+                              norm=norm, min_px=min_px)
+    data = _load(items, proto)
+    opx = max(1, open_px // scale)  # what ColourRegionModel.candidates uses at the working scale
+
+    def _cands(d, t):  # noqa: ANN001, ANN202 - candidates of working frames (already shrunk and normalised)
+        proto_t = ColourRegionModel(t, _stub(), pixel_llr, 0.5, 1, blur, norm="none", min_px=min_px)
+        out = []
+        lo_a, hi_a = max(1, min_area // scale ** 2), max(1, max_area // scale ** 2)
+        for it, small, _, shoots in d:
+            _, _, klab, off, st, _, feats = proto_t.candidates(small, lo_a, hi_a, opx)
+            lab = full_labels(klab, off, small.shape[:2])
+            pos = np.zeros(len(st), bool)
+            cover = []
+            for s in shoots:
+                ls = np.unique(lab[s > 0])
+                ls = ls[ls > 0] - 1
+                pos[ls] = True
+                cover.append(ls)
+            out.append(_Cand(feats, pos, cover, it.group))
+        return out
+
+    table = colour_table(data)
+    cands_all = _cands(data, table)
     if progress:
-        progress(f"colour table from {int(ht.sum())} tender / {int(hb.sum())} background pixels")
-    proto = ColourRegionModel(table, TreeEnsemble(np.array([-1]), np.zeros(1), np.zeros(1, np.int64),
-                                                  np.zeros(1, np.int64), np.zeros(1), np.zeros(1, np.int64), 0.0),
-                              pixel_llr, 0.5, 1, blur)
-    cands: list[_Cand] = []
-    for it, img, shoots in data:
-        _, _, klab, off, st, _, feats = proto.candidates(img, max(1, min_area // scale ** 2), max_area // scale ** 2)
-        lab = full_labels(klab, off, img.shape[:2])
-        pos = np.zeros(len(st), bool)
-        cover = []
-        for s in shoots:
-            ls = np.unique(lab[s > 0])
-            ls = ls[ls > 0] - 1
-            pos[ls] = True
-            cover.append(ls)
-        cands.append(_Cand(feats, pos, cover, it.group))
-    X = np.vstack([c.feats for c in cands])
-    y = np.concatenate([c.pos for c in cands])
+        progress(f"colour table from {len(data)} images ({len({it.group for it, *_ in data})} groups, "
+                 f"equal weight), {sum(len(c.feats) for c in cands_all)} candidate regions")
+    X = np.vstack([c.feats for c in cands_all])
+    y = np.concatenate([c.pos for c in cands_all])
     if len(X) == 0 or y.min() == y.max():
         raise ValueError("fit_colour_region: need both shoot and non-shoot candidate regions")
-    groups = sorted({c.group for c in cands})
-    fold_of = [c.group if len(groups) >= 2 else str(k % 3) for k, c in enumerate(cands)]
-    oof = [np.zeros(len(c.feats)) for c in cands]
+    groups = sorted({it.group for it, *_ in data})
+    fold_of = [it.group if len(groups) >= 2 else str(k % 3) for k, (it, *_) in enumerate(data)]
+    oof_c: list[_Cand] = []
+    oof_p: list[np.ndarray] = []
     for f in sorted(set(fold_of)):
-        tr = [k for k in range(len(cands)) if fold_of[k] != f]
-        ytr = np.concatenate([cands[k].pos for k in tr])
-        if ytr.min() == ytr.max():
+        tr = [d for k, d in enumerate(data) if fold_of[k] != f]
+        te = [d for k, d in enumerate(data) if fold_of[k] == f]
+        t2 = colour_table(tr)
+        ctr, cte = _cands(tr, t2), _cands(te, t2)
+        ytr = np.concatenate([c.pos for c in ctr]) if ctr else np.zeros(0, bool)
+        if not len(ytr) or ytr.min() == ytr.max():
             continue
-        clf = TreeEnsemble.from_sklearn(_boosted(np.vstack([cands[k].feats for k in tr]), ytr))
-        for k in range(len(cands)):
-            if fold_of[k] == f:
-                oof[k] = clf.proba(cands[k].feats)
-    thr = choose_threshold(cands, oof, max_rm)
+        clf = TreeEnsemble.from_sklearn(_boosted(np.vstack([c.feats for c in ctr]), ytr))
+        oof_c += cte
+        oof_p += [clf.proba(c.feats) for c in cte]
+    thr = choose_threshold(oof_c, oof_p, max_rm) if oof_c else 0.5
     trees = TreeEnsemble.from_sklearn(_boosted(X, y))
     if progress:
-        ri, rm = _score(cands, oof, thr)
+        ri, rm = _score(oof_c, oof_p, thr) if oof_c else (float("nan"), float("nan"))
         progress(f"region classifier on {len(X)} regions ({int(y.sum())} shoot), threshold {thr:.2f} "
-                 f"(out-of-fold R_i {ri:.3f} R_m {rm:.3f})")
-    return ColourRegionModel(table, trees, pixel_llr, thr, scale, blur)
+                 f"(nested out-of-fold R_i {ri:.3f} R_m {rm:.3f})")
+    return ColourRegionModel(table, trees, pixel_llr, thr, scale, blur, norm=norm, min_px=min_px)

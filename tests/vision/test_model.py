@@ -36,7 +36,7 @@ def test_colour_region_fit_save_load_detect(tmp_path):
         cv2.imwrite(str(tmp_path / f"cam{i % 3}_{i}.png"), img)
         cv2.imwrite(str(tmp_path / f"cam{i % 3}_{i}_mask.png"), mask)
     ds = load_dataset(tmp_path)
-    m = fit_colour_region(ds.items, min_area=20)
+    m = fit_colour_region(ds.items, min_area=20, scale=2)
     save_model(m, tmp_path / "cr.npz")
     m2 = load_model(tmp_path / "cr.npz")
     st = VisionStage(m2, min_area=20)
@@ -46,15 +46,60 @@ def test_colour_region_fit_save_load_detect(tmp_path):
     assert st(img) == st.analyse(img).targets == VisionStage(m, min_area=20).analyse(img).targets
 
 
-def test_old_colour_region_file_is_refused_clearly(tmp_path):
+@pytest.mark.parametrize("version", [2, 3])
+def test_old_colour_region_file_is_refused_clearly(tmp_path, version):
     import json
     from teapluck.vision.model import ModelFileError, load_model
     p = tmp_path / "old.npz"
-    meta = {"format": "teapluck-vision-model", "version": 2, "kind": "colour-region", "pixel_thr": 128}
+    meta = {"format": "teapluck-vision-model", "version": version, "kind": "colour-region", "pixel_thr": 128}
     with open(p, "wb") as f:
         np.savez(f, meta=np.array(json.dumps(meta)), table=np.zeros((32, 32, 32), np.uint8))
-    with pytest.raises(ModelFileError, match=r"old\.npz: colour-region model version 2 .*refit"):
+    with pytest.raises(ModelFileError, match=rf"old\.npz: colour-region model version {version} .*refit.*version 4"):
         load_model(p)
+
+
+def test_colour_normalisation_makes_a_colour_cast_vanish():
+    from teapluck.vision.model import NORM_LEVEL, channel_medians, normalise_colours
+    rng = np.random.default_rng(3)
+    img = rng.integers(40, 200, (90, 120, 3), dtype=np.uint8)
+    med = channel_medians(img)
+    flat = img.reshape(-1, 3)
+    for c in range(3):  # lower median, exactly
+        assert med[c] == np.sort(flat[:, c])[(len(flat) + 1) // 2 - 1]
+    cast = np.clip(img.astype(np.float64) * [0.6, 1.0, 1.3], 0, 255).round().astype(np.uint8)
+    a, b = normalise_colours(img).astype(int), normalise_colours(cast).astype(int)
+    assert np.all(np.abs(channel_medians(normalise_colours(img)) - NORM_LEVEL) <= 2)
+    assert np.median(np.abs(a - b)) <= 1
+    assert normalise_colours(img, "none") is img
+
+
+def test_region_features_are_frame_filtering_on_the_crop_and_targets_fast_path():
+    """Features computed on the crop+margin equal those of whole-frame filtering;
+    ``targets`` (no label image) equals ``analyse().targets`` at scale 6."""
+    import cv2
+    from teapluck.vision.model import ColourRegionModel
+    from teapluck.vision.regionfeat import FEATURES, region_features
+    from teapluck.vision.stage import VisionStage
+    rng = np.random.default_rng(5)
+    img, _ = Scene.random(rng, 640, 480, n=8).render()
+    t = rng.normal(0, 2, (32, 32, 32)).astype(np.float32)
+    m = ColourRegionModel(t, TreeEnsemble(np.array([0, -1, -1]), np.array([0.0, 0, 0]), np.array([1, 0, 0]),
+                                          np.array([2, 0, 0]), np.array([0.0, -1.0, 1.0]), np.array([0]), 0.0),
+                          scale=6, blur=1)
+    small, raw, klab, off, st, ce, feats = m.candidates(img, 40, 200_000)
+    assert feats.shape == (len(st), len(FEATURES)) and np.isfinite(feats).all()
+    # same regions, but passed as a frame-sized label image: same features
+    full = np.zeros(small.shape[:2], np.int32)
+    x0, y0 = off
+    full[y0:y0 + klab.shape[0], x0:x0 + klab.shape[1]] = klab
+    assert np.allclose(region_features(small, raw, full, (0, 0), st, ce), feats)
+    st6 = VisionStage(m)
+    for pick in ("below", "axis"):
+        st6.pick = pick
+        assert st6(img) == st6.analyse(img).targets
+    an = st6.analyse(img)
+    assert an.labels.shape == img.shape[:2] and all(t.area % 36 == 0 for t in an.targets)
+    assert cv2.countNonZero(an.mask) == int(np.count_nonzero(an.labels))
 
 
 def test_float_table_lookup_is_exact_and_large_components_split():
@@ -63,7 +108,7 @@ def test_float_table_lookup_is_exact_and_large_components_split():
     t = rng.normal(0, 5, (32, 32, 32)).astype(np.float32)
     stub = TreeEnsemble(np.array([-1]), np.zeros(1), np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1),
                         np.zeros(1, np.int64), 0.0)
-    m = ColourRegionModel(t, stub)
+    m = ColourRegionModel(t, stub, scale=1, blur=5, norm="none")
     img = rng.integers(0, 256, (60, 70, 3), dtype=np.uint8)
     ref = m.table[img[..., 0] >> 3, img[..., 1] >> 3, img[..., 2] >> 3]
     assert np.array_equal(m.llr_raw(img), ref) and np.abs(m.table - t).max() <= 1 / 512
@@ -75,7 +120,7 @@ def test_float_table_lookup_is_exact_and_large_components_split():
     img[10:30, 10:40] = (0, 255, 0)
     img[10:30, 60:90] = (0, 255, 0)
     img[15:25, 40:60] = (0, 128, 0)
-    m2 = ColourRegionModel(t2, stub, split_levels=())
+    m2 = ColourRegionModel(t2, stub, scale=1, blur=5, split_levels=(), norm="none")
     assert len(m2.candidates(img, 20, 900)[4]) == 0  # one 1400 px component, over max_area
-    m3 = ColourRegionModel(t2, stub)
+    m3 = ColourRegionModel(t2, stub, scale=1, blur=5, norm="none")
     assert len(m3.candidates(img, 20, 900)[4]) == 2
