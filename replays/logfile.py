@@ -116,6 +116,7 @@ class LogReader:
         self.complete = False
         self._channels: dict[int, _Channel] = {}
         self._raw: frozenset[str] | set[str] = frozenset()
+        self._zstd: Any = None
 
     @property
     def newer_version(self) -> bool:
@@ -153,36 +154,52 @@ class LogReader:
         """The same messages as :meth:`messages` (same damage handling and
         :attr:`problems`), a chunk at a time, for bulk consumers: messages on
         ``bulk`` topics come undecoded in :attr:`Batch.bulk` (per topic, in
-        file order), the others decoded in :attr:`Batch.messages` (in file
-        order; image data are zero-copy views). With ``prefetch`` the file is
-        read, decompressed and CRC-checked on a worker thread (zstd and crc32
-        release the GIL) a few chunks ahead of the caller: bounded memory."""
+        file order; bytes-like, mostly views into the chunk), the others
+        decoded in :attr:`Batch.messages` (in file order; image data are
+        zero-copy views). Decoding bulk bodies is the caller's job, and so
+        are their decoding problems.
+
+        With ``prefetch`` the whole walk -- reading, decompressing,
+        CRC-checking and splitting the chunks into batches -- runs on a worker
+        thread a few chunks ahead of the caller (bounded memory): zstd, crc32
+        and file reads release the GIL, and the caller's own work (handing
+        batches to Rerun) overlaps them. The reader's state (:attr:`problems`,
+        :attr:`count`, channels) is only touched by that thread until the
+        iteration ends; ``progress`` is called on the caller's thread."""
         self._raw = frozenset()
         self._start()
-        units = self._units(False, None)
+        items = self._batch_items(bulk)
         if prefetch:
-            units = _prefetch(units, PREFETCH_UNITS)
+            items = _prefetch(items, PREFETCH_UNITS)
         try:
-            for unit in units:
-                kind = unit[0]
-                if kind == "chunk":
-                    b = self._chunk_batch(unit[1], unit[2], unit[3], unit[4], bulk)
-                elif kind == "recs":
-                    b = self._recs_batch(unit[1], bulk)
-                else:
-                    if kind == "pos":
-                        if progress is not None:
-                            progress(unit[1], self.size)
-                    else:
-                        unit[1]()
-                    continue
-                if b.messages or b.bulk:
-                    yield b
+            for item in items:
+                if isinstance(item, Batch):
+                    yield item
+                elif progress is not None:
+                    progress(item, self.size)
         finally:
-            close = getattr(units, "close", None)
+            close = getattr(items, "close", None)
             if close is not None:
                 close()
         self._finish(progress)
+
+    def _batch_items(self, bulk: frozenset[str] | set[str]) -> Iterator[Batch | int]:
+        """:meth:`batches`' work: batches, and the bytes read so far (ints,
+        for the progress callback) now and then."""
+        for unit in self._units(False, None):
+            kind = unit[0]
+            if kind == "chunk":
+                b = self._chunk_batch(unit[1], unit[2], unit[3], unit[4], bulk)
+            elif kind == "recs":
+                b = self._recs_batch(unit[1], bulk)
+            else:
+                if kind == "pos":
+                    yield unit[1]
+                else:
+                    unit[1]()
+                continue
+            if b.messages or b.bulk:
+                yield b
 
     def _start(self) -> None:
         self.problems, self.count, self.lost, self.complete = [], 0, 0, False
@@ -300,9 +317,11 @@ class LogReader:
             if len(data) != rlen:
                 raise _Damage("chunk shorter than its records length")
             if comp == "zstd":
-                import zstandard
+                if self._zstd is None:  # one context per reader (a walk runs on one thread at a time)
+                    import zstandard
 
-                raw = zstandard.ZstdDecompressor().decompress(data, max_output_size=usize)
+                    self._zstd = zstandard.ZstdDecompressor()
+                raw = self._zstd.decompress(data, max_output_size=usize)
             elif comp == "":
                 raw = bytes(data)
             elif comp == "lz4":
@@ -353,9 +372,11 @@ class LogReader:
 
     def _chunk_batch(self, raw: bytes, cids: Any, offs: Any, ends: Any, bulk: frozenset[str] | set[str]) -> Batch:
         """A tiled chunk: bulk topics' bodies sliced out with the message
-        index's offsets (no record walk); the rest decoded one by one."""
+        index's offsets (no record walk; views, no copies); the rest decoded
+        one by one."""
         b = Batch([], {})
         other = None
+        mv = memoryview(raw)
         for cid in set(cids.tolist()):
             ch = self._known(cid)
             sel = cids == cid
@@ -363,14 +384,13 @@ class LogReader:
                 self._unknown[cid] += int(sel.sum())
             elif ch.topic in bulk:
                 s, e = (offs[sel] + 31).tolist(), ends[sel].tolist()
-                b.bulk.setdefault(ch.topic, []).extend([raw[i:j] for i, j in zip(s, e)])
+                b.bulk.setdefault(ch.topic, []).extend([mv[i:j] for i, j in zip(s, e)])
                 self.count += len(s)
             else:
                 continue
             other = sel if other is None else other | sel
         keep = range(len(offs)) if other is None else np.flatnonzero(~other).tolist()
         if len(keep):
-            mv = memoryview(raw)
             o, e = offs.tolist(), ends.tolist()
             b.messages = list(self._inner([(OP_MESSAGE, mv[o[i] + 9:e[i]]) for i in keep], None, copy=False))
         return b
@@ -626,19 +646,26 @@ def _decode(ch: _Channel, data: Any, copy: bool = True) -> Any:
         except (ValueError, UnicodeDecodeError) as e:
             raise ValueError(f"bad JSON: {e}") from e
     if ch.topic == IMAGE_TOPIC:
-        fast = _compressed_image(data)
-        if fast is not None:
-            fmt, blob, t_ns = fast
-            return (fmt, bytes(blob) if copy else blob, t_ns)
-        from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
-
-        msg = CompressedImage()
-        try:
-            msg.ParseFromString(bytes(data))
-        except Exception as e:
-            raise ValueError(f"bad CompressedImage: {e}") from e
-        return (msg.format, msg.data, msg.timestamp.ToNanoseconds())
+        return decode_image(data, copy)
     return bytes(data)
+
+
+def decode_image(data: Any, copy: bool = True) -> tuple[str, Any, int]:
+    """A ``/camera/image`` message body (``foxglove.CompressedImage``) as
+    ``(format, encoded bytes, t_ns)`` -- with ``copy=False`` the bytes are a
+    view into ``data`` when they can be; ``ValueError`` if it is not one."""
+    fast = _compressed_image(data)
+    if fast is not None:
+        fmt, blob, t_ns = fast
+        return (fmt, bytes(blob) if copy else blob, t_ns)
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+
+    msg = CompressedImage()
+    try:
+        msg.ParseFromString(bytes(data))
+    except Exception as e:
+        raise ValueError(f"bad CompressedImage: {e}") from e
+    return (msg.format, msg.data, msg.timestamp.ToNanoseconds())
 
 
 @dataclass(slots=True)
@@ -646,10 +673,10 @@ class Batch:
     """The messages of one chunk (or a few loose records), from
     :meth:`LogReader.batches`."""
     messages: list[LogMessage]  # decoded, in file order
-    bulk: dict[str, list[bytes]]  # topic -> undecoded message bodies, in file order
+    bulk: dict[str, list[Any]]  # topic -> undecoded message bodies (bytes-like), in file order
 
 
-PREFETCH_UNITS = 8  # chunks (about 1 MB each) decoded ahead of the consumer
+PREFETCH_UNITS = 8  # batches (a ~1 MB chunk each) made ahead of the consumer
 
 
 def _tiling(raw: bytes, indexes: list[bytes]) -> tuple[Any, Any, Any] | None:
@@ -777,11 +804,14 @@ def _compressed_image(data: Any) -> tuple[str, memoryview, int] | None:
     fmt, blob, t_ns = "", None, 0
     try:
         while i < n:
-            key, i = _varint(mv, i)
+            key = mv[i]  # fields 1..4 of wire type 2: one-byte keys (anything else goes to protobuf)
             field, wire = key >> 3, key & 7
-            if wire != 2:
+            if wire != 2 or key > 0x7F:
                 return None
-            ln, i = _varint(mv, i)
+            ln = mv[i + 1]
+            i += 2
+            if ln > 0x7F:
+                ln, i = _varint(mv, i - 1)
             j = i + ln
             if j > n:
                 return None

@@ -30,24 +30,28 @@ device data. Rerun reserves the name ``log_time`` for its own wall clock.
 """
 from __future__ import annotations
 
+import gc
 import json
 import re
+import sys
 import zlib
 from collections import OrderedDict
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
 import numpy as np
 
 from teapluck.runtime.events import MOTORS
-from teapluck.runtime.recorder import DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, OUTPUT_TOPICS
-from teapluck.replays.logfile import LogReader, Progress
+from teapluck.runtime.recorder import DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS
+from teapluck.replays.logfile import LogReader, Progress, decode_image
 
 BATCH = 20_000  # samples per send_columns call: bounded memory for any log length
-IMAGE_BATCH = 16  # frames per send_columns call (~2 MB of 720p JPEG)
+IMAGE_BATCH = 16  # frames per send_columns call (~2 MB of 720p JPEG; 4 MB batches measured a higher, spikier RSS)
 FLUSH_BYTES = 256 << 20  # frame bytes handed to Rerun between waits for its sink (bounds its queue)
 FRAME_RING = 64  # encoded frames kept for lazy masks (detections lag their frames)
+MASK_QUEUE = 16  # frames waiting for the mask worker (each holds a ~1 MB log chunk): bursts never block the converter
 STATE_COLOURS = {
     "idle": 0x9E9E9EFF, "cycle_detect": 0x42A5F5FF, "cycle_approach": 0x26C6DAFF,
     "cycle_clamp": 0xFFA726FF, "cycle_pull": 0xAB47BCFF, "cycle_open": 0x66BB6AFF,
@@ -56,6 +60,7 @@ STATE_COLOURS = {
 OUTCOME_COLOURS = {"success": 0x43A047FF, "clamp_broken": 0xE53935FF, "slipping": 0xFB8C00FF,
                    "incomplete": 0xFDD835FF, "no_target": 0x9E9E9EFF, "fault": 0xB71C1CFF}
 MASK_MODES = ("attempts", "all", "none")
+DETECTIONS_TOPIC = INPUT_TOPICS["detections"]
 
 
 def state_colour(state: str) -> int:
@@ -184,8 +189,10 @@ class _Images:
                                           [None, pa.py_buffer(offsets.astype(np.int32))], children=[values])
         else:  # pragma: no cover - 2 GB of frames in one batch
             blobs = [bytes(b) for b in self.blobs]
+        # media types as one Arrow array: Rerun's per-string conversion of a list costs more than the blobs
+        types = pa.array(self.types, pa.utf8())
         rr.send_columns("camera/image", indexes=[_time_col(self.t)],
-                        columns=rr.EncodedImage.columns(blob=blobs, media_type=self.types), recording=self.rec)
+                        columns=rr.EncodedImage.columns(blob=blobs, media_type=types), recording=self.rec)
         self.sent += len(self.t)
         self.unflushed += int(offsets[-1])
         if self.unflushed >= FLUSH_BYTES:
@@ -204,46 +211,71 @@ _MOTORS_RE = re.compile(rb'"t_ns":(-?\d+),"device_us":(-?\d+),"motors":\[\{"posi
 class _Bulk:
     """Raw force or motor messages, decoded a batch at a time: one regex pass
     over the batch instead of a ``json.loads`` per message (a 10-minute log
-    has 600 000 force samples). Messages the pattern does not fit (another
-    field order, say) are decoded with ``json`` instead: same result."""
+    has 600 000 force samples), the captured numbers converted with
+    ``int``/``float`` as ``json`` would. A chunk's bodies are joined as they
+    come (the reader hands out views into its chunk, which must not be kept
+    alive for the 20 000 samples of a batch). Messages the pattern does not
+    fit (another field order, say) are decoded with ``json`` instead: same
+    result."""
 
     def __init__(self, rec: Any, kind: str) -> None:
         self.rec, self.kind = rec, kind
-        self.bodies: list[bytes] = []
+        self.parts: list[bytes] = []
+        self.n = 0
         self.cols = ([_Columns(rec, "force/newtons", True)] if kind == "force"
                      else [_Columns(rec, f"motors/{m}", True) for m in MOTORS])
         self.count = 0
         self.first_t: int | None = None
         self.last_t = 0
 
-    def extend(self, bodies: list[bytes]) -> None:
-        self.bodies += bodies
-        if len(self.bodies) >= BATCH:
+    def extend(self, bodies: list[Any]) -> None:
+        self.parts.append(b"\n".join(bodies))
+        self.n += len(bodies)
+        if self.n >= BATCH:
             self.flush()
 
     def flush(self) -> None:
-        if not self.bodies:
+        if not self.n:
             return
         rx = _FORCE_RE if self.kind == "force" else _MOTORS_RE
-        found = rx.findall(b"\n".join(self.bodies))
-        if len(found) == len(self.bodies):
-            a = np.asarray(found)
-            t = a[:, 0].astype(np.int64)
-            dev = a[:, 1].astype(np.int64)
-            vals = [a[:, i].astype(np.float64) for i in range(2, a.shape[1])]
+        text = b"\n".join(self.parts)
+        found = rx.findall(text)
+        n = self.n
+        if len(found) == n:
+            cols = list(zip(*found))
+            t = np.fromiter(map(int, cols[0]), np.int64, n)
+            dev = np.fromiter(map(int, cols[1]), np.int64, n)
+            vals = [np.fromiter(map(float if self.kind == "force" else int, c), np.float64, n) for c in cols[2:]]
         else:
-            rows = [json.loads(b) for b in self.bodies]
+            rows = _json_rows(text)
+            if len(rows) != n:
+                raise ValueError(f"{self.kind} messages: {n} bodies decoded as {len(rows)} JSON values")
             t = np.asarray([r["t_ns"] for r in rows], np.int64)
             dev = np.asarray([r["device_us"] for r in rows], np.int64)
             vals = ([np.asarray([r["newtons"] for r in rows], np.float64)] if self.kind == "force" else
                     [np.asarray([r["motors"][i]["position"] for r in rows], np.float64) for i in range(3)])
         for c, v in zip(self.cols, vals):
             c.send(t, dev, v)
-        self.count += len(self.bodies)
+        self.count += n
         if self.first_t is None:
             self.first_t = int(t[0])
         self.last_t = int(t[-1])
-        self.bodies = []
+        self.parts, self.n = [], 0
+
+
+_SPACE = re.compile(r"\s*")
+
+
+def _json_rows(text: bytes) -> list[Any]:
+    """The JSON values in ``text``, one after the other (each may span lines)."""
+    s = text.decode("utf-8")
+    dec = json.JSONDecoder()
+    rows, i = [], _SPACE.match(s, 0).end()
+    while i < len(s):
+        obj, i = dec.raw_decode(s, i)
+        rows.append(obj)
+        i = _SPACE.match(s, i).end()
+    return rows
 
 
 class _TextRows:
@@ -272,38 +304,103 @@ class _TextRows:
         self.t, self.text, self.level = [], [], []
 
 
+_DET_KEYS = (b'"frame_t_ns":', b'"seq":', b'"box":', b'"picking_point":')
+_DET_T_RE = re.compile(rb'"frame_t_ns":(-?\d+)[,}]')
+_DET_SEQ_RE = re.compile(rb'"seq":(-?\d+)[,}]')
+_BOX_RE = re.compile(rb'"box":\[([^\]]*)\]')
+_PICK_RE = re.compile(rb'"picking_point":\[([^\]]*)\]')
+
+
 class _Detections:
     """Target boxes and picking points per frame, batched (one row per
-    detections input, empty rows clear the previous frame's)."""
+    detections input, empty rows clear the previous frame's).
+
+    A chunk's detections are read with a few regex passes over their joined
+    bodies (a ``json.loads`` of each -- 8 targets, ~1 kB -- was the largest
+    Python cost left after the bulk series), checked body by body: each has
+    one ``frame_t_ns`` and ``seq``, and as many picking points as boxes,
+    each box four numbers and each point two. Chunks that do not fit are
+    decoded with ``json``: same result."""
 
     def __init__(self, rec: Any) -> None:
         self.rec = rec
         self.t: list[int] = []
-        self.boxes: list[list[list[float]]] = []
-        self.picks: list[list[list[float]]] = []
+        self.lengths: list[int] = []
+        self.boxes: list[np.ndarray] = []  # (n, 4) per chunk
+        self.picks: list[np.ndarray] = []  # (n, 2) per chunk
 
-    def add(self, t_ns: int, targets: list[dict[str, Any]]) -> None:
-        self.t.append(int(t_ns))
-        self.boxes.append([t["box"] for t in targets])
-        self.picks.append([t["picking_point"] for t in targets])
+    def extend(self, bodies: list[Any], problems: list[str]) -> list[tuple[int, int]]:
+        """Add a chunk's detections; ``(seq, frame_t_ns)`` of those with
+        targets are returned (for the lazy masks)."""
+        text = b"\n".join(bodies)
+        got = self._fast(text, bodies)
+        if got is None:
+            got = self._slow(bodies, problems)
+        ts, seqs, lengths, boxes, picks = got
+        self.t += ts
+        self.lengths += lengths
+        self.boxes.append(boxes)
+        self.picks.append(picks)
         if len(self.t) >= 1024:
             self.flush()
+        return [(q, t) for q, t, n in zip(seqs, ts, lengths) if n and q is not None]
+
+    @staticmethod
+    def _fast(text: bytes, bodies: list[Any]) -> tuple[list[int], list[Any], list[int], np.ndarray, np.ndarray] | None:
+        ends = np.cumsum(np.fromiter(map(len, bodies), np.int64, len(bodies)) + 1).tolist()
+        starts = [0] + ends[:-1]
+        counts = [[text.count(k, a, e) for k in _DET_KEYS] for a, e in zip(starts, ends)]
+        if any(c[0] != 1 or c[1] != 1 or c[2] != c[3] for c in counts):
+            return None
+        ts, seqs = _DET_T_RE.findall(text), _DET_SEQ_RE.findall(text)
+        boxes, picks = _BOX_RE.findall(text), _PICK_RE.findall(text)
+        lengths = [c[2] for c in counts]
+        if (len(ts) != len(bodies) or len(seqs) != len(bodies) or len(boxes) != sum(lengths) or len(picks) != len(boxes)
+                or any(b.count(b",") != 3 for b in boxes) or any(p.count(b",") != 1 for p in picks)):
+            return None
+        try:
+            fb = np.array(b",".join(boxes).split(b",") if boxes else [], "S").astype(np.float32).reshape(-1, 4)
+            fp = np.array(b",".join(picks).split(b",") if picks else [], "S").astype(np.float32).reshape(-1, 2)
+        except ValueError:
+            return None
+        return list(map(int, ts)), list(map(int, seqs)), lengths, fb, fp
+
+    @staticmethod
+    def _slow(bodies: list[Any], problems: list[str]
+              ) -> tuple[list[int], list[Any], list[int], np.ndarray, np.ndarray]:
+        ts, seqs, lengths, boxes, picks = [], [], [], [], []
+        for body in bodies:
+            try:
+                d = json.loads(bytes(body))
+                t = int(d["frame_t_ns"])
+                targets = d.get("targets") or []
+                bs = [[float(v) for v in x["box"]] for x in targets]
+                ps = [[float(v) for v in x["picking_point"]] for x in targets]
+            except (ValueError, UnicodeDecodeError, KeyError, TypeError) as e:
+                problems.append(f"undecodable message on {DETECTIONS_TOPIC} skipped: {e!r}")
+                continue
+            ts.append(t)
+            seqs.append(d.get("seq"))
+            lengths.append(len(bs))
+            boxes += bs
+            picks += ps
+        return (ts, seqs, lengths, np.asarray(boxes, np.float32).reshape(-1, 4),
+                np.asarray(picks, np.float32).reshape(-1, 2))
 
     def flush(self) -> None:
         import rerun as rr
 
         if not self.t:
             return
-        lengths = [len(b) for b in self.boxes]
-        flat = np.asarray([b for bs in self.boxes for b in bs], np.float32).reshape(-1, 4)
-        picks = np.asarray([p for ps in self.picks for p in ps], np.float32).reshape(-1, 2)
+        flat = np.concatenate(self.boxes)
+        picks = np.concatenate(self.picks)
         idx = [_time_col(self.t)]
         rr.send_columns("camera/image/targets", indexes=idx, recording=self.rec,
                         columns=rr.Boxes2D.columns(half_sizes=flat[:, 2:] / 2, centers=flat[:, :2] + flat[:, 2:] / 2)
-                        .partition(lengths))
+                        .partition(self.lengths))
         rr.send_columns("camera/image/picks", indexes=idx, recording=self.rec,
-                        columns=rr.Points2D.columns(positions=picks).partition(lengths))
-        self.t, self.boxes, self.picks = [], [], []
+                        columns=rr.Points2D.columns(positions=picks).partition(self.lengths))
+        self.t, self.lengths, self.boxes, self.picks = [], [], [], []
 
 
 def _time_col(t: list[int] | np.ndarray) -> Any:
@@ -325,7 +422,7 @@ class _Masks:
         fps = float(cfg.get("camera", {}).get("fps", 10.0) or 10.0)
         self.period_ns = int(1e9 / fps)
         self.frames: OrderedDict[int, tuple[str, bytes]] = OrderedDict()
-        self.last_det: tuple[int, int] | None = None  # (seq, frame_t_ns) of the last detections with targets
+        self.dets: OrderedDict[int, int] = OrderedDict()  # seq -> frame_t_ns of recent detections with targets
         self.done: set[int] = set()
         self.count = 0
         self._stage: Any = None
@@ -342,17 +439,23 @@ class _Masks:
             while len(self.frames) > FRAME_RING:
                 self.frames.popitem(last=False)
 
-    def detections(self, d: dict[str, Any]) -> None:
-        if d.get("targets"):
-            self.last_det = (d.get("seq", -1), d.get("frame_t_ns", -1))
+    def detected(self, seq: int, frame_t_ns: int) -> None:
+        """Detections input ``seq`` found targets in the frame at ``frame_t_ns``."""
+        if self.mode == "attempts":
+            self.dets[seq] = frame_t_ns
+            while len(self.dets) > FRAME_RING:
+                self.dets.popitem(last=False)
 
     def transition(self, d: dict[str, Any]) -> None:
-        """A transition caused by the last detections chose a target from
-        that frame: mask it."""
-        if self.mode != "attempts" or self.last_det is None or d.get("internal"):
+        """A transition caused by a detections input (same ``seq``) chose a
+        target from that input's frame: mask it. (Looked up by ``seq``, not
+        "the last detections": a batch's detections are handled before its
+        transitions.)"""
+        if self.mode != "attempts" or d.get("internal"):
             return
-        seq, t = self.last_det
-        if d.get("seq") == seq and t not in self.done and t in self.frames:
+        seq = d.get("seq")
+        t = None if seq is None else self.dets.get(seq)
+        if t is not None and t not in self.done and t in self.frames:
             self.done.add(t)
             self._submit(t, *self.frames[t])
 
@@ -363,7 +466,7 @@ class _Masks:
         if self._error is not None:
             raise self._error
         if self._thread is None:
-            self._queue = queue.Queue(4)
+            self._queue = queue.Queue(MASK_QUEUE)
             self._thread = threading.Thread(target=self._work, name="teapluck-masks", daemon=True)
             self._thread.start()
         self._queue.put((t_ns, fmt, data))
@@ -429,6 +532,38 @@ def log_to_rerun(path: str | Path, rec: Any, progress: Progress | None = None,
     (``stats.frames`` still counts the log's; masks still use every frame)."""
     if max_fps is not None and not max_fps > 0:
         raise ValueError(f"max_fps: must be > 0, got {max_fps!r}")
+    with _interpreter_tuned():
+        return _log_to_rerun(path, rec, progress, masks, max_fps)
+
+
+SWITCH_INTERVAL_S = 0.001  # GIL hand-over while converting (Python's default: 5 ms)
+GC_THRESHOLD0 = 50_000  # young-generation collection threshold while converting (Python's default: 700)
+
+
+@contextmanager
+def _interpreter_tuned() -> Iterator[None]:
+    """Two interpreter settings for the length of a conversion, restored after.
+
+    * The switch interval: the log reader's thread drops the GIL for every
+      file read, zstd block and CRC, and with the default 5 ms it then waits
+      up to 5 ms to get it back from the converting thread -- the two ran
+      mostly in turn instead of together. 1 ms measured ~10 % faster.
+    * The cyclic GC's first threshold: a 10-minute log allocates millions
+      of short-lived tracked objects (regex match tuples, decoded JSON), and
+      collections every 700 allocations cost ~0.5-1 s of CPU; nothing here
+      builds reference cycles that need collecting promptly."""
+    switch, thresholds = sys.getswitchinterval(), gc.get_threshold()
+    sys.setswitchinterval(min(switch, SWITCH_INTERVAL_S))
+    gc.set_threshold(max(thresholds[0], GC_THRESHOLD0), *thresholds[1:])
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(switch)
+        gc.set_threshold(*thresholds)
+
+
+def _log_to_rerun(path: str | Path, rec: Any, progress: Progress | None, masks: str,
+                  max_fps: float | None) -> ConvertStats:
     import rerun as rr
 
     stats = ConvertStats()
@@ -462,24 +597,33 @@ def log_to_rerun(path: str | Path, rec: Any, progress: Progress | None = None,
     topics_out = {v: k for k, v in OUTPUT_TOPICS.items()}
     seen_states: list[str] = []
     bulk = {"/finger/force": force, "/finger/motors": motors}
+    bulk_topics = {*bulk, IMAGE_TOPIC, DETECTIONS_TOPIC}
     try:
-        for batch in reader.batches(bulk=bulk.keys(), progress=progress):
+        # frames and detections come undecoded too: decoding them here rather than on the
+        # reader's thread balances the two threads (the reader was the slower one)
+        for batch in reader.batches(bulk=bulk_topics, progress=progress):
             for topic, bodies in batch.bulk.items():
-                bulk[topic].extend(bodies)
                 stats.messages += len(bodies)
+                if topic in bulk:
+                    bulk[topic].extend(bodies)
+                elif topic == IMAGE_TOPIC:
+                    for body in bodies:
+                        try:
+                            fmt, data, t_ns = decode_image(body, copy=False)
+                        except ValueError as e:
+                            stats.problems.append(f"undecodable message on {topic} skipped: {e}")
+                            continue
+                        images.add(t_ns, data, fmt)
+                        lazy.frame(t_ns, fmt, data)
+                        stats.frames += 1
+                else:
+                    for seq, frame_t in dets.extend(bodies, stats.problems):
+                        lazy.detected(seq, frame_t)
             for m in batch.messages:
                 stats.messages += 1
                 d = m.data
                 topic = m.topic
-                if topic == IMAGE_TOPIC:
-                    fmt, data, t_ns = d
-                    images.add(t_ns, data, fmt)
-                    lazy.frame(t_ns, fmt, data)
-                    stats.frames += 1
-                elif topic == "/vision/detections":
-                    dets.add(d["frame_t_ns"], d.get("targets", []))
-                    lazy.detections(d)
-                elif topic in topics_out:
+                if topic in topics_out:
                     kind = topics_out[topic]
                     t = d["t_ns"]
                     if kind == "transition":
@@ -526,7 +670,7 @@ def log_to_rerun(path: str | Path, rec: Any, progress: Progress | None = None,
         rr.log("machine/state", state_configuration(known_states + extra), static=True, recording=rec)
     stats.states = seen_states
     stats.masks = lazy.count
-    stats.problems = list(reader.problems)
+    stats.problems = list(reader.problems) + stats.problems
     return stats
 
 

@@ -68,6 +68,8 @@ def test_save_rrd_contents(tmp_path, logs):
     assert lane == trans and "fault_slip" in lane
     assert set(trans) <= set(values) and len(colours) == len(values)
     assert colours[values.index("fault_slip")] != colours[values.index("cycle_pull")]
+    # the bulk series carry the logged values, sample for sample (the batch decoder is not json)
+    assert scalars["/force/newtons"] == [m.data["newtons"] for m in msgs if m.topic == "/finger/force"]
     # thresholds as flat lines at the configured values
     assert set(scalars["/force/clamp_force_n"]) == {4.0} and set(scalars["/force/release_force_n"]) == {0.1}
     # masks: one per frame a target was chosen from, each cleared a frame later
