@@ -12,13 +12,14 @@
 Model file format (``.npz``, written by ``teapluck-vision fit``): key ``meta``
 is a JSON string ``{"format": "teapluck-vision-model", "version": 1,
 "kind": "linear" | "colour-region", ...}``; a linear model (version 1) stores
-x, y, z, t in ``meta``; a colour-region model (version 4) adds arrays
+x, y, z, t in ``meta``; a colour-region model (version 5) adds arrays
 ``table`` (32x32x32 float32 natural-log LLR in 1/256 steps, B,G,R order) and
 the tree arrays of :meth:`TreeEnsemble.arrays`, with ``pixel_llr``,
 ``region_thr``, ``scale``, ``blur``, ``split_levels``, ``norm``,
 ``norm_level``, ``min_px``, ``features`` in ``meta``. Version 2 (uint8
-table) and 3 (full resolution, no colour normalisation) files are refused
-with a message saying to refit.
+table), 3 (full resolution, no colour normalisation) and 4 (26 features,
+without the strong-pixel counts) files are refused with a message saying to
+refit.
 """
 from __future__ import annotations
 
@@ -38,7 +39,7 @@ from teapluck.vision.targets import Target
 
 FORMAT = "teapluck-vision-model"
 BINS = 32
-COLOUR_REGION_VERSION = 4
+COLOUR_REGION_VERSION = 5
 
 
 class ModelFileError(ValueError):
@@ -293,8 +294,9 @@ def load_model(path: Path | str) -> LinearModel | ColourRegionModel:
         raise ModelFileError(f"{path}: not a teapluck-vision model file ({type(e).__name__}: {e})") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise ModelFileError(f"{path}: not a teapluck-vision model file (missing format tag)")
-    if meta.get("kind") == "colour-region" and meta.get("version") in (1, 2, 3):
-        what = "uint8 LLR table" if meta.get("version") in (1, 2) else "full-resolution, no colour normalisation"
+    if meta.get("kind") == "colour-region" and meta.get("version") in (1, 2, 3, 4):
+        what = {1: "uint8 LLR table", 2: "uint8 LLR table", 3: "full-resolution, no colour normalisation",
+                4: "no strong-pixel features"}[meta["version"]]
         raise ModelFileError(f"{path}: colour-region model version {meta.get('version')} ({what}, "
                              f"{len(meta.get('features', [])) or 'old'} features) is no longer supported; refit it "
                              f"with 'teapluck-vision fit DATASET --kind colour-region' (version {COLOUR_REGION_VERSION})")

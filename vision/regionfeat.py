@@ -12,8 +12,11 @@ what carries over to an unseen camera), ExG of the means, mean and spread
 of the pixel log-likelihood ratio (the *unsmoothed* per-pixel map:
 smoothing is for proposing regions, it flattens exactly the contrast the
 classifier needs) and its contrast with the surround, mean |Laplacian|
-(texture) absolute and relative to the frame's, and the HSV means (hue,
-saturation, value on OpenCV's 0..180 / 0..255 scales, divided by 255).
+(texture) absolute and relative to the frame's, the HSV means (hue,
+saturation, value on OpenCV's 0..180 / 0..255 scales, divided by 255), and
+the share and log count of the region's pixels with unsmoothed LLR >= 1 and
+>= 2 (a strongly tender core inside a large region whose mean LLR is
+diluted by leaf pixels).
 """
 from __future__ import annotations
 
@@ -23,7 +26,7 @@ import numpy as np
 FEATURES = ("log_area", "aspect", "fill", "log_elong", "log_major",
             "mean_b", "std_b", "rel_b", "ring_b", "mean_g", "std_g", "rel_g", "ring_g",
             "mean_r", "std_r", "rel_r", "ring_r", "exg", "mean_llr", "std_llr", "ring_llr", "mean_lap", "rel_lap",
-            "mean_h", "mean_s", "mean_v")
+            "mean_h", "mean_s", "mean_v", "frac_llr1", "frac_llr2", "log_n_llr1", "log_n_llr2")
 RING = 9  # px at the working scale: the local surround a region is compared with
 
 
@@ -97,6 +100,8 @@ def region_features(img: np.ndarray, llr: np.ndarray, klab: np.ndarray, off: tup
     ml = bc(lap) / a
     f += [ml / 32, ml / lap_ref]
     f += [bc(hsv[:, c]) / a / 255 for c in range(3)]
+    n1, n2 = bc((ll >= 1.0).astype(np.float64)), bc((ll >= 2.0).astype(np.float64))
+    f += [n1 / a, n2 / a, np.log1p(n1), np.log1p(n2)]
     return np.stack(f, 1)
 
 

@@ -9,8 +9,11 @@ labelled tiles.
    components are split by re-thresholding (see :class:`~.model.ColourRegionModel`).
 2. Region classifier: candidate regions of the training images, labelled
    positive when they overlap a labelled shoot (the evaluation's overlap
-   rule); features per :data:`~.regionfeat.FEATURES`; scikit-learn's
-   ``HistGradientBoostingClassifier`` exported to numpy arrays.
+   rule), each weighted by the number of shoots it overlaps (at least 1:
+   what accepting it is worth to R_i); features per
+   :data:`~.regionfeat.FEATURES`; scikit-learn's
+   ``HistGradientBoostingClassifier`` (leaves of >= 100 regions when there
+   are >= 5000) exported to numpy arrays.
 3. The region threshold is chosen on *out-of-fold* probabilities of nested
    folds (one training camera held out at a time; table, candidates and
    classifier refitted without it): the highest R_i with R_m <= ``max_rm``
@@ -117,14 +120,28 @@ def colour_table(data: Sequence[tuple[Item, np.ndarray, np.ndarray, list[np.ndar
     return llr.astype(np.float32).reshape(BINS, BINS, BINS)
 
 
-def _boosted(X: np.ndarray, y: np.ndarray, seed: int = 0):  # noqa: ANN202 - sklearn is optional
+def _weights(cands: Sequence[_Cand]) -> np.ndarray:
+    """Per candidate: the number of shoots it overlaps (at least 1)."""
+    out = []
+    for c in cands:
+        cv = [v for v in c.cover if len(v)]
+        cnt = np.bincount(np.concatenate(cv), minlength=len(c.pos)) if cv else np.zeros(len(c.pos))
+        out.append(np.maximum(cnt, 1).astype(np.float64))
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def _boosted(X: np.ndarray, y: np.ndarray, seed: int = 0, w: np.ndarray | None = None):  # noqa: ANN202
     try:
         from sklearn.ensemble import HistGradientBoostingClassifier
     except ImportError as e:  # pragma: no cover - depends on the environment
         raise RuntimeError("fitting the colour-region model needs scikit-learn (pip install scikit-learn)") from e
-    # depth <= 6: the numpy evaluation walks every tree to the deepest leaf, so depth is run time
+    # depth <= 6: the numpy evaluation walks every tree to the deepest leaf, so depth is run time;
+    # leaves of >= 100 regions (sklearn's default 20 for tiny sets: < 5000 regions): smoother scores on
+    # an unseen camera
     return HistGradientBoostingClassifier(max_iter=200, learning_rate=0.1, max_leaf_nodes=15, max_depth=6,
-                                          l2_regularization=1.0, random_state=seed).fit(X, y)
+                                          l2_regularization=1.0,
+                                          min_samples_leaf=min(100, max(20, len(X) // 50)),
+                                          random_state=seed).fit(X, y, sample_weight=w)
 
 
 def _score(cands: Sequence[_Cand], probs: Sequence[np.ndarray], thr: float) -> tuple[float, float]:
@@ -155,9 +172,11 @@ def _stub() -> TreeEnsemble:
 
 def fit_colour_region(items: Sequence[Item], min_area: int = 40, max_area: int = 200_000, scale: int = 6,
                       blur: int = 1, pixel_llr: float = 0.0, max_rm: float = 0.08, norm: str = "median",
-                      open_px: int = 3, min_px: int = 3, progress: Progress | None = None) -> ColourRegionModel:
+                      open_px: int = 3, min_px: int = 3, weigh: bool = True,
+                      progress: Progress | None = None) -> ColourRegionModel:
     """Fit the colour table and region classifier on ``items`` (seconds to
     a minute for 130 tiles; needs scikit-learn at fit time only).
+    ``weigh``: weight each training region by the shoots it overlaps.
 
     The threshold comes from out-of-fold probabilities of *nested* folds
     (one camera of the training set held out at a time when it has several;
@@ -209,11 +228,12 @@ def fit_colour_region(items: Sequence[Item], min_area: int = 40, max_area: int =
         ytr = np.concatenate([c.pos for c in ctr]) if ctr else np.zeros(0, bool)
         if not len(ytr) or ytr.min() == ytr.max():
             continue
-        clf = TreeEnsemble.from_sklearn(_boosted(np.vstack([c.feats for c in ctr]), ytr))
+        clf = TreeEnsemble.from_sklearn(_boosted(np.vstack([c.feats for c in ctr]), ytr,
+                                                 w=_weights(ctr) if weigh else None))
         oof_c += cte
         oof_p += [clf.proba(c.feats) for c in cte]
     thr = choose_threshold(oof_c, oof_p, max_rm) if oof_c else 0.5
-    trees = TreeEnsemble.from_sklearn(_boosted(X, y))
+    trees = TreeEnsemble.from_sklearn(_boosted(X, y, w=_weights(cands_all) if weigh else None))
     if progress:
         ri, rm = _score(oof_c, oof_p, thr) if oof_c else (float("nan"), float("nan"))
         progress(f"region classifier on {len(X)} regions ({int(y.sum())} shoot), threshold {thr:.2f} "

@@ -46,7 +46,7 @@ def test_colour_region_fit_save_load_detect(tmp_path):
     assert st(img) == st.analyse(img).targets == VisionStage(m, min_area=20).analyse(img).targets
 
 
-@pytest.mark.parametrize("version", [2, 3])
+@pytest.mark.parametrize("version", [2, 3, 4])
 def test_old_colour_region_file_is_refused_clearly(tmp_path, version):
     import json
     from teapluck.vision.model import ModelFileError, load_model
@@ -54,7 +54,7 @@ def test_old_colour_region_file_is_refused_clearly(tmp_path, version):
     meta = {"format": "teapluck-vision-model", "version": version, "kind": "colour-region", "pixel_thr": 128}
     with open(p, "wb") as f:
         np.savez(f, meta=np.array(json.dumps(meta)), table=np.zeros((32, 32, 32), np.uint8))
-    with pytest.raises(ModelFileError, match=rf"old\.npz: colour-region model version {version} .*refit.*version 4"):
+    with pytest.raises(ModelFileError, match=rf"old\.npz: colour-region model version {version} .*refit.*version 5"):
         load_model(p)
 
 
@@ -93,6 +93,12 @@ def test_region_features_are_frame_filtering_on_the_crop_and_targets_fast_path()
     x0, y0 = off
     full[y0:y0 + klab.shape[0], x0:x0 + klab.shape[1]] = klab
     assert np.allclose(region_features(small, raw, full, (0, 0), st, ce), feats)
+    # strong-pixel features: share and count of region pixels with unsmoothed LLR >= 1 and >= 2
+    rl = raw[y0:y0 + klab.shape[0], x0:x0 + klab.shape[1]]
+    for k in range(len(st)):
+        v = rl[klab == k + 1]
+        assert feats[k, FEATURES.index("frac_llr1")] == pytest.approx(np.mean(v >= 1.0))
+        assert feats[k, FEATURES.index("log_n_llr2")] == pytest.approx(np.log1p(np.sum(v >= 2.0)))
     st6 = VisionStage(m)
     for pick in ("below", "axis"):
         st6.pick = pick
@@ -124,3 +130,11 @@ def test_float_table_lookup_is_exact_and_large_components_split():
     assert len(m2.candidates(img, 20, 900)[4]) == 0  # one 1400 px component, over max_area
     m3 = ColourRegionModel(t2, stub, scale=1, blur=5, norm="none")
     assert len(m3.candidates(img, 20, 900)[4]) == 2
+
+
+def test_region_weights_count_the_shoots_a_candidate_overlaps():
+    from teapluck.vision.train import _Cand, _weights
+    c = _Cand(np.zeros((3, 1)), np.array([True, False, True]),
+              [np.array([0]), np.array([0, 2]), np.array([], np.int64)], "g")
+    e = _Cand(np.zeros((2, 1)), np.array([False, False]), [np.array([], np.int64)], "g")
+    assert _weights([c, e]).tolist() == [2.0, 1.0, 1.0, 1.0, 1.0]
