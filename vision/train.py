@@ -5,7 +5,8 @@ labelled tiles.
    of the training images' *working frames* (shrunk by ``scale``, colour
    normalised per frame), every camera weighted equally, Laplace-smoothed;
    the table stores log(p_tender / p_background) as float32 (1/256 steps).
-   Pixels whose 3x3-smoothed LLR is >= 0 are candidates; over-large
+   Pixels whose LLR (box-smoothed over ``blur`` px; the default 1 is no
+   smoothing) is >= 0 are candidates; over-large
    components are split by re-thresholding (see :class:`~.model.ColourRegionModel`).
 2. Region classifier: candidate regions of the training images, labelled
    positive when they overlap a labelled shoot (the evaluation's overlap
