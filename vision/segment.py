@@ -128,16 +128,25 @@ class LinearColorRule:
         return (((rr >= lo[idx]) & (rr <= hi[idx])).astype(np.uint8)) * 255
 
     def _table(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per (G, B), the interval [lo, hi] of R values that pass (lo = 256,
+        hi = -1 when none does), from the reference's own float64
+        arithmetic, 16 G values at a time (8 MB of scores rather than the
+        whole 256^3 cube: a replay that needs one mask should not pay 200 MB)."""
         cached = _TABLES.get(self)
         if cached is not None:
             return cached
         v = np.arange(256, dtype=np.float64)
-        # score[g, b, r] in the reference's evaluation order: (x*r + y*g) + z*b
-        score = (self.x * v[None, None, :] + self.y * v[:, None, None]) + self.z * v[None, :, None]
-        ok = score >= self.t  # [g, b, r]
-        any_ok = ok.any(axis=2)
-        lo = np.where(any_ok, ok.argmax(axis=2), 256).astype(np.int16)
-        hi = np.where(any_ok, 255 - ok[:, :, ::-1].argmax(axis=2), -1).astype(np.int16)
+        xr = self.x * v[None, None, :]
+        zb = self.z * v[None, :, None]
+        lo = np.empty((256, 256), np.int16)
+        hi = np.empty((256, 256), np.int16)
+        for g0 in range(0, 256, 16):
+            g = v[g0:g0 + 16, None, None]
+            # score[g, b, r] in the reference's evaluation order: (x*r + y*g) + z*b
+            ok = ((xr + self.y * g) + zb) >= self.t
+            any_ok = ok.any(axis=2)
+            lo[g0:g0 + 16] = np.where(any_ok, ok.argmax(axis=2), 256)
+            hi[g0:g0 + 16] = np.where(any_ok, 255 - ok[:, :, ::-1].argmax(axis=2), -1)
         out = (lo.reshape(-1), hi.reshape(-1))
         _TABLES[self] = out
         return out
