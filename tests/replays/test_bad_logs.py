@@ -165,3 +165,26 @@ def test_newer_format_version_is_read_with_a_warning(tmp_path, capsys, logs):
     s = summarize_log(new)
     assert s.attempts == 2 and s.problems
     assert replay_main(["--save", str(tmp_path / "v.rrd"), "--quiet", str(new)]) == 1
+
+
+def test_crc_mismatch_is_caught_by_every_walk(chunky, tmp_path):
+    """A chunk whose records are intact but whose stored CRC is wrong: the
+    plain walk and the batched walk (which checks CRCs one chunk behind, on a
+    helper thread) both drop exactly that chunk and say so."""
+    import struct
+
+    total, _ = _count(chunky)
+    c = _chunks(chunky)[2]
+    data = bytearray(chunky.read_bytes())
+    crc_at = c.chunk_start_offset + 9 + 8 + 8 + 8  # opcode, length, start time, end time, uncompressed size
+    (crc,) = struct.unpack_from("<I", data, crc_at)
+    struct.pack_into("<I", data, crc_at, crc ^ 0x1)
+    bad = tmp_path / "crc.mcap"
+    bad.write_bytes(bytes(data))
+    n, r = _count(bad)
+    assert any("CRC mismatch" in p for p in r.problems) and r.lost > 0 and n + r.lost == total
+    for prefetch in (False, True):
+        rb = LogReader(bad)
+        got = sum(len(b.messages) + sum(len(v) for v in b.bulk.values())
+                  for b in rb.batches(bulk={"/finger/force"}, prefetch=prefetch))
+        assert (got, rb.lost, rb.problems) == (n, r.lost, r.problems)
