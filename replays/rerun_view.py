@@ -49,7 +49,7 @@ from teapluck.replays.logfile import LogReader, Progress, decode_image
 
 BATCH = 20_000  # samples per send_columns call: bounded memory for any log length
 IMAGE_BATCH = 32  # frames per send_columns call (~4 MB of 720p JPEG): interleaved A/B, 10-min log: 6.5 s vs 7.0-7.5 s for 16
-FLUSH_BYTES = 256 << 20  # frame bytes handed to Rerun between waits for its sink (bounds its queue)
+FLUSH_BYTES = 64 << 20  # frame bytes handed to Rerun between waits for its sink (bounds its queue; 256 MB: higher peaks, no faster)
 FRAME_RING = 64  # encoded frames kept for lazy masks (detections lag their frames)
 MASK_QUEUE = 16  # frames waiting for the mask worker (each holds a ~1 MB log chunk): bursts never block the converter
 STATE_COLOURS = {
