@@ -281,7 +281,13 @@ def picking_point(r: Region, stem_offset_px: float = 2.0, method: str = "below")
 
 
 def shape_confidence(r: Region, min_area: int) -> float:
-    return float(min(1.0, 0.5 + 0.5 * r.fill) * min(1.0, r.area / (4.0 * max(min_area, 1))))
+    return float(_shape_prior(r.fill, r.area, min_area))
+
+
+def _shape_prior(fill, area, min_area: int):  # noqa: ANN001, ANN202 - floats or float64 arrays alike
+    """The linear rule's confidence: low for small regions (near
+    ``min_area``) and ragged ones (low fill of their box)."""
+    return np.minimum(1.0, 0.5 + 0.5 * fill) * np.minimum(1.0, area / (4.0 * max(min_area, 1)))
 
 
 def to_target(r: Region, confidence: float, stem_offset_px: float = 2.0, pick: str = "below") -> Target:
@@ -306,7 +312,7 @@ def find_targets(mask: np.ndarray, min_area: int = 40, max_area: int = 200_000,
     """Connected regions of ``mask`` (nonzero = tender) within the area limits,
     in a deterministic order (top-to-bottom, then left-to-right by box)."""
     shape = pick != "below"
-    if shape or mask.dtype != np.uint8 or mask.ndim != 2 or (open_px <= 1 and close_px <= 1):
+    if shape or mask.dtype != np.uint8 or mask.ndim != 2:
         m = clean_mask(mask, open_px, close_px)
     else:
         m = _morph(mask, open_px, close_px)  # 0/255 in, nonzero = foreground throughout
@@ -332,7 +338,7 @@ def _targets_below(st: np.ndarray, ce: np.ndarray, min_area: int, stem_offset_px
     st, ce = st[order], ce[order]
     area = st[:, 4].astype(np.float64)
     fill = area / (st[:, 2] * st[:, 3]).astype(np.float64)
-    conf = np.minimum(1.0, 0.5 + 0.5 * fill) * np.minimum(1.0, area / (4.0 * max(min_area, 1)))
+    conf = _shape_prior(fill, area, min_area)
     low = (st[:, 1] + st[:, 3] - 1).astype(np.float64) + stem_offset_px
     return tuple(
         Target(box=(x, y, w, h), area=a, centroid=(round(cx, 3), round(cy, 3)),
