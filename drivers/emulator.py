@@ -274,7 +274,9 @@ class Emulator:
         self.disconnected = False
         self._disconnect_req = False
         self.counters = {"frames_out": 0, "frames_dropped": 0, "bytes_corrupted": 0,
-                         "tx_overflow_bytes": 0, "frames_in": 0}
+                         "tx_overflow_bytes": 0, "frames_in": 0,
+                         # the longest the host was silent, as the watchdog counts it
+                         "max_host_silence_us": 0}
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._t0 = 0
@@ -372,6 +374,9 @@ class Emulator:
         with self.cond:
             if fw.session:
                 if host_alive:
+                    silence = now_us - fw.last_rx_us
+                    if silence > self.counters["max_host_silence_us"]:
+                        self.counters["max_host_silence_us"] = silence
                     fw.last_rx_us = max(fw.last_rx_us, now_us)
                 elif stalled_us > 0:
                     # This thread (and with it, in one process, the host) was

@@ -10,9 +10,15 @@ sink, the same command semantics. Threads:
   every event with the injected clock when it is decoded, and never dies on
   bad bytes; a read error (cable pulled, device reset) becomes exactly one
   :class:`LinkLost` event;
-* the *heartbeat* thread writes a HEARTBEAT every ``heartbeat_s`` (50 ms), well
-  under the device's 250 ms watchdog, so a host that hangs makes the device
-  safe on its own.
+* the *heartbeat* thread writes a HEARTBEAT when the host has written
+  nothing for ``heartbeat_s`` (50 ms), well under the device's 250 ms
+  watchdog, so a host that hangs makes the device safe on its own. The
+  reader sends one too when it finds the link that quiet: in one Python
+  process with camera and vision threads, a thread that sleeps 50 ms can wait
+  a long time for the interpreter lock on a loaded machine (host silences of
+  200+ ms were measured with the heartbeat thread alone), while the reader,
+  woken by every force frame, runs all the time -- and a reader that is
+  starved too means stale force, which the core already faults on.
 
 Commands are acknowledged: ``send`` writes the frame and waits for the ACK,
 retransmitting the same sequence number on a lost frame (the device answers a
@@ -101,6 +107,7 @@ class SerialFinger(Finger):
         self._wlock = threading.Lock()  # one writer at a time; guards _seq
         self._cmd_lock = threading.Lock()  # one acknowledged exchange at a time
         self._seq = 0
+        self._last_tx_ns = 0  # time.monotonic_ns() of the last frame written
         self._waiters: dict[tuple[str, int], _Waiter] = {}
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -287,8 +294,11 @@ class SerialFinger(Finger):
 
     def _frame(self, msg: P.Message) -> bytes:
         with self._wlock:
-            self._seq = (self._seq + 1) & 0xFFFF
-            return P.encode(msg, self._seq, self._host_us())
+            return self._frame_locked(msg)
+
+    def _frame_locked(self, msg: P.Message) -> bytes:
+        self._seq = (self._seq + 1) & 0xFFFF
+        return P.encode(msg, self._seq, self._host_us())
 
     def _host_us(self) -> int:
         return self.clock.now_ns() // 1000
@@ -300,6 +310,7 @@ class SerialFinger(Finger):
         try:
             with self._wlock:
                 port.write(frame)
+                self._last_tx_ns = time.monotonic_ns()
                 self._c["bytes_out"] += len(frame)
         except serial.SerialTimeoutException as e:
             if connect:
@@ -313,8 +324,12 @@ class SerialFinger(Finger):
 
     # -- threads --------------------------------------------------------------------------
     def _heartbeat_loop(self) -> None:
-        while not self._stop.wait(self.heartbeat_s):
-            if not self.heartbeat_enabled:
+        period_ns = int(self.heartbeat_s * 1e9)
+        wait = self.heartbeat_s
+        while not self._stop.wait(wait):
+            quiet = time.monotonic_ns() - self._last_tx_ns
+            wait = max(0.001, (period_ns - quiet) / 1e9) if quiet < period_ns else self.heartbeat_s
+            if not self.heartbeat_enabled or quiet < period_ns:
                 continue
             try:
                 self._write(self._frame(P.Heartbeat()))
@@ -322,6 +337,28 @@ class SerialFinger(Finger):
             except FingerCommandError:
                 if self._lost is not None or self._stop.is_set():
                     return
+
+    def _reader_heartbeat(self) -> None:
+        """From the reader: a HEARTBEAT if the link has been quiet for
+        ``heartbeat_s``. Never blocks on another writer -- one that holds the
+        write lock is writing, so the link is not quiet."""
+        if (not self.heartbeat_enabled
+                or time.monotonic_ns() - self._last_tx_ns < self.heartbeat_s * 1e9
+                or not self._wlock.acquire(blocking=False)):
+            return
+        try:
+            frame = self._frame_locked(P.Heartbeat())
+            port = self._port
+            if port is None:
+                return
+            port.write(frame)
+            self._last_tx_ns = time.monotonic_ns()
+            self._c["bytes_out"] += len(frame)
+            self._c["heartbeats"] += 1
+        except (serial.SerialException, OSError):
+            pass  # the heartbeat thread's next write, or the read, reports the link
+        finally:
+            self._wlock.release()
 
     def _read_loop(self) -> None:
         port = self._port
@@ -341,6 +378,7 @@ class SerialFinger(Finger):
                     self._handle(pkt)
                 except Exception:  # a sink that raised: count it, keep reading
                     self._c["sink_errors"] += 1
+            self._reader_heartbeat()
 
     def _handle(self, pkt: P.Packet) -> None:
         if self._rx_seq is not None:

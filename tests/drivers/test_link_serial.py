@@ -157,6 +157,20 @@ def test_watchdog_fires_when_heartbeats_stop(sink) -> None:
             f.send(EmergencyStop())  # still allowed
 
 
+def test_reader_keeps_the_watchdog_fed_when_the_heartbeat_thread_starves(sink, monkeypatch) -> None:
+    """A heartbeat thread that never gets the interpreter lock (a loaded
+    machine, vision threads in the same process) must not trip the device:
+    the reader, woken by every force frame, sends the heartbeat instead."""
+    monkeypatch.setattr(SerialFinger, "_heartbeat_loop", lambda self: None)
+    with Emulator(seed=8) as emu:
+        with connect(emu, sink) as f:
+            t0 = emu.firmware.now_us
+            assert emu.wait_for(lambda fw: fw.now_us > t0 + 1_000_000, 5.0)  # 4 watchdog periods
+            assert emu.firmware.watchdog_trips == 0 and not sink.of(DeviceFault)
+            assert f.counters()["heartbeats"] >= 10
+            assert emu.counters["max_host_silence_us"] < 250_000
+
+
 def test_close_estops(sink) -> None:
     with Emulator(seed=8, stem=Stem()) as emu:
         f = connect(emu, sink)
