@@ -27,13 +27,18 @@ import json
 import queue
 import struct
 import threading
-import zlib
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO, Callable, Iterator
 
 import numpy as np
+
+try:  # ISA-L's CRC-32 (same polynomial as zlib's) runs ~20x faster: the
+    # largest single cost of reading a log with camera frames (2.3 GB for 10 min)
+    from isal.isal_zlib import crc32 as _crc32
+except ImportError:  # pragma: no cover - a platform without isal wheels
+    from zlib import crc32 as _crc32
 
 from teapluck.runtime.recorder import IMAGE_TOPIC, LOG_FORMAT_VERSION, METADATA_NAME
 
@@ -336,7 +341,7 @@ class LogReader:
             raise _Damage(f"cannot decompress: {e}") from e
         if len(raw) != usize:
             raise _Damage(f"decompressed to {len(raw)} bytes, expected {usize}")
-        if self.validate_crcs and crc and zlib.crc32(raw) != crc:
+        if self.validate_crcs and crc and _crc32(raw) != crc:
             raise _Damage("CRC mismatch")
         return raw
 

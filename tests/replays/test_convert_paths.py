@@ -5,16 +5,25 @@ with the plain walk."""
 from __future__ import annotations
 
 import json
+import zlib
 
 import numpy as np
 import pytest
 
-from teapluck.replays.logfile import LogReader, _compressed_image
+from teapluck.replays.logfile import LogReader, _compressed_image, _crc32
 from teapluck.replays.rerun_view import _Bulk
 
 
 class _Rec:
     """Stands in for a Rerun stream (``_Columns.send`` is replaced)."""
+
+
+def test_fast_crc_is_mcaps_crc32():
+    """The reader's CRC (ISA-L's when installed) is the one mcap writes: zlib's."""
+    rng = np.random.default_rng(3)
+    for n in (0, 1, 15, 16, 17, 4095, 1 << 20):
+        b = rng.integers(0, 256, n, dtype=np.uint8).tobytes()
+        assert _crc32(b) == zlib.crc32(b) and _crc32(memoryview(b)) == zlib.crc32(b)
 
 
 @pytest.mark.parametrize("size", [0, 5, 127, 128, 300, 200_000])
