@@ -184,7 +184,10 @@ class _Images:
         offsets = np.zeros(len(self.blobs) + 1, np.int64)
         np.cumsum([len(b) for b in self.blobs], out=offsets[1:])
         if offsets[-1] < 1 << 31:
-            values = pa.Array.from_buffers(pa.uint8(), int(offsets[-1]), [None, pa.py_buffer(b"".join(self.blobs))])
+            # one copy into one buffer by Arrow, which lets go of the GIL while it copies (a
+            # bytes.join holds it: ~0.8 s of a 10-minute log the reader thread could not run)
+            values = pa.concat_arrays([pa.Array.from_buffers(pa.uint8(), len(b), [None, pa.py_buffer(b)])
+                                       for b in self.blobs])
             blobs = pa.Array.from_buffers(rr.components.BlobBatch._ARROW_DATATYPE, len(self.blobs),
                                           [None, pa.py_buffer(offsets.astype(np.int32))], children=[values])
         else:  # pragma: no cover - 2 GB of frames in one batch
