@@ -78,6 +78,7 @@ class Firmware:
         self.latched: str | None = None
         self.watchdog_trips = 0
         self.last_rx_us = 0
+        self.max_quiet_us = 0  # the longest the host was quiet, as the watchdog counts it
         self.now_us = 0
         self.history: list[dict] = []  # what happened to each stem (ground truth)
         self.rx_crc_errors = 0
@@ -123,8 +124,12 @@ class Firmware:
             for _ in range(self.substeps):
                 ph.step(dt)
             self.now_us = t
-            if self.session and self.latched is None and t - self.last_rx_us > WATCHDOG_US:
-                self._trip_watchdog(t)
+            if self.session and self.latched is None:
+                quiet = t - self.last_rx_us
+                if quiet > self.max_quiet_us:
+                    self.max_quiet_us = quiet
+                if quiet > WATCHDOG_US:
+                    self._trip_watchdog(t)
             raw = ph.read_raw()
             if not self._batch:
                 self._batch_t0 = t
@@ -374,9 +379,6 @@ class Emulator:
         with self.cond:
             if fw.session:
                 if host_alive:
-                    silence = now_us - fw.last_rx_us
-                    if silence > self.counters["max_host_silence_us"]:
-                        self.counters["max_host_silence_us"] = silence
                     fw.last_rx_us = max(fw.last_rx_us, now_us)
                 elif stalled_us > 0:
                     # This thread (and with it, in one process, the host) was
@@ -392,6 +394,7 @@ class Emulator:
                     fw.receive(pkt)
             fw.rx_crc_errors = self._decoder.crc_errors
             fw.advance(now_us)
+            self.counters["max_host_silence_us"] = fw.max_quiet_us
             while fw.outbox:
                 msg, t_us = fw.outbox.popleft()
                 self._queue_frame(msg, t_us, now_ns)

@@ -11,10 +11,11 @@ sink, the same command semantics. Threads:
   bad bytes; a read error (cable pulled, device reset) becomes exactly one
   :class:`LinkLost` event;
 * the *heartbeat* thread writes a HEARTBEAT when the host has written
-  nothing for ``heartbeat_s`` (50 ms), well under the device's 250 ms
-  watchdog, so a host that hangs makes the device safe on its own. The
-  reader sends one too when it finds the link that quiet: in one Python
-  process with camera and vision threads, a thread that sleeps 50 ms can wait
+  nothing for ``heartbeat_s`` (25 ms: ten per period of the device's 250 ms
+  watchdog, which only valid frames feed, so a noisy link may lose a few),
+  so a host that hangs makes the device safe on its own. The reader sends
+  one too when it finds the link that quiet: in one Python
+  process with camera and vision threads, a thread that sleeps 25 ms can wait
   a long time for the interpreter lock on a loaded machine (host silences of
   200+ ms were measured with the heartbeat thread alone), while the reader,
   woken by every force frame, runs all the time -- and a reader that is
@@ -93,7 +94,7 @@ class SerialFinger(Finger):
     def __init__(self, url: str, clock: Clock, *, baudrate: int = 921600, force_rate_hz: int = 1000,
                  status_rate_hz: int = 100, handshake_timeout_s: float = 1.0,
                  write_timeout_s: float = 0.1, ack_timeout_s: float = 0.05, retries: int = 5,
-                 heartbeat_s: float = 0.05) -> None:
+                 heartbeat_s: float = 0.025) -> None:
         super().__init__()
         self.url, self.clock, self.baudrate = url, clock, baudrate
         self.force_rate_hz, self.status_rate_hz = force_rate_hz, status_rate_hz

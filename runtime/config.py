@@ -177,9 +177,21 @@ class FingerConfig:
     port: str = ""  # device path or pyserial URL; empty = simulated finger
     baudrate: int = 921_600
     force_rate_hz: int = 1000
+    # a command unacknowledged after ack_timeout_ms is sent again, at most
+    # `retries` times; then it fails (and the machine faults safe)
+    ack_timeout_ms: float = 50.0
+    retries: int = 5
 
     def check(self) -> None:
         _range("finger.force_rate_hz", self.force_rate_hz, 10, 2000, "Hz")
+        _range("finger.ack_timeout_ms", self.ack_timeout_ms, 1.0, 2000.0, "ms")
+        _range("finger.retries", self.retries, 0, 20, "")
+
+    def serial_options(self) -> dict[str, float | int]:
+        """The :class:`~teapluck.drivers.serial_finger.SerialFinger` keyword
+        arguments these settings give."""
+        return {"baudrate": self.baudrate, "force_rate_hz": self.force_rate_hz,
+                "ack_timeout_s": self.ack_timeout_ms / 1000.0, "retries": self.retries}
 
 
 @dataclass

@@ -178,8 +178,7 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
     if finger is None:
         from teapluck.drivers.serial_finger import SerialFinger
 
-        finger = SerialFinger(cfg.finger.port, clock, baudrate=cfg.finger.baudrate,
-                              force_rate_hz=cfg.finger.force_rate_hz)
+        finger = SerialFinger(cfg.finger.port, clock, **cfg.finger.serial_options())
     try:
         finger.connect(source.put)
         cal = cfg.calibration

@@ -215,7 +215,7 @@ def open_link(port: str, cfg: Config, *, recorder: Recorder | None = None,
 
     clock = clock or MonotonicClock()
     sink = RigSink(recorder)
-    finger = SerialFinger(port, clock, baudrate=cfg.finger.baudrate, force_rate_hz=cfg.finger.force_rate_hz)
+    finger = SerialFinger(port, clock, **cfg.finger.serial_options())
     finger.connect(sink)
     link = Link(finger, sink, clock)
     cal = cfg.calibration

@@ -116,8 +116,11 @@ def test_disconnect_at_time(sink) -> None:
 
 
 def test_one_percent_corruption_still_works(sink) -> None:
+    # 1 % of bytes damaged: about a quarter of command/ACK exchanges fail, so
+    # with the default 6 tries one of 20 commands fails now and then (and a
+    # loaded machine misses 50 ms ACK deadlines): more tries, longer waits
     with Emulator(seed=4, faults=LinkFaults(corrupt_rate=0.01)) as emu:
-        with connect(emu, sink) as f:
+        with connect(emu, sink, ack_timeout_s=0.2, retries=12) as f:
             assert sink.wait_count(ForceSample, 500, 10.0)
             for i in range(20):
                 f.send(MoveTo("b_switch", 10 * (i + 1), 4000))

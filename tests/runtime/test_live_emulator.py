@@ -3,8 +3,6 @@ the firmware emulator, a camera thread, the positioner, the core thread and
 the threaded recorder -- the code that drives the real rig."""
 from __future__ import annotations
 
-import pytest
-
 from simhelpers import small_config
 from teapluck.drivers.emulator import Emulator, LinkFaults
 from teapluck.drivers.physics import FingerParams
@@ -60,8 +58,9 @@ def test_disconnect_during_clamp_is_safe(tmp_path):
 
 
 def test_one_percent_corruption_still_completes(tmp_path):
+    # a quarter of command exchanges fail at 1 % byte damage: more tries than the default
     with Emulator(seed=5, faults=LinkFaults(corrupt_rate=0.01)) as emu:
-        log, res, code = _live(tmp_path, emu)
+        log, res, code = _live(tmp_path, emu, finger={"ack_timeout_ms": 200.0, "retries": 12})
     assert (code, res.exit_reason) == (0, "completed 1 attempts")
     assert res.counters["crc_errors"] > 0  # and the counters say so
     assert check_log(log).ok
