@@ -362,8 +362,8 @@ class _Detections:
                 or any(b.count(b",") != 3 for b in boxes) or any(p.count(b",") != 1 for p in picks)):
             return None
         try:
-            fb = np.array(b",".join(boxes).split(b",") if boxes else [], "S").astype(np.float32).reshape(-1, 4)
-            fp = np.array(b",".join(picks).split(b",") if picks else [], "S").astype(np.float32).reshape(-1, 2)
+            fb = _floats(boxes).reshape(-1, 4)
+            fp = _floats(picks).reshape(-1, 2)
         except ValueError:
             return None
         return list(map(int, ts)), list(map(int, seqs)), lengths, fb, fp
@@ -404,6 +404,16 @@ class _Detections:
         rr.send_columns("camera/image/picks", indexes=idx, recording=self.rec,
                         columns=rr.Points2D.columns(positions=picks).partition(self.lengths))
         self.t, self.lengths, self.boxes, self.picks = [], [], [], []
+
+
+def _floats(parts: list[bytes]) -> np.ndarray:
+    """The comma-separated numbers of ``parts`` as float32, each parsed as
+    ``json`` does (to float64, then rounded): ``float`` over the split text
+    is about twice as fast as numpy's bytes-to-float cast."""
+    if not parts:
+        return np.empty(0, np.float32)
+    items = b",".join(parts).split(b",")
+    return np.fromiter(map(float, items), np.float64, len(items)).astype(np.float32)
 
 
 def _time_col(t: list[int] | np.ndarray) -> Any:
