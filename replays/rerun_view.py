@@ -187,7 +187,7 @@ class _Images:
             # one copy into one buffer by Arrow, which lets go of the GIL while it copies (a
             # bytes.join holds it: ~0.8 s of a 10-minute log the reader thread could not run)
             values = pa.concat_arrays([pa.Array.from_buffers(pa.uint8(), len(b), [None, pa.py_buffer(b)])
-                                       for b in self.blobs])
+                                       for b in self.blobs], memory_pool=_arrow_pool())
             blobs = pa.Array.from_buffers(rr.components.BlobBatch._ARROW_DATATYPE, len(self.blobs),
                                           [None, pa.py_buffer(offsets.astype(np.int32))], children=[values])
         else:  # pragma: no cover - 2 GB of frames in one batch
@@ -206,20 +206,16 @@ class _Images:
         self.t, self.blobs, self.types = [], [], []
 
 
-_FORCE_RE = re.compile(rb'"t_ns":(-?\d+),"device_us":(-?\d+),"raw":-?\d+,"newtons":([-+0-9.eE]+)[,}]')
-_MOTORS_RE = re.compile(rb'"t_ns":(-?\d+),"device_us":(-?\d+),"motors":\[\{"position":(-?\d+),[^}]*\},'
-                        rb'\{"position":(-?\d+),[^}]*\},\{"position":(-?\d+),[^}]*\}\]')
-
-
 class _Bulk:
-    """Raw force or motor messages, decoded a batch at a time: one regex pass
-    over the batch instead of a ``json.loads`` per message (a 10-minute log
-    has 600 000 force samples), the captured numbers converted with
-    ``int``/``float`` as ``json`` would. A chunk's bodies are joined as they
-    come (the reader hands out views into its chunk, which must not be kept
-    alive for the 20 000 samples of a batch). Messages the pattern does not
-    fit (another field order, say) are decoded with ``json`` instead: same
-    result."""
+    """Raw force or motor messages, decoded a batch at a time by Arrow's JSON
+    reader (newline-delimited JSON, an explicit schema): in C++, without the
+    GIL, about twice as fast as a regex pass with ``int``/``float`` over the
+    captures (a 10-minute log has 600 000 force samples), and with ``json``'s
+    values (correctly rounded doubles, 64-bit integers). A chunk's bodies are
+    joined as they come (the reader hands out views into its chunk, which
+    must not be kept alive for the 20 000 samples of a batch). A batch Arrow
+    does not read exactly -- a missing field, ``NaN``, a body across lines,
+    not three motors -- is decoded with ``json`` instead: same result."""
 
     def __init__(self, rec: Any, kind: str) -> None:
         self.rec, self.kind = rec, kind
@@ -240,15 +236,11 @@ class _Bulk:
     def flush(self) -> None:
         if not self.n:
             return
-        rx = _FORCE_RE if self.kind == "force" else _MOTORS_RE
         text = b"\n".join(self.parts)
-        found = rx.findall(text)
         n = self.n
-        if len(found) == n:
-            cols = list(zip(*found))
-            t = np.fromiter(map(int, cols[0]), np.int64, n)
-            dev = np.fromiter(map(int, cols[1]), np.int64, n)
-            vals = [np.fromiter(map(float if self.kind == "force" else int, c), np.float64, n) for c in cols[2:]]
+        got = _arrow_rows(text, self.kind, n)
+        if got is not None:
+            t, dev, vals = got
         else:
             rows = _json_rows(text)
             if len(rows) != n:
@@ -264,6 +256,48 @@ class _Bulk:
             self.first_t = int(t[0])
         self.last_t = int(t[-1])
         self.parts, self.n = [], 0
+
+
+def _arrow_pool() -> Any:
+    """Arrow memory for the conversion, from the system allocator (pyarrow's
+    default pool, mimalloc, holds on to what it frees: 10-15 MB more peak
+    RSS on a 10-minute log, no faster)."""
+    import pyarrow as pa
+
+    return pa.system_memory_pool()
+
+
+def _arrow_rows(text: bytes, kind: str, n: int) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]] | None:
+    """``(t_ns, device_us, [value columns])`` of ``n`` force or motor bodies
+    (one per line) read by Arrow, or ``None`` if Arrow cannot read exactly
+    that (the caller then uses ``json``)."""
+    import pyarrow as pa
+    import pyarrow.json as pj
+
+    value = (("newtons", pa.float64()) if kind == "force" else
+             ("motors", pa.list_(pa.struct([("position", pa.int64())]))))
+    schema = pa.schema([("t_ns", pa.int64()), ("device_us", pa.int64()), value])
+    try:
+        table = pj.read_json(pa.BufferReader(text),
+                             read_options=pj.ReadOptions(use_threads=False, block_size=len(text) + 1),
+                             parse_options=pj.ParseOptions(explicit_schema=schema,
+                                                           unexpected_field_behavior="ignore"),
+                             memory_pool=_arrow_pool())
+    except (pa.ArrowException, ValueError):
+        return None
+    if table.num_rows != n or any(c.null_count for c in table.columns):
+        return None
+    t = table.column("t_ns").to_numpy()
+    dev = table.column("device_us").to_numpy()
+    if kind == "force":
+        return t, dev, [table.column("newtons").to_numpy()]
+    motors = table.column("motors").combine_chunks()
+    each = motors.flatten()
+    pos = each.field("position")
+    if (motors.value_lengths().to_numpy() != 3).any() or each.null_count or pos.null_count:
+        return None
+    p = pos.to_numpy().reshape(-1, 3).astype(np.float64)
+    return t, dev, [p[:, i] for i in range(3)]
 
 
 _SPACE = re.compile(r"\s*")

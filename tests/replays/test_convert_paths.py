@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from teapluck.replays.logfile import LogReader, _compressed_image, _crc32
-from teapluck.replays.rerun_view import _Bulk
+from teapluck.replays.rerun_view import _arrow_rows, _Bulk
 
 
 class _Rec:
@@ -56,12 +56,54 @@ def test_bulk_decoder_matches_json(monkeypatch):
     assert t.tolist() == [r["t_ns"] for r in rows] and dev.tolist() == [r["device_us"] for r in rows]
     assert [float(x) for x in v] == [float(r["newtons"]) for r in rows]
     assert np.signbit(v[1]) and force.count == len(rows)
-    # another field order: the regex does not fit, json decodes it
+    # another field order: same values
     sent.clear()
     odd = _Bulk(_Rec(), "force")
     odd.extend([json.dumps({"newtons": 1.25, "device_us": 5, "t_ns": 9, "kind": "force"}).encode()])
     odd.flush()
     assert [(t.tolist(), dev.tolist(), v.tolist()) for _, t, dev, v in sent] == [([9], [5], [1.25])]
+
+
+def _ndjson(rows) -> bytes:
+    return b"\n".join(json.dumps(r, separators=(",", ":")).encode() for r in rows)
+
+
+def test_arrow_bulk_reader_gives_jsons_values():
+    rng = np.random.default_rng(11)
+    vals = [*rng.normal(0, 3, 500), *rng.uniform(-1e-7, 1e-7, 100), 0.0, -0.0, 5e-324, 1.7976931348623157e308,
+            4.02, 0.1, 2.675, 17, -3]
+    rows = [{"kind": "force", "t_ns": (1 << 62) + 7 * i if i % 3 else -1_000 * i, "device_us": 1000 * i, "raw": i,
+             "newtons": round(float(v), 6) if i % 2 and isinstance(v, float) else v, "seq": i}
+            for i, v in enumerate(vals)]
+    t, dev, (v,) = _arrow_rows(_ndjson(rows), "force", len(rows))
+    assert t.tolist() == [r["t_ns"] for r in rows] and dev.tolist() == [r["device_us"] for r in rows]
+    assert v.tolist() == [float(r["newtons"]) for r in rows] and np.signbit(v[600 + 1])
+    # json writes NaN and Infinity (not JSON); Arrow reads them as json.loads does
+    odd = [{"t_ns": 1, "device_us": 2, "newtons": x} for x in (float("nan"), float("inf"), -float("inf"))]
+    _, _, (v,) = _arrow_rows(_ndjson(odd), "force", 3)
+    assert np.isnan(v[0]) and v[1:].tolist() == [float("inf"), -float("inf")]
+    motors = [{"kind": "motors", "t_ns": i, "device_us": i, "seq": i,
+               "motors": [{"position": 100 * i + k, "moving": True, "stalled": False, "limit": False} for k in range(3)]}
+              for i in range(50)]
+    t, dev, cols = _arrow_rows(_ndjson(motors), "motors", 50)
+    assert [c.tolist() for c in cols] == [[float(100 * i + k) for i in range(50)] for k in range(3)]
+
+
+@pytest.mark.parametrize("body", [
+    {"t_ns": 1, "newtons": 0.5},  # a field missing
+    {"t_ns": "1", "device_us": 2, "newtons": 0.5},  # a string
+    {"t_ns": 1, "device_us": 2, "motors": [{"position": 1}, {"position": 2}]},  # two motors
+    {"t_ns": 1, "device_us": 2, "motors": [{"position": 1}, None, {"position": 3}]},
+    {"t_ns": 1, "device_us": 2, "motors": [{"position": 1}, {"moving": True}, {"position": 3}]},
+])
+def test_arrow_bulk_reader_declines_what_it_cannot_read_exactly(body):
+    kind = "motors" if "motors" in body else "force"
+    good = {"t_ns": 0, "device_us": 0, **({"newtons": 1.0} if kind == "force" else
+                                          {"motors": [{"position": k} for k in range(3)]})}
+    assert _arrow_rows(_ndjson([good, body, good]), kind, 3) is None
+    assert _arrow_rows(_ndjson([good, good]), kind, 3) is None  # fewer rows than bodies
+    pretty = _arrow_rows(json.dumps(good, indent=1).encode(), kind, 1)  # a body across lines: read right
+    assert pretty is not None and [pretty[0].tolist(), pretty[1].tolist()] == [[0], [0]]
 
 
 def test_prefetching_batches_match_the_plain_walk(chunky):
