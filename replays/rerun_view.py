@@ -596,7 +596,7 @@ def _interpreter_tuned() -> Iterator[None]:
       up to 5 ms to get it back from the converting thread -- the two ran
       mostly in turn instead of together. 1 ms measured ~10 % faster.
     * The cyclic GC's first threshold: a 10-minute log allocates millions
-      of short-lived tracked objects (regex match tuples, decoded JSON), and
+      of short-lived tracked objects (regex match tuples, memoryviews), and
       collections every 700 allocations cost ~0.5-1 s of CPU; nothing here
       builds reference cycles that need collecting promptly."""
     switch, thresholds = sys.getswitchinterval(), gc.get_threshold()
