@@ -128,6 +128,21 @@ def measure(log: Path, out: Path, extra: list[str]) -> dict:
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
+def write_baseline(out: Path, n_bytes: int) -> float:
+    """Seconds to write ``n_bytes`` to ``out`` in 2 MB pieces (then delete it):
+    the output medium's own cost, measured in the same run as the conversions."""
+    block = b"\xa5" * (2 << 20)
+    t0 = time.perf_counter()
+    with open(out, "wb") as fh:
+        left = n_bytes
+        while left > 0:
+            fh.write(block[:min(left, len(block))])
+            left -= len(block)
+    dt = time.perf_counter() - t0
+    out.unlink()
+    return dt
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--minutes", type=float, nargs="+", default=[10, 60])
@@ -166,13 +181,14 @@ def main(argv: list[str] | None = None) -> int:
         runs.sort(key=lambda x: x[0]["seconds"])
         r, rrd_bytes = runs[len(runs) // 2]
         rows.append((minutes, log.stat().st_size, r["seconds"], minutes * 60 / r["seconds"],
-                     max(x[0]["peak_rss_mb"] for x in runs), rrd_bytes))
+                     max(x[0]["peak_rss_mb"] for x in runs), rrd_bytes, write_baseline(out, rrd_bytes)))
         if not args.keep:
             log.unlink()
-    print("\n(median seconds, highest peak RSS over the repeats)")
-    print("minutes  log GB  seconds  x realtime  peak RSS MB  rrd GB")
-    for m, b, s, x, rss, rb in rows:
-        print(f"{m:>7g}  {b / 1e9:>6.2f}  {s:>7.2f}  {x:>10.0f}  {rss:>11.0f}  {rb / 1e9:>6.2f}")
+    print("\n(median seconds, highest peak RSS over the repeats; 'write s': the baseline of writing as many\n"
+          " bytes to the same place with plain 2 MB writes, i.e. what the disk alone costs)")
+    print("minutes  log GB  seconds  x realtime  peak RSS MB  rrd GB  write s")
+    for m, b, s, x, rss, rb, w in rows:
+        print(f"{m:>7g}  {b / 1e9:>6.2f}  {s:>7.2f}  {x:>10.0f}  {rss:>11.0f}  {rb / 1e9:>6.2f}  {w:>7.2f}")
     return 0
 
 
