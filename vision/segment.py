@@ -14,10 +14,10 @@ works in two stages:
 
 1. *Decide almost every pixel with integer SIMD.* ``cv2.transform`` with a
    3x3(+offset) matrix runs OpenCV's fixed-point path and writes
-   ``v = sat_u8(K*(score - T) + 128)`` (three identical rows; ``cvtColor``
-   to grey then picks one channel exactly, because its weights sum to one in
-   fixed point). ``K`` is as large as the fixed-point path allows, so the
-   band of undecided scores is narrow. The error ``|v - ideal|`` of this path
+   ``v = sat_u8(K*(score - T) + 128)`` (three identical rows: OpenCV's
+   SIMD path is the 3-to-3-channel one; ``extractChannel`` then copies one
+   out, ~20 % quicker than a ``cvtColor`` to grey). ``K`` is as large as the
+   fixed-point path allows, so the band of undecided scores is narrow. The error ``|v - ideal|`` of this path
    is measured once per rule on a calibration image (random colours, all
    extremes, a width with a scalar tail) and must be <= 1; pixels with
    ``|v - 128| <= BAND`` (2) are *undecided*; every other pixel is decided
@@ -98,11 +98,12 @@ class LinearColorRule:
         mat = fast.mat_rgb if rgb else fast.mat_bgr
         v3, v, und = _scratch(img.shape[:2])
         cv2.transform(img, mat, dst=v3)
-        cv2.cvtColor(v3, cv2.COLOR_BGR2GRAY, dst=v)
+        cv2.extractChannel(v3, 0, dst=v)
         _, out = cv2.threshold(v, 128, 255, cv2.THRESH_BINARY)
         cv2.inRange(v, 128 - BAND, 128 + BAND, dst=und)
-        if cv2.countNonZero(und):
-            pts = cv2.findNonZero(und).reshape(-1, 2)
+        pts = cv2.findNonZero(und)  # None when every pixel is decided (a frame usually has a few undecided)
+        if pts is not None:
+            pts = pts.reshape(-1, 2)
             xs, ys = pts[:, 0], pts[:, 1]
             px = img[ys, xs].astype(np.intp)
             if rgb:
@@ -220,7 +221,7 @@ def _try_k(rule: LinearColorRule, k: float, calib: np.ndarray) -> "_Fast | None"
     mat_rgb = np.array([row_rgb] * 3, np.float64)
     errs = []
     for mat, rgb in ((mat_bgr, False), (mat_rgb, True)):
-        v = cv2.cvtColor(cv2.transform(calib, mat), cv2.COLOR_BGR2GRAY).astype(np.float64)
+        v = cv2.extractChannel(cv2.transform(calib, mat), 0).astype(np.float64)
         f = calib.astype(np.float64)
         r, g, b = (f[..., 0], f[..., 1], f[..., 2]) if rgb else (f[..., 2], f[..., 1], f[..., 0])
         ideal = k * ((rule.x * r + rule.y * g + rule.z * b) - rule.t) + 128.0

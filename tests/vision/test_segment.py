@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from teapluck.vision.segment import ImageFormatError, LinearColorRule, naive_mask
+from teapluck.vision.segment import PAPER_RULE, ImageFormatError, LinearColorRule, naive_mask
 
 
 def all_colours(width: int) -> np.ndarray:
@@ -26,6 +26,13 @@ def test_tie_is_tender():
     img = np.array([[[0, 0, 99], [0, 0, 100], [0, 0, 101]]], np.uint8)  # BGR
     assert rule.mask(img).tolist() == [[0, 255, 255]]
     assert rule.mask(img[..., ::-1].copy(), rgb=True).tolist() == [[0, 255, 255]]
+
+
+def test_frames_with_no_undecided_pixel():
+    rule = LinearColorRule(*PAPER_RULE)
+    for value in (0, 255):
+        img = np.full((9, 13, 3), value, np.uint8)
+        assert np.array_equal(rule.mask(img), rule.mask_reference(img))
 
 
 coef = st.floats(-3, 3, allow_nan=False).map(lambda v: round(v, 3))
