@@ -206,6 +206,9 @@ class _Images:
         self.t, self.blobs, self.types = [], [], []
 
 
+BULK_TOPICS = {"force": "/finger/force", "motors": "/finger/motors"}
+
+
 class _Bulk:
     """Raw force or motor messages, decoded a batch at a time by Arrow's JSON
     reader (newline-delimited JSON, an explicit schema): in C++, without the
@@ -217,8 +220,9 @@ class _Bulk:
     does not read exactly -- a missing field, ``NaN``, a body across lines,
     not three motors -- is decoded with ``json`` instead: same result."""
 
-    def __init__(self, rec: Any, kind: str) -> None:
+    def __init__(self, rec: Any, kind: str, problems: list[str] | None = None) -> None:
         self.rec, self.kind = rec, kind
+        self.problems = problems if problems is not None else []  # messages skipped, for the caller
         self.parts: list[bytes] = []
         self.n = 0
         self.cols = ([_Columns(rec, "force/newtons", True)] if kind == "force"
@@ -239,23 +243,51 @@ class _Bulk:
         text = b"\n".join(self.parts)
         n = self.n
         got = _arrow_rows(text, self.kind, n)
-        if got is not None:
-            t, dev, vals = got
-        else:
-            rows = _json_rows(text)
-            if len(rows) != n:
-                raise ValueError(f"{self.kind} messages: {n} bodies decoded as {len(rows)} JSON values")
-            t = np.asarray([r["t_ns"] for r in rows], np.int64)
-            dev = np.asarray([r["device_us"] for r in rows], np.int64)
-            vals = ([np.asarray([r["newtons"] for r in rows], np.float64)] if self.kind == "force" else
-                    [np.asarray([r["motors"][i]["position"] for r in rows], np.float64) for i in range(3)])
+        t, dev, vals = got if got is not None else self._json_columns(text, n)
+        self.parts, self.n = [], 0
+        if not len(t):
+            return
         for c, v in zip(self.cols, vals):
             c.send(t, dev, v)
-        self.count += n
+        self.count += len(t)
         if self.first_t is None:
             self.first_t = int(t[0])
         self.last_t = int(t[-1])
-        self.parts, self.n = [], 0
+
+    def _json_columns(self, text: bytes, n: int) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+        """The batch decoded with ``json``, message by message: one that is
+        not JSON or lacks a field is skipped and counted in :attr:`problems`."""
+        try:
+            rows: list[Any] = _json_rows(text)
+        except (ValueError, UnicodeDecodeError):
+            rows = []
+        if len(rows) != n:  # something is not JSON: decode line by line (the recorder writes one per line)
+            rows = []
+            for line in text.split(b"\n"):
+                try:
+                    rows.append(json.loads(line))
+                except (ValueError, UnicodeDecodeError) as e:
+                    rows.append(e)
+        force = self.kind == "force"
+        t, dev, vals, bad, first = [], [], [], 0, ""
+        for r in rows:
+            try:
+                if isinstance(r, Exception):
+                    raise r
+                row = (int(r["t_ns"]), int(r["device_us"]),
+                       (float(r["newtons"]),) if force else tuple(float(r["motors"][i]["position"]) for i in range(3)))
+            except (ValueError, UnicodeDecodeError, KeyError, IndexError, TypeError) as e:
+                bad += 1
+                first = first or f"{type(e).__name__}: {e}"
+                continue
+            t.append(row[0])
+            dev.append(row[1])
+            vals.append(row[2])
+        if bad:
+            self.problems.append(f"{bad} undecodable message(s) on {BULK_TOPICS[self.kind]} skipped "
+                                 f"(first: {first})")
+        cols = np.asarray(vals, np.float64).reshape(-1, 1 if force else 3)
+        return np.asarray(t, np.int64), np.asarray(dev, np.int64), [cols[:, i] for i in range(cols.shape[1])]
 
 
 def _arrow_pool() -> Any:
@@ -637,13 +669,13 @@ def _log_to_rerun(path: str | Path, rec: Any, progress: Progress | None, masks: 
             thresholds[key] = float(ctl[key])
             rr.log(f"force/{key}", rr.SeriesLines(names=f"{name} {ctl[key]} N", colors=[colour]),
                    static=True, recording=rec)
-    force, motors = _Bulk(rec, "force"), _Bulk(rec, "motors")
+    force, motors = _Bulk(rec, "force", stats.problems), _Bulk(rec, "motors", stats.problems)
     images, dets = _Images(rec, max_fps), _Detections(rec)
     events, attempts = _TextRows(rec, "events"), _TextRows(rec, "attempts")
     lazy = _Masks(rec, cfg, masks)
     topics_out = {v: k for k, v in OUTPUT_TOPICS.items()}
     seen_states: list[str] = []
-    bulk = {"/finger/force": force, "/finger/motors": motors}
+    bulk = {BULK_TOPICS[b.kind]: b for b in (force, motors)}
     bulk_topics = {*bulk, IMAGE_TOPIC, DETECTIONS_TOPIC}
     try:
         # frames and detections come undecoded too: decoding them here rather than on the

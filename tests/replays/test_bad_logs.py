@@ -169,8 +169,8 @@ def test_newer_format_version_is_read_with_a_warning(tmp_path, capsys, logs):
 
 def test_crc_mismatch_is_caught_by_every_walk(chunky, tmp_path):
     """A chunk whose records are intact but whose stored CRC is wrong: the
-    plain walk and the batched walk (which checks CRCs one chunk behind, on a
-    helper thread) both drop exactly that chunk and say so."""
+    plain walk and the batched walk (the whole walk on a prefetch thread)
+    both drop exactly that chunk and say so."""
     import struct
 
     total, _ = _count(chunky)
@@ -188,3 +188,34 @@ def test_crc_mismatch_is_caught_by_every_walk(chunky, tmp_path):
         got = sum(len(b.messages) + sum(len(v) for v in b.bulk.values())
                   for b in rb.batches(bulk={"/finger/force"}, prefetch=prefetch))
         assert (got, rb.lost, rb.problems) == (n, r.lost, r.problems)
+
+
+def test_undecodable_force_and_motor_messages_are_skipped_and_reported(logs, tmp_path, capsys):
+    """Valid JSON that is not a force sample (a field missing, a string for a
+    number) or a motor status (two motors): the .rrd gets every other sample,
+    the problem is named with its topic, and the exit status says so."""
+    from simhelpers import rewrite_log
+
+    seen = {"/finger/force": 0, "/finger/motors": 0}
+
+    def edit(topic, obj):
+        if topic in seen:
+            seen[topic] += 1
+            k = seen[topic]
+            if topic == "/finger/force" and k == 50:
+                del obj["device_us"]
+            elif topic == "/finger/force" and k == 60:
+                obj["newtons"] = "x"
+            elif topic == "/finger/motors" and k == 7:
+                obj["motors"] = obj["motors"][:2]
+        return obj
+
+    bad = tmp_path / "bad_bodies.mcap"
+    rewrite_log(logs / "sim_basic.mcap", bad, edit)
+    assert replay_main(["--save", str(tmp_path / "b.rrd"), "--progress", "never", str(bad)]) == 1
+    err = capsys.readouterr().err
+    assert "2 undecodable message(s) on /finger/force skipped (first: KeyError: 'device_us')" in err
+    assert "1 undecodable message(s) on /finger/motors skipped (first: IndexError" in err
+    assert (tmp_path / "b.rrd").stat().st_size > 0
+    assert replay_main(["--what-if", "control.clamp_force_n=3.5", str(bad)]) == 1
+    assert "1 undecodable message(s) on /finger/force skipped (first: ValueError" in capsys.readouterr().err

@@ -106,6 +106,22 @@ def test_arrow_bulk_reader_declines_what_it_cannot_read_exactly(body):
     assert pretty is not None and [pretty[0].tolist(), pretty[1].tolist()] == [[0], [0]]
 
 
+def test_bulk_decoder_skips_and_reports_what_is_not_a_sample(monkeypatch):
+    sent = []
+    from teapluck.replays import rerun_view
+
+    monkeypatch.setattr(rerun_view._Columns, "send", lambda self, t, dev, v: sent.append((t, dev, v)))
+    problems: list[str] = []
+    force = _Bulk(_Rec(), "force", problems)
+    good = [{"kind": "force", "t_ns": i, "device_us": i, "raw": 0, "newtons": i / 4} for i in range(3)]
+    force.extend([_ndjson(good[:1]), b"{not json", _ndjson(good[1:2]), b'{"t_ns": 5}', _ndjson(good[2:])])
+    force.flush()
+    (t, dev, v), = sent
+    assert t.tolist() == [0, 1, 2] and v.tolist() == [0.0, 0.25, 0.5] and force.count == 3
+    assert problems == ["2 undecodable message(s) on /finger/force skipped (first: JSONDecodeError: "
+                        "Expecting property name enclosed in double quotes: line 1 column 2 (char 1))"]
+
+
 def test_prefetching_batches_match_the_plain_walk(chunky):
     def walk(prefetch: bool) -> tuple[list, list, list[tuple[int, int]]]:
         r = LogReader(chunky)
