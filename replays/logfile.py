@@ -40,7 +40,9 @@ try:  # ISA-L's CRC-32 (same polynomial as zlib's) runs ~20x faster: the
 except ImportError:  # pragma: no cover - a platform without isal wheels
     from zlib import crc32 as _crc32
 
-from teapluck.runtime.recorder import IMAGE_TOPIC, LOG_FORMAT_VERSION, METADATA_NAME
+from teapluck.runtime.recorder import (
+    DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, INPUT_TOPICS, LOG_FORMAT_VERSION, METADATA_NAME,
+)
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 1, 2, 3, 4, 5, 6
@@ -644,12 +646,53 @@ def _map(b: Any, off: int) -> dict[str, str]:
     return out
 
 
+_INT, _NUM, _STR, _LIST = (int,), (int, float), (str,), (list,)
+_TYPE_NAMES = {_INT: "an integer", _NUM: "a number", _STR: "a string", _LIST: "a list"}
+_INPUT = {"kind": _STR, "t_ns": _INT}
+INPUT_FIELDS: dict[str, dict[str, tuple[type, ...]]] = {  # by kind: an input may come on any input channel
+    "force": {**_INPUT, "device_us": _INT, "newtons": _NUM},
+    "motors": {**_INPUT, "device_us": _INT, "motors": _LIST},
+    "detections": {**_INPUT, "frame_t_ns": _INT, "targets": _LIST},
+}
+REQUIRED_FIELDS: dict[str, dict[str, tuple[type, ...]]] = {
+    **{t: _INPUT for t in (*INPUT_TOPICS.values(), DEFAULT_INPUT_TOPIC)},
+    "/machine/transition": {"seq": _INT, "t_ns": _INT, "trigger": _STR, "source": _STR, "dest": _STR},
+    "/finger/command": {"seq": _INT, "t_ns": _INT, "name": _STR},
+    "/core/detector": {"seq": _INT, "t_ns": _INT, "detector": _STR},
+    "/positioner/command": {"seq": _INT, "t_ns": _INT},
+    "/machine/attempt": {"seq": _INT, "t_ns": _INT, "attempt": _INT, "outcome": _STR},
+    "/core/error": {"t_ns": _INT},
+}
+"""The fields every consumer of a topic relies on (``docs/log-format.md``;
+inputs: those of their kind, :data:`INPUT_FIELDS`): a JSON message without
+one of them, or with one of the wrong JSON type, is skipped and reported like
+undecodable bytes, so the tools never fail on a ``KeyError`` deep inside."""
+
+
+def _check_fields(topic: str, obj: Any) -> None:
+    need = REQUIRED_FIELDS.get(topic)
+    if need is None:
+        return
+    if not isinstance(obj, dict):
+        raise ValueError(f"not a JSON object but {type(obj).__name__}")
+    if need is _INPUT:
+        need = INPUT_FIELDS.get(obj.get("kind"), _INPUT)  # type: ignore[arg-type]
+    for key, types in need.items():
+        if key not in obj:
+            raise ValueError(f"field {key!r} missing")
+        v = obj[key]
+        if not isinstance(v, types) or isinstance(v, bool):
+            raise ValueError(f"field {key!r} is {json.dumps(v)[:40]}, not {_TYPE_NAMES[types]}")
+
+
 def _decode(ch: _Channel, data: Any, copy: bool = True) -> Any:
     if ch.encoding == "json":
         try:
-            return json.loads(bytes(data))
+            obj = json.loads(bytes(data))
         except (ValueError, UnicodeDecodeError) as e:
             raise ValueError(f"bad JSON: {e}") from e
+        _check_fields(ch.topic, obj)
+        return obj
     if ch.topic == IMAGE_TOPIC:
         return decode_image(data, copy)
     return bytes(data)

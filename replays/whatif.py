@@ -178,18 +178,12 @@ def what_if(path: str | Path, overrides: dict[str, dict[str, Any]],
         topics |= {"/camera/image", "/vision/detections"}
     if force:
         topics.add("/finger/force")
-    bad_force, first_bad = 0, ""
     for m in reader.messages(topics, progress=progress):
         d = m.data
-        if m.topic == "/finger/force":
-            try:
-                t_ns, newtons = int(d["t_ns"]), float(d["newtons"])
-            except (KeyError, TypeError, ValueError) as e:
-                bad_force += 1
-                first_bad = first_bad or f"{type(e).__name__}: {e}"
-                continue
-            for f in force:
-                f.sample(t_ns, newtons)
+        if m.topic == "/finger/force":  # the reader checked its fields (REQUIRED_FIELDS)
+            if d["kind"] == "force":
+                for f in force:
+                    f.sample(d["t_ns"], d["newtons"])
         elif m.topic == "/camera/image" and stages and rep.vision is not None:
             fmt, data, t_ns = d
             if fmt.lower() != "png":
@@ -217,8 +211,6 @@ def what_if(path: str | Path, overrides: dict[str, dict[str, Any]],
         f.finish()
         rep.force.append(f.report)
     rep.problems += list(reader.problems)
-    if bad_force:
-        rep.problems.append(f"{bad_force} undecodable message(s) on /finger/force skipped (first: {first_bad})")
     if rep.vision is not None and rep.vision.frames == 0:
         rep.problems.append("the log has no camera frames with detections: nothing to re-run")
     return rep

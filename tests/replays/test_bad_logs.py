@@ -218,4 +218,33 @@ def test_undecodable_force_and_motor_messages_are_skipped_and_reported(logs, tmp
     assert "1 undecodable message(s) on /finger/motors skipped (first: IndexError" in err
     assert (tmp_path / "b.rrd").stat().st_size > 0
     assert replay_main(["--what-if", "control.clamp_force_n=3.5", str(bad)]) == 1
-    assert "1 undecodable message(s) on /finger/force skipped (first: ValueError" in capsys.readouterr().err
+    err = capsys.readouterr().err  # message by message, from the reader
+    assert "undecodable message on /finger/force at t=50000000 skipped: field 'device_us' missing" in err
+    assert """at t=60000000 skipped: field 'newtons' is "x", not a number""" in err
+
+
+@pytest.mark.parametrize("topic,field", [("/machine/transition", "dest"), ("/machine/transition", "t_ns"),
+                                         ("/finger/command", "name"), ("/core/input", "kind")])
+def test_a_message_without_a_field_its_readers_need_is_skipped_and_named(logs, tmp_path, capsys, topic, field):
+    """Every tool reads it the same way: a warning naming the topic, the time
+    and the field, exit status 1 -- never a KeyError from inside."""
+    from simhelpers import rewrite_log
+
+    seen = [0]
+
+    def edit(t, obj):
+        if t == topic:
+            seen[0] += 1
+            if seen[0] == 2:
+                obj.pop(field)
+        return obj
+
+    bad = tmp_path / "field.mcap"
+    rewrite_log(logs / "sim_basic.mcap", bad, edit)
+    runs = [["--save", str(tmp_path / "f.rrd"), "--quiet"], ["--check"]]
+    if topic == "/machine/transition":  # what-if reads transitions, not commands or other inputs
+        runs += [["--what-if", "control.clamp_force_n=3.5"], ["--summary"]]
+    for args in runs:
+        assert replay_main([*args, str(bad)]) == 1, args
+        err = capsys.readouterr().err
+        assert f"undecodable message on {topic} at t=" in err and f"field {field!r} missing" in err, args
