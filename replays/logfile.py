@@ -648,6 +648,7 @@ def _map(b: Any, off: int) -> dict[str, str]:
 
 _INT, _NUM, _STR, _LIST = (int,), (int, float), (str,), (list,)
 _TYPE_NAMES = {_INT: "an integer", _NUM: "a number", _STR: "a string", _LIST: "a list"}
+_MISSING = object()
 _INPUT = {"kind": _STR, "t_ns": _INT}
 INPUT_FIELDS: dict[str, dict[str, tuple[type, ...]]] = {  # by kind: an input may come on any input channel
     "force": {**_INPUT, "device_us": _INT, "newtons": _NUM},
@@ -678,10 +679,10 @@ def _check_fields(topic: str, obj: Any) -> None:
     if need is _INPUT:
         need = INPUT_FIELDS.get(obj.get("kind"), _INPUT)  # type: ignore[arg-type]
     for key, types in need.items():
-        if key not in obj:
-            raise ValueError(f"field {key!r} missing")
-        v = obj[key]
-        if not isinstance(v, types) or isinstance(v, bool):
+        v = obj.get(key, _MISSING)
+        if type(v) not in types:  # exact JSON types: a bool is not a number here
+            if v is _MISSING:
+                raise ValueError(f"field {key!r} missing")
             raise ValueError(f"field {key!r} is {json.dumps(v)[:40]}, not {_TYPE_NAMES[types]}")
 
 
