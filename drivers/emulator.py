@@ -78,7 +78,7 @@ class Firmware:
         self.latched: str | None = None
         self.watchdog_trips = 0
         self.last_rx_us = 0
-        self.max_quiet_us = 0  # the longest the host was quiet, as the watchdog counts it
+        self.max_quiet_us = 0  # the longest gap between host frames in a session, as the watchdog counts it
         self.now_us = 0
         self.history: list[dict] = []  # what happened to each stem (ground truth)
         self.rx_crc_errors = 0
@@ -124,12 +124,8 @@ class Firmware:
             for _ in range(self.substeps):
                 ph.step(dt)
             self.now_us = t
-            if self.session and self.latched is None:
-                quiet = t - self.last_rx_us
-                if quiet > self.max_quiet_us:
-                    self.max_quiet_us = quiet
-                if quiet > WATCHDOG_US:
-                    self._trip_watchdog(t)
+            if self.session and self.latched is None and t - self.last_rx_us > WATCHDOG_US:
+                self._trip_watchdog(t)
             raw = ph.read_raw()
             if not self._batch:
                 self._batch_t0 = t
@@ -159,6 +155,13 @@ class Firmware:
                                      "t_us": self.now_us})
             self._load_stem()
 
+    def feed(self, t_us: int) -> None:
+        """The host was heard from at ``t_us``: the watchdog starts again
+        (and the gap it closes is counted in :attr:`max_quiet_us`)."""
+        if self.session and self.latched is None and t_us - self.last_rx_us > self.max_quiet_us:
+            self.max_quiet_us = t_us - self.last_rx_us
+        self.last_rx_us = max(self.last_rx_us, t_us)
+
     def _trip_watchdog(self, t: int) -> None:
         self.physics.estop()
         self.latched = "watchdog"
@@ -175,7 +178,7 @@ class Firmware:
     # -- the host --------------------------------------------------------------
     def receive(self, pkt: P.Packet) -> None:
         """Act on one host packet (already CRC-checked)."""
-        self.last_rx_us = self.now_us
+        self.feed(self.now_us)
         msg = pkt.msg
         if isinstance(msg, P.Hello):
             self.outbox.append((P.HelloReply(P.PROTOCOL_VERSION, *FIRMWARE_VERSION, MAX_RATE_HZ,
@@ -379,7 +382,7 @@ class Emulator:
         with self.cond:
             if fw.session:
                 if host_alive:
-                    fw.last_rx_us = max(fw.last_rx_us, now_us)
+                    fw.feed(now_us)
                 elif stalled_us > 0:
                     # This thread (and with it, in one process, the host) was
                     # descheduled: the watchdog does not count time the
