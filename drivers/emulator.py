@@ -283,7 +283,7 @@ class Emulator:
         self._disconnect_req = False
         self.counters = {"frames_out": 0, "frames_dropped": 0, "bytes_corrupted": 0,
                          "tx_overflow_bytes": 0, "frames_in": 0,
-                         # the longest the host was silent, as the watchdog counts it
+                         # the longest gap between host frames (Firmware.max_quiet_us)
                          "max_host_silence_us": 0}
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()

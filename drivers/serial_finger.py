@@ -310,9 +310,7 @@ class SerialFinger(Finger):
             raise FingerCommandError("the finger is not connected")
         try:
             with self._wlock:
-                port.write(frame)
-                self._last_tx_ns = time.monotonic_ns()
-                self._c["bytes_out"] += len(frame)
+                self._put_locked(port, frame)
         except serial.SerialTimeoutException as e:
             if connect:
                 raise FingerConnectError(f"{self.url}: write timed out during the handshake") from e
@@ -323,14 +321,22 @@ class SerialFinger(Finger):
             self._link_lost(f"write failed: {e}")
             raise FingerCommandError(f"write to {self.url} failed: {e}") from e
 
+    def _put_locked(self, port: serial.SerialBase, frame: bytes) -> None:
+        port.write(frame)
+        self._last_tx_ns = time.monotonic_ns()
+        self._c["bytes_out"] += len(frame)
+
     # -- threads --------------------------------------------------------------------------
     def _heartbeat_loop(self) -> None:
         period_ns = int(self.heartbeat_s * 1e9)
         wait = self.heartbeat_s
         while not self._stop.wait(wait):
-            quiet = time.monotonic_ns() - self._last_tx_ns
-            wait = max(0.001, (period_ns - quiet) / 1e9) if quiet < period_ns else self.heartbeat_s
-            if not self.heartbeat_enabled or quiet < period_ns:
+            quiet_ns = time.monotonic_ns() - self._last_tx_ns
+            if quiet_ns < period_ns:  # something else was written meanwhile: wait out the rest
+                wait = max(0.001, (period_ns - quiet_ns) / 1e9)
+                continue
+            wait = self.heartbeat_s
+            if not self.heartbeat_enabled:
                 continue
             try:
                 self._write(self._frame(P.Heartbeat()))
@@ -348,13 +354,10 @@ class SerialFinger(Finger):
                 or not self._wlock.acquire(blocking=False)):
             return
         try:
-            frame = self._frame_locked(P.Heartbeat())
             port = self._port
             if port is None:
                 return
-            port.write(frame)
-            self._last_tx_ns = time.monotonic_ns()
-            self._c["bytes_out"] += len(frame)
+            self._put_locked(port, self._frame_locked(P.Heartbeat()))
             self._c["heartbeats"] += 1
         except (serial.SerialException, OSError):
             pass  # the heartbeat thread's next write, or the read, reports the link
