@@ -670,7 +670,8 @@ one of them, or with one of the wrong JSON type, is skipped and reported like
 undecodable bytes, so the tools never fail on a ``KeyError`` deep inside."""
 
 
-def _check_fields(topic: str, obj: Any) -> None:
+def check_fields(topic: str, obj: Any) -> None:
+    """``ValueError`` naming the field if ``obj`` lacks one :data:`REQUIRED_FIELDS` asks of ``topic``."""
     need = REQUIRED_FIELDS.get(topic)
     if need is None:
         return
@@ -692,7 +693,7 @@ def _decode(ch: _Channel, data: Any, copy: bool = True) -> Any:
             obj = json.loads(bytes(data))
         except (ValueError, UnicodeDecodeError) as e:
             raise ValueError(f"bad JSON: {e}") from e
-        _check_fields(ch.topic, obj)
+        check_fields(ch.topic, obj)
         return obj
     if ch.topic == IMAGE_TOPIC:
         return decode_image(data, copy)

@@ -45,7 +45,7 @@ import numpy as np
 
 from teapluck.runtime.events import MOTORS
 from teapluck.runtime.recorder import DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS
-from teapluck.replays.logfile import LogReader, Progress, decode_image
+from teapluck.replays.logfile import LogReader, Progress, check_fields, decode_image
 
 BATCH = 20_000  # samples per send_columns call: bounded memory for any log length
 IMAGE_BATCH = 32  # frames per send_columns call (~4 MB of 720p JPEG): interleaved A/B, 10-min log: 6.5 s vs 7.0-7.5 s for 16
@@ -206,9 +206,6 @@ class _Images:
         self.t, self.blobs, self.types = [], [], []
 
 
-BULK_TOPICS = {"force": "/finger/force", "motors": "/finger/motors"}
-
-
 class _Bulk:
     """Raw force or motor messages, decoded a batch at a time by Arrow's JSON
     reader (newline-delimited JSON, an explicit schema): in C++, without the
@@ -217,8 +214,10 @@ class _Bulk:
     values (correctly rounded doubles, 64-bit integers). A chunk's bodies are
     joined as they come (the reader hands out views into its chunk, which
     must not be kept alive for the 20 000 samples of a batch). A batch Arrow
-    does not read exactly -- a missing field, ``NaN``, a body across lines,
-    not three motors -- is decoded with ``json`` instead: same result."""
+    does not read exactly -- a field missing or of another type, not three
+    motors, not JSON -- is decoded with ``json`` message by message instead,
+    with the reader's field check (:func:`check_fields`): what is readable
+    gives the same samples, the rest is skipped and reported."""
 
     def __init__(self, rec: Any, kind: str, problems: list[str] | None = None) -> None:
         self.rec, self.kind = rec, kind
@@ -274,6 +273,7 @@ class _Bulk:
             try:
                 if isinstance(r, Exception):
                     raise r
+                check_fields(INPUT_TOPICS[self.kind], r)
                 row = (int(r["t_ns"]), int(r["device_us"]),
                        (float(r["newtons"]),) if force else tuple(float(r["motors"][i]["position"]) for i in range(3)))
             except (ValueError, UnicodeDecodeError, KeyError, IndexError, TypeError) as e:
@@ -284,7 +284,7 @@ class _Bulk:
             dev.append(row[1])
             vals.append(row[2])
         if bad:
-            self.problems.append(f"{bad} undecodable message(s) on {BULK_TOPICS[self.kind]} skipped "
+            self.problems.append(f"{bad} undecodable message(s) on {INPUT_TOPICS[self.kind]} skipped "
                                  f"(first: {first})")
         cols = np.asarray(vals, np.float64).reshape(-1, 1 if force else 3)
         return np.asarray(t, np.int64), np.asarray(dev, np.int64), [cols[:, i] for i in range(cols.shape[1])]
@@ -675,7 +675,7 @@ def _log_to_rerun(path: str | Path, rec: Any, progress: Progress | None, masks: 
     lazy = _Masks(rec, cfg, masks)
     topics_out = {v: k for k, v in OUTPUT_TOPICS.items()}
     seen_states: list[str] = []
-    bulk = {BULK_TOPICS[b.kind]: b for b in (force, motors)}
+    bulk = {INPUT_TOPICS[b.kind]: b for b in (force, motors)}
     bulk_topics = {*bulk, IMAGE_TOPIC, DETECTIONS_TOPIC}
     try:
         # frames and detections come undecoded too: decoding them here rather than on the

@@ -214,7 +214,7 @@ def test_undecodable_force_and_motor_messages_are_skipped_and_reported(logs, tmp
     rewrite_log(logs / "sim_basic.mcap", bad, edit)
     assert replay_main(["--save", str(tmp_path / "b.rrd"), "--progress", "never", str(bad)]) == 1
     err = capsys.readouterr().err
-    assert "2 undecodable message(s) on /finger/force skipped (first: KeyError: 'device_us')" in err
+    assert "2 undecodable message(s) on /finger/force skipped (first: ValueError: field 'device_us' missing)" in err
     assert "1 undecodable message(s) on /finger/motors skipped (first: IndexError" in err
     assert (tmp_path / "b.rrd").stat().st_size > 0
     assert replay_main(["--what-if", "control.clamp_force_n=3.5", str(bad)]) == 1
