@@ -395,7 +395,7 @@ def _positive(key: str, v: float) -> None:
 
 def _range(key: str, v: float, lo: float, hi: float, unit: str) -> None:
     if not lo <= v <= hi:
-        raise ConfigError(f"{key}: must be within {lo}..{hi} {unit}, got {v}".rstrip())
+        raise ConfigError(f"{key}: must be within {lo}..{hi}{' ' + unit if unit else ''}, got {v}")
 
 
 def _toml_value(v: Any) -> str:

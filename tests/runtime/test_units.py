@@ -66,7 +66,7 @@ def test_config_errors_name_the_key(tmp_path):
         Config.from_dict({"nope": {}})
     with pytest.raises(ConfigError, match=r"finger\.ack_timeout_ms: must be within 1\.0\.\.2000\.0 ms, got 0"):
         Config.from_dict({"finger": {"ack_timeout_ms": 0}})
-    with pytest.raises(ConfigError, match=r"finger\.retries: must be within 0\.\.20"):
+    with pytest.raises(ConfigError, match=r"finger\.retries: must be within 0\.\.20, got 50$"):
         Config.from_dict({"finger": {"retries": 50}})
     with pytest.raises(ConfigError, match=r"timeouts\.clamp_s: must be a number"):
         Config.from_dict({"timeouts": {"clamp_s": "fast"}})
