@@ -55,13 +55,13 @@ class Region:
 
 
 def clean_mask(mask: np.ndarray, open_px: int = 3, close_px: int = 0) -> np.ndarray:
-    """Binary 0/1 uint8 mask after opening (and optional closing)."""
+    """The mask after opening (and optional closing); nonzero = foreground.
+    A uint8 mask keeps its values (0/1 or 0/255: the morphology works on any,
+    see :func:`_morph`; without morphology it is returned as it is), any
+    other dtype becomes 0/1 uint8."""
     if mask.ndim != 2:
         raise ValueError(f"mask: expected a 2-D array, got shape {mask.shape}")
-    if mask.dtype == np.uint8:
-        _, m = cv2.threshold(mask, 0, 1, cv2.THRESH_BINARY)
-    else:
-        m = (mask > 0).astype(np.uint8)
+    m = mask if mask.dtype == np.uint8 else (mask > 0).astype(np.uint8)
     return _morph(m, open_px, close_px)
 
 
@@ -69,7 +69,7 @@ def _morph(m: np.ndarray, open_px: int, close_px: int) -> np.ndarray:
     """Opening, then optional closing, with elliptic kernels. On a uint8 mask
     of any nonzero values this is grey-level morphology, whose nonzero
     support is exactly the binary result (erosion is a minimum, dilation a
-    maximum), so the runtime path skips the 0/1 conversion."""
+    maximum), so :func:`clean_mask` skips a 0/1 conversion."""
     if open_px > 1:
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (open_px, open_px)))
     if close_px > 1:
@@ -196,15 +196,13 @@ def _tiles(m: np.ndarray) -> list[tuple[int, int, int, int]]:
             for x0, x1 in _runs(_pair_occupancy(m[y0:y1].max(axis=0)), w)]
 
 
-def full_labels(lab: np.ndarray, off: tuple[int, int], shape: tuple[int, int],
-                keep: np.ndarray | None = None) -> np.ndarray:
-    """int32 label image of the frame from a crop's labels; with ``keep``
-    (a per-label lookup table) only those labels, renumbered."""
+def full_labels(lab: np.ndarray, off: tuple[int, int], shape: tuple[int, int]) -> np.ndarray:
+    """int32 label image of the frame from a crop's labels."""
     out = np.zeros(shape, np.int32)
     if lab.size:
         x0, y0 = off
         h, w = lab.shape
-        out[y0:y0 + h, x0:x0 + w] = lab if keep is None else keep[lab]
+        out[y0:y0 + h, x0:x0 + w] = lab
     return out
 
 
@@ -312,10 +310,7 @@ def find_targets(mask: np.ndarray, min_area: int = 40, max_area: int = 200_000,
     """Connected regions of ``mask`` (nonzero = tender) within the area limits,
     in a deterministic order (top-to-bottom, then left-to-right by box)."""
     shape = pick != "below"
-    if shape or mask.dtype != np.uint8 or mask.ndim != 2:
-        m = clean_mask(mask, open_px, close_px)
-    else:
-        m = _morph(mask, open_px, close_px)  # 0/255 in, nonzero = foreground throughout
+    m = clean_mask(mask, open_px, close_px)  # 0/255 in, nonzero = foreground throughout
     lab, off, stats, cents = components(m, labels=shape)
     idx = kept(stats, min_area, max_area)
     if not shape:

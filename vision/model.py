@@ -228,7 +228,8 @@ class ColourRegionModel:
         return small, raw, klab, off, st, ce, feats
 
     def _accepted(self, bgr: np.ndarray, min_area: int, max_area: int, open_px: int, shape: bool):
-        """(working frame, accepted-label crop, offset, regions in frame pixels, probabilities)."""
+        """(working frame, accepted-label crop, offset, regions in frame pixels, probabilities);
+        without ``shape`` (the ``below`` picking point) no label crop is made: ``None``."""
         check_frame(bgr)
         small, _, klab, off, st, ce, feats = self.candidates(bgr, min_area, max_area, open_px)
         p = self.trees.proba(feats)
@@ -237,8 +238,10 @@ class ColourRegionModel:
         lut[acc + 1] = np.arange(1, len(acc) + 1, dtype=np.int32)
         stats = np.vstack([np.zeros((1, 5), np.int32), st[acc]]) if len(st) else np.zeros((1, 5), np.int32)
         cents = np.vstack([np.zeros((1, 2)), ce[acc]]) if len(st) else np.zeros((1, 2))
-        crop = klab if not len(st) else (lut[klab] if klab.size else klab)
-        regs = build_regions(crop, off, stats, cents, np.arange(1, len(acc) + 1), shape=shape)
+        crop = None  # build_regions reads labels only for the shape
+        if shape:
+            crop = klab if not len(st) else (lut[klab] if klab.size else klab)
+        regs = build_regions(klab if crop is None else crop, off, stats, cents, np.arange(1, len(acc) + 1), shape=shape)
         s = self.scale
         if s != 1:
             regs = [Region(r.label, tuple(v * s for v in r.box), r.area * s * s,  # type: ignore[arg-type]

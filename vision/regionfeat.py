@@ -12,7 +12,8 @@ what carries over to an unseen camera), ExG of the means, mean and spread
 of the pixel log-likelihood ratio (the *unsmoothed* per-pixel map:
 smoothing is for proposing regions, it flattens exactly the contrast the
 classifier needs) and its contrast with the surround, mean |Laplacian|
-(texture) absolute and relative to the frame's, the HSV means (hue,
+(texture) absolute and relative to that of the candidates' crop (their
+bounding box plus the filter margin, not the whole frame), the HSV means (hue,
 saturation, value on OpenCV's 0..180 / 0..255 scales, divided by 255), and
 the share and log count of the region's pixels with unsmoothed LLR >= 1 and
 >= 2 (a strongly tender core inside a large region whose mean LLR is
@@ -31,8 +32,7 @@ RING = 9  # px at the working scale: the local surround a region is compared wit
 
 
 def region_features(img: np.ndarray, llr: np.ndarray, klab: np.ndarray, off: tuple[int, int],
-                    stats: np.ndarray, cents: np.ndarray, frame_mean: np.ndarray | None = None,
-                    ring: int = RING) -> np.ndarray:
+                    stats: np.ndarray, cents: np.ndarray) -> np.ndarray:
     """n x len(FEATURES) features of the kept regions 1..n.
 
     ``klab`` is the label image of the crop at ``off`` (0 = not kept, k =
@@ -41,13 +41,13 @@ def region_features(img: np.ndarray, llr: np.ndarray, klab: np.ndarray, off: tup
     per-pixel LLR, unsmoothed) frame-sized at the same scale. Only the crop
     is filtered and only the kept regions' pixels are read (HSV is
     converted for those pixels only). ``ring_*``: region mean minus the mean
-    over the region's pixels of the ``ring`` x ``ring`` box mean, i.e. the
-    contrast of the region with its immediate surround."""
+    over the region's pixels of the :data:`RING` x :data:`RING` box mean, i.e.
+    the contrast of the region with its immediate surround."""
     k = len(stats)
     if k == 0:
         return np.zeros((0, len(FEATURES)))
-    if frame_mean is None:
-        frame_mean = np.array(cv2.mean(img)[:3])
+    frame_mean = np.array(cv2.mean(img)[:3])
+    ring = RING
     x0, y0 = off
     h, w = klab.shape
     # the crop plus a margin for the filters (so values equal whole-frame filtering)
@@ -66,7 +66,7 @@ def region_features(img: np.ndarray, llr: np.ndarray, klab: np.ndarray, off: tup
 
     px = take(big)
     loc = take(cv2.blur(big, (ring, ring), borderType=cv2.BORDER_REFLECT_101))
-    hsv = take(cv2.cvtColor(big, cv2.COLOR_BGR2HSV))
+    hsv = cv2.cvtColor(px.astype(np.uint8).reshape(-1, 1, 3), cv2.COLOR_BGR2HSV).reshape(-1, 3).astype(np.float64)
     lb = np.ascontiguousarray(llr[ay0:ay1, ax0:ax1])
     ll = take(lb)[:, 0]
     locl = take(cv2.blur(lb, (ring, ring), borderType=cv2.BORDER_REFLECT_101))[:, 0]

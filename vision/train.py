@@ -137,8 +137,8 @@ def _boosted(X: np.ndarray, y: np.ndarray, seed: int = 0, w: np.ndarray | None =
     except ImportError as e:  # pragma: no cover - depends on the environment
         raise RuntimeError("fitting the colour-region model needs scikit-learn (pip install scikit-learn)") from e
     # depth <= 6: the numpy evaluation walks every tree to the deepest leaf, so depth is run time;
-    # leaves of >= 100 regions (sklearn's default 20 for tiny sets: < 5000 regions): smoother scores on
-    # an unseen camera
+    # leaves of n/50 regions, from sklearn's default 20 (below 1000 regions) up to 100 (from 5000):
+    # smoother scores on an unseen camera
     return HistGradientBoostingClassifier(max_iter=200, learning_rate=0.1, max_leaf_nodes=15, max_depth=6,
                                           l2_regularization=1.0,
                                           min_samples_leaf=min(100, max(20, len(X) // 50)),
