@@ -9,7 +9,10 @@ firings, attempt records) -- written directly with
 each with ``teapluck-replay --save`` in a fresh subprocess and reports
 
 * speed, as run time / conversion time (x real time), and
-* the converting process's peak resident memory (``ru_maxrss``).
+* the converting process's peak resident memory (``ru_maxrss``), and its
+  median resident memory in the second and in the last tenth of the
+  conversion (sampled every 50 ms): memory that creeps with the log's
+  length shows as a last tenth above the second.
 
 Usage::
 
@@ -17,6 +20,7 @@ Usage::
     python benchmarks/replay_convert.py --minutes 1 10
     python benchmarks/replay_convert.py --keep DIR     # keep the logs (reused when present)
     python benchmarks/replay_convert.py --rrd-dir /dev/shm   # output to RAM: the converter, not the disk
+    python benchmarks/replay_convert.py --no-footer          # without Rerun's chunk manifest
 
 Goals (issue 6): >= 100x real time for a 10-minute log; peak RSS < 1 GB, and no
 higher for 60 minutes than for 10.
@@ -25,10 +29,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -108,16 +114,40 @@ def synthesise(path: Path, minutes: float) -> dict:
             "jpeg_bytes": sum(map(len, frames)) // len(frames)}
 
 
+def _rss_sampler(samples: list[float], stop: threading.Event) -> None:
+    """Resident memory (MB) every 50 ms, from /proc (Linux; nothing elsewhere)."""
+    page = os.sysconf("SC_PAGE_SIZE")
+    while not stop.wait(0.05):
+        try:
+            with open("/proc/self/statm") as f:
+                samples.append(int(f.read().split()[1]) * page / 2**20)
+        except OSError:
+            return
+
+
 def convert_child(log: str, out: str, extra: list[str]) -> None:
-    """In the measuring subprocess: convert, then report time and peak RSS."""
+    """In the measuring subprocess: convert, then report time, peak RSS and
+    the median RSS over the first and the last tenth of the conversion (a
+    creep shows as a last tenth above the first)."""
     from teapluck.replays.cli import main
 
+    samples: list[float] = []
+    stop = threading.Event()
+    th = threading.Thread(target=_rss_sampler, args=(samples, stop), daemon=True)
     t0 = time.perf_counter()
+    th.start()
     rc = main(["--save", out, "--quiet", "--progress", "never", *extra, log])
     dt = time.perf_counter() - t0
+    stop.set()
+    th.join()
     ru = resource.getrusage(resource.RUSAGE_SELF)
+    tenth = max(1, len(samples) // 10)
+    first = sorted(samples[tenth:2 * tenth] or samples)  # the first tenth is start-up: imports, first chunks
+    last = sorted(samples[-tenth:] or samples)
     print(json.dumps({"rc": rc, "seconds": dt, "peak_rss_mb": ru.ru_maxrss / 1024,
-                      "cpu_s": ru.ru_utime + ru.ru_stime}))
+                      "cpu_s": ru.ru_utime + ru.ru_stime,
+                      "rss_early_mb": first[len(first) // 2] if first else 0.0,
+                      "rss_late_mb": last[len(last) // 2] if last else 0.0}))
 
 
 def measure(log: Path, out: Path, extra: list[str]) -> dict:
@@ -151,6 +181,8 @@ def main(argv: list[str] | None = None) -> int:
                     "the converter rather than the disk); default: next to the logs")
     ap.add_argument("--max-fps", type=float, metavar="N", help="convert with --max-fps N (frames thinned in "
                     "the recording)")
+    ap.add_argument("--no-footer", action="store_true", help="convert with --no-footer (no chunk manifest "
+                    "kept in memory)")
     ap.add_argument("--repeat", type=int, default=1, help="convert each log this many times; the median is "
                     "reported (the machine is shared and noisy)")
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
@@ -169,13 +201,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"synthesised {log} ({info['bytes'] / 1e9:.2f} GB, {info['frames']} frames of "
                   f"~{info['jpeg_bytes'] / 1e3:.0f} kB) in {time.perf_counter() - t0:.0f} s", flush=True)
         out = Path(args.rrd_dir or work) / f"synth_{minutes:g}min.rrd"
-        extra = ["--max-fps", f"{args.max_fps:g}"] if args.max_fps else []
+        extra = (["--max-fps", f"{args.max_fps:g}"] if args.max_fps else []) + (["--no-footer"] if args.no_footer else [])
         runs = []
         for _ in range(max(1, args.repeat)):
             r = measure(log, out, extra)
             speed = minutes * 60 / r["seconds"]
             print(f"{minutes:g} min: converted in {r['seconds']:.2f} s = {speed:.0f}x real time, "
-                  f"peak RSS {r['peak_rss_mb']:.0f} MB, CPU {r['cpu_s']:.1f} s (rc {r['rc']})", flush=True)
+                  f"peak RSS {r['peak_rss_mb']:.0f} MB (median {r['rss_early_mb']:.0f} MB in the 2nd tenth, "
+                  f"{r['rss_late_mb']:.0f} MB in the last), CPU {r['cpu_s']:.1f} s (rc {r['rc']})", flush=True)
             runs.append((r, out.stat().st_size))
             out.unlink()
         runs.sort(key=lambda x: x[0]["seconds"])

@@ -43,6 +43,12 @@ def build_parser() -> argparse.ArgumentParser:
                       help="serve the web viewer on 127.0.0.1 (only) and print its URL; Ctrl-C stops it")
     view.add_argument("--connect", metavar="URL",
                       help="send to a running viewer (rerun+http://HOST:PORT/proxy, HOST:PORT or PORT)")
+    p.add_argument("--footer", action=argparse.BooleanOptionalAction, default=True,
+                   help="--save: end the .rrd with Rerun's manifest of its chunks (default), which "
+                        "`rerun rrd verify` and random access need. Rerun keeps the manifest in memory "
+                        "until the file is closed, growing with the chunks (~7,000 for an hour of log); "
+                        "--no-footer keeps memory flat for very long logs (`rerun rrd optimize` adds "
+                        "a footer later)")
     p.add_argument("--masks", choices=("attempts", "all", "none"), default="attempts",
                    help="segmentation masks in the view: for the frames targets were chosen from "
                         "(default), every frame (slow: decodes each), or none")
@@ -106,6 +112,9 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     if args.max_fps is not None and not args.max_fps > 0:
         print("teapluck-replay: --max-fps must be a number > 0", file=sys.stderr)
+        return EXIT_USAGE
+    if not args.footer and not args.save:
+        print("teapluck-replay: --no-footer goes with --save", file=sys.stderr)
         return EXIT_USAGE
     if args.json and not (args.summary or args.what_if):
         print("teapluck-replay: --json goes with --summary or --what-if", file=sys.stderr)
@@ -227,14 +236,17 @@ def _what_if(args: argparse.Namespace, logs: list[Path]) -> int:
 
 # -- viewing ------------------------------------------------------------------
 def _view(args: argparse.Namespace, logs: list[Path]) -> int:
-    import rerun as rr
-
     from teapluck.replays.logfile import LogReader
-    from teapluck.replays.rerun_view import blueprint, log_to_rerun
     from teapluck.replays import viewer
 
     for log in logs:  # fail on a non-log before starting any viewer
         LogReader(log)
+    if args.save and not args.footer:
+        viewer.quiet_footer_warning()  # before rerun is imported
+    import rerun as rr
+
+    from teapluck.replays.rerun_view import blueprint, log_to_rerun
+
     rec = rr.RecordingStream("teapluck", recording_id=logs[0].stem)
     bp = blueprint()
     served = None
@@ -244,7 +256,7 @@ def _view(args: argparse.Namespace, logs: list[Path]) -> int:
             if out.suffix != ".rrd":
                 print(f"teapluck-replay: --save {out}: the file should end in .rrd", file=sys.stderr)
                 return EXIT_USAGE
-            rec.save(str(out), default_blueprint=bp)
+            rec.save(str(out), default_blueprint=bp, write_footer=args.footer)
         elif args.web:
             served = viewer.serve_web()
             viewer.connect(rec, served.grpc, bp)

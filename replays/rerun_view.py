@@ -38,6 +38,7 @@ import zlib
 from collections import OrderedDict
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
@@ -50,6 +51,7 @@ from teapluck.replays.logfile import LogReader, Progress, check_fields, decode_i
 BATCH = 20_000  # samples per send_columns call: bounded memory for any log length
 IMAGE_BATCH = 32  # frames per send_columns call (~4 MB of 720p JPEG): interleaved A/B, 10-min log: 6.5 s vs 7.0-7.5 s for 16
 FLUSH_BYTES = 64 << 20  # frame bytes handed to Rerun between waits for its sink (bounds its queue; 256 MB: higher peaks, no faster)
+TRIM_EVERY = 4  # sink waits between returns of freed C heap to the system (every wait: +30 % system time, 60-min peak no lower)
 FRAME_RING = 64  # encoded frames kept for lazy masks (detections lag their frames)
 MASK_QUEUE = 16  # frames waiting for the mask worker (each holds a ~1 MB log chunk): bursts never block the converter
 STATE_COLOURS = {
@@ -163,6 +165,7 @@ class _Images:
         self.last_t: int | None = None
         self.sent = 0
         self.unflushed = 0
+        self.waits = 0
 
     def add(self, t_ns: int, data: Any, fmt: str) -> None:
         if self.min_gap:
@@ -203,6 +206,9 @@ class _Images:
             # a slow disk would let a fast converter pile the frames up in memory
             self.rec.flush()
             self.unflushed = 0
+            self.waits += 1
+            if self.waits % TRIM_EVERY == 0:
+                release_freed_memory()
         self.t, self.blobs, self.types = [], [], []
 
 
@@ -611,7 +617,7 @@ def log_to_rerun(path: str | Path, rec: Any, progress: Progress | None = None,
     (``stats.frames`` still counts the log's; masks still use every frame)."""
     if max_fps is not None and not max_fps > 0:
         raise ValueError(f"max_fps: must be > 0, got {max_fps!r}")
-    with _interpreter_tuned():
+    with _interpreter_tuned(), _arrow_pool_for_conversion():
         return _log_to_rerun(path, rec, progress, masks, max_fps)
 
 
@@ -639,6 +645,57 @@ def _interpreter_tuned() -> Iterator[None]:
     finally:
         sys.setswitchinterval(switch)
         gc.set_threshold(*thresholds)
+
+
+@contextmanager
+def _arrow_pool_for_conversion() -> Iterator[None]:
+    """pyarrow's default memory pool set to the system allocator for the
+    length of a conversion, restored after. The arrays Rerun's SDK builds
+    from ours (time columns, media types, boxes) come from the default pool,
+    and pyarrow's default, mimalloc, keeps what it frees: its committed
+    memory grew from 11 MB over a 10-minute log to 20 MB over a 60-minute
+    one. The system allocator's freed memory goes back with
+    :func:`release_freed_memory`."""
+    import pyarrow as pa
+
+    before = pa.default_memory_pool()
+    pa.set_memory_pool(_arrow_pool())
+    try:
+        yield
+    finally:
+        pa.set_memory_pool(before)
+
+
+def release_freed_memory() -> None:
+    """Give the C heap's freed pages back to the system (glibc's
+    ``malloc_trim``; nothing elsewhere).
+
+    glibc keeps memory that is freed in the middle of its heaps: a
+    conversion frees megabytes a second on three threads (decompressed log
+    chunks, joined bodies, Arrow buffers Rerun has written), and without
+    this the process's resident memory crept up by ~45 MB over a 60-minute
+    log (269 MB median in its first tenth, 316 MB in its last) while the
+    memory in use stayed flat. Called every :data:`TRIM_EVERY` waits for
+    the sink, the resident memory stays flat. It drops the GIL while it
+    runs (a ctypes call)."""
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
+
+
+@lru_cache(maxsize=1)
+def _malloc_trim() -> Any:
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
+
+    try:
+        fn = getattr(ctypes.CDLL(None), "malloc_trim", None)  # glibc; musl has none
+    except OSError:  # pragma: no cover
+        return None
+    if fn is not None:
+        fn.argtypes, fn.restype = [ctypes.c_size_t], ctypes.c_int
+    return fn
 
 
 def _log_to_rerun(path: str | Path, rec: Any, progress: Progress | None, masks: str,

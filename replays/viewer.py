@@ -150,6 +150,14 @@ def serve_web(grpc_port: int | None = None, web_port: int | None = None) -> Serv
     return Served(proc, grpc_url(g), url)
 
 
+def quiet_footer_warning() -> None:
+    """Rerun warns on stderr, in its own log format, about every file saved
+    without a footer -- for ``--no-footer``, what the user asked for. Only
+    takes effect before ``rerun`` is imported, and never overrides a
+    ``RUST_LOG`` the user set."""
+    os.environ.setdefault("RUST_LOG", "warn,re_log_encoding::rrd::file_sink=error")
+
+
 def connect(rec: Any, url: str, blueprint: Any) -> None:
     """Send ``rec`` to the viewer or proxy at ``url`` (a rerun+http URL)."""
     rec.connect_grpc(url, default_blueprint=blueprint)

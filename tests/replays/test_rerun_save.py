@@ -100,6 +100,62 @@ def test_library_does_not_print_and_reports_progress(tmp_path, capsys, logs):
     assert out.out == "" and out.err == ""
 
 
+def test_footer_by_default_and_no_footer(tmp_path, logs):
+    """Rerun's footer (its chunk manifest) ends a saved file unless
+    --no-footer; both files hold the same rows, and only the footed one
+    passes ``rerun rrd verify``, which needs the manifest."""
+    log = logs / "sim_basic.mcap"
+    files = {}
+    for flag in ("--footer", "--no-footer"):
+        out = tmp_path / f"{flag.strip('-')}.rrd"
+        assert replay_main(["--save", str(out), "--quiet", flag, str(log)]) == 0
+        files[flag] = out
+    assert files["--footer"].read_bytes()[-12:-4] == b"RRF2FOOT"
+    assert files["--no-footer"].read_bytes()[-12:-4] != b"RRF2FOOT"
+    verify = subprocess.run([str(Path(viewer.rerun_binary())), "rrd", "verify", str(files["--footer"])],
+                            capture_output=True, text=True)
+    assert verify.returncode == 0, verify.stderr
+    with pytest.warns(Warning, match="no footer"):
+        bare = _read(files["--no-footer"])[0]
+    assert bare == _read(files["--footer"])[0]
+
+
+def test_no_footer_needs_save(capsys, logs):
+    assert replay_main(["--no-footer", "--summary", str(logs / "sim_basic.mcap")]) == 2
+    assert "--no-footer goes with --save" in capsys.readouterr().err
+
+
+def test_conversion_memory_settings_are_scoped(tmp_path, logs, monkeypatch):
+    """While converting, pyarrow's default pool is the system allocator and
+    the freed C heap is handed back at every TRIM_EVERY-th wait for the sink;
+    after it, the caller's pool is back."""
+    import pyarrow as pa
+    import rerun as rr
+
+    from teapluck.replays import rerun_view as rv
+
+    seen: list[str] = []
+    monkeypatch.setattr(rv, "FLUSH_BYTES", 1)  # a wait after every batch of frames
+    monkeypatch.setattr(rv, "IMAGE_BATCH", 2)
+    monkeypatch.setattr(rv, "TRIM_EVERY", 3)
+    monkeypatch.setattr(rv, "release_freed_memory", lambda: seen.append(pa.default_memory_pool().backend_name))
+    before = pa.default_memory_pool().backend_name
+    rec = rr.RecordingStream("teapluck-test")
+    rec.save(str(tmp_path / "m.rrd"))
+    st = rv.log_to_rerun(logs / "sim_basic.mcap", rec)
+    rec.flush()
+    assert len(seen) == (st.frames // 2) // 3 > 0
+    assert set(seen) == {"system"}
+    assert pa.default_memory_pool().backend_name == before
+
+
+def test_release_freed_memory_is_safe_to_call():
+    from teapluck.replays.rerun_view import release_freed_memory
+
+    for _ in range(3):
+        release_freed_memory()
+
+
 def _listening(port: int) -> list[str]:
     addrs = []
     for f in ("/proc/net/tcp", "/proc/net/tcp6"):
