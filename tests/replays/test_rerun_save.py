@@ -144,7 +144,8 @@ def test_conversion_memory_settings_are_scoped(tmp_path, logs, monkeypatch):
     rec.save(str(tmp_path / "m.rrd"))
     st = rv.log_to_rerun(logs / "sim_basic.mcap", rec)
     rec.flush()
-    assert len(seen) == (st.frames // 2) // 3 > 0
+    waits = -(-st.frames // 2)  # one per batch of two frames, the last one included
+    assert len(seen) == waits // 3 > 0
     assert set(seen) == {"system"}
     assert pa.default_memory_pool().backend_name == before
 
