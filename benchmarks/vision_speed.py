@@ -17,7 +17,7 @@ import numpy as np
 
 from teapluck.vision.dataset import default_root, load_dataset, read_image
 from teapluck.vision.model import load_model
-from teapluck.vision.segment import LinearColorRule, naive_mask
+from teapluck.vision.segment import LinearColorRule, compiled_kernel, naive_mask
 from teapluck.vision.stage import VisionStage
 
 
@@ -62,16 +62,20 @@ def main() -> None:
         src = "random 1920x1080 frames (tea_shoot not found)"
     rule = LinearColorRule()
     for f in frames:
-        assert np.array_equal(rule.mask(f), naive_mask(f, rule.x, rule.y, rule.z, rule.t))
+        want = naive_mask(f, rule.x, rule.y, rule.z, rule.t)
+        assert np.array_equal(rule.mask(f), want) and np.array_equal(rule.mask_opencv(f), want)
     naive = med(lambda f: naive_mask(f, rule.x, rule.y, rule.z, rule.t), frames, 2)
     table = med(rule.mask_table, frames, 3)
+    opencv = med(rule.mask_opencv, frames, 20)
     fast = med(rule.mask, frames, 20)
     st = VisionStage(rule)
     full = dist(st, frames, 10)
     print(f"frames: {src}; one OpenCV thread; masks verified equal to the float64 reference")
     print(f"naive numpy float64 mask   {naive:7.2f} ms")
     print(f"(G,B)->R table (numpy)     {table:7.2f} ms")
-    print(f"fast exact mask            {fast:7.2f} ms   {naive / fast:5.1f}x naive")
+    print(f"OpenCV fixed-point mask    {opencv:7.2f} ms   {naive / opencv:5.1f}x naive  (the path without numba)")
+    kind = "compiled (numba)" if compiled_kernel() is not None else "OpenCV: no numba"
+    print(f"exact mask, {kind:<15s}{fast:7.2f} ms   {naive / fast:5.1f}x naive")
     print(f"segment + detect (paper)   {full}")
     if a.model:
         m = load_model(a.model)

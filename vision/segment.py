@@ -9,30 +9,38 @@ Exactness and speed
 -------------------
 :meth:`LinearColorRule.score_reference` (float64, evaluated as
 ``(x*R + y*G) + z*B``) defines the rule. :meth:`LinearColorRule.mask` must
-equal it bit for bit, and run in about a millisecond per 1080p frame, so it
-works in two stages:
+equal it bit for bit, and run in well under 2 ms per 1080p frame. It has
+two implementations:
 
-1. *Decide almost every pixel with integer SIMD.* ``cv2.transform`` with a
-   3x3(+offset) matrix runs OpenCV's fixed-point path and writes
-   ``v = sat_u8(K*(score - T) + 128)`` (three identical rows: OpenCV's
-   SIMD path is the 3-to-3-channel one; ``extractChannel`` then copies one
-   out, ~20 % quicker than a ``cvtColor`` to grey). ``K`` is as large as the
-   fixed-point path allows, so the band of undecided scores is narrow. The error ``|v - ideal|`` of this path
-   is measured once per rule on a calibration image (random colours, all
-   extremes, a width with a scalar tail) and must be <= 1; pixels with
-   ``|v - 128| <= BAND`` (2) are *undecided*; every other pixel is decided
-   with a margin of at least one level.
-2. *Settle the undecided pixels exactly* with a 256x256 table, per (G, B),
-   of the R interval that passes, built with the reference's own float64
-   arithmetic.
+* *One compiled pass* (:mod:`._kernel`, numba, the default): every pixel
+  with the reference's own float64 arithmetic, so it is exact by
+  construction; the frame is read once and the mask written once.
+* *The OpenCV fixed-point path*, used when numba is not installed (a
+  platform without its wheels), ~1.7x slower:
 
-If calibration fails (a different OpenCV build), the rule silently uses the
-table for every pixel: slower, still exact.
+  1. *Decide almost every pixel with integer SIMD.* ``cv2.transform`` with a
+     3x3(+offset) matrix runs OpenCV's fixed-point path and writes
+     ``v = sat_u8(K*(score - T) + 128)`` (three identical rows: OpenCV's
+     SIMD path is the 3-to-3-channel one; ``extractChannel`` then copies
+     one out, ~20 % quicker than a ``cvtColor`` to grey). ``K`` is as large
+     as the fixed-point path allows, so the band of undecided scores is
+     narrow. The error ``|v - ideal|`` of this path is measured once per
+     rule on a calibration image (random colours, all extremes, a width
+     with a scalar tail) and must be <= 1; pixels with ``|v - 128| <= BAND``
+     (2) are *undecided*; every other pixel is decided with a margin of at
+     least one level.
+  2. *Settle the undecided pixels exactly* with a 256x256 table, per (G, B),
+     of the R interval that passes, built with the reference's own float64
+     arithmetic.
+
+  If calibration fails (a different OpenCV build), the rule uses the table
+  for every pixel: slower, still exact.
 """
 from __future__ import annotations
 
 import threading
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import cv2
@@ -91,6 +99,18 @@ class LinearColorRule:
 
     def mask(self, img: np.ndarray, rgb: bool = False) -> np.ndarray:
         """Binary mask (0/255 uint8), exactly equal to :meth:`mask_reference`."""
+        check_frame(img)
+        kernel = compiled_kernel()
+        if kernel is not None:
+            out = np.empty(img.shape[:2], np.uint8)
+            kernel(np.ascontiguousarray(img).reshape(-1), out.reshape(-1),
+                   float(self.x), float(self.y), float(self.z), float(self.t), bool(rgb))
+            return out
+        return self.mask_opencv(img, rgb)
+
+    def mask_opencv(self, img: np.ndarray, rgb: bool = False) -> np.ndarray:
+        """The OpenCV fixed-point path of :meth:`mask` (same result), used
+        when numba is not installed."""
         check_frame(img)
         fast = _fast(self)
         if fast is None:
@@ -177,6 +197,24 @@ def _scratch(hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 _FAST: dict[LinearColorRule, "_Fast | None"] = {}
+
+
+@lru_cache(maxsize=1)
+def compiled_kernel() -> Any:
+    """The compiled one-pass mask (:func:`._kernel.mask_into`), or ``None``
+    without numba. The first call in a process imports numba and loads the
+    machine's cached compilation (compiling it once per machine, ~1 s):
+    :class:`~teapluck.vision.stage.VisionStage` calls it when it is built,
+    so no frame pays for it. Anything that stops numba here -- not
+    installed, no writable cache directory, a CPU it cannot compile for --
+    leaves the OpenCV path, which gives the same masks, only slower."""
+    try:
+        from teapluck.vision._kernel import mask_into
+
+        mask_into(np.zeros(3, np.uint8), np.empty(1, np.uint8), 1.0, 1.0, 1.0, 0.0, False)  # compile or load
+    except Exception:  # noqa: BLE001 - any failure means: use the OpenCV path
+        return None
+    return mask_into
 
 
 def _calibration_image() -> np.ndarray:

@@ -2,7 +2,18 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from teapluck.vision.segment import PAPER_RULE, ImageFormatError, LinearColorRule, naive_mask
+from teapluck.vision.segment import PAPER_RULE, ImageFormatError, LinearColorRule, compiled_kernel, naive_mask
+
+
+@pytest.fixture(params=["compiled", "opencv"])
+def mask_of(request):
+    """Both implementations of ``LinearColorRule.mask``: the compiled pass
+    (the default) and the OpenCV path used without numba."""
+    if request.param == "compiled":
+        if compiled_kernel() is None:
+            pytest.skip("numba is not installed: only the OpenCV path exists here")
+        return lambda rule, img, rgb=False: rule.mask(img, rgb)
+    return lambda rule, img, rgb=False: rule.mask_opencv(img, rgb)
 
 
 def all_colours(width: int) -> np.ndarray:
@@ -13,26 +24,50 @@ def all_colours(width: int) -> np.ndarray:
 
 
 @pytest.mark.parametrize("width", [4096, 4099])
-def test_paper_rule_exact_on_every_colour(width):
+def test_paper_rule_exact_on_every_colour(width, mask_of):
     rule = LinearColorRule()
     img = all_colours(width)
     for i in range(0, img.shape[0], 700):
         part = img[i:i + 700]
-        assert np.array_equal(rule.mask(part), rule.mask_reference(part))
+        assert np.array_equal(mask_of(rule, part), rule.mask_reference(part))
 
 
-def test_tie_is_tender():
+@pytest.mark.parametrize("rule", [(0.1, 0.2, 0.3, 51.0), (1.0, 1.0, 1.0, 382.5), (-3.0, 3.0, 0.05, 127.5)])
+def test_rules_with_rounding_ties_exact_on_every_colour(rule):
+    """Rules whose float64 scores land on or next to T for many colours
+    (0.1*R + 0.2*G + 0.3*B is 51 in exact arithmetic for many, not in
+    float64): any reordering or fused multiply-add would show here. Both
+    implementations against one reference."""
+    r = LinearColorRule(*rule)
+    img = all_colours(4096)
+    for rgb in (False, True):
+        ref = r.mask_reference(img, rgb)
+        assert np.array_equal(r.mask_opencv(img, rgb), ref)
+        if compiled_kernel() is not None:
+            assert np.array_equal(r.mask(img, rgb), ref)
+
+
+def test_tie_is_tender(mask_of):
     rule = LinearColorRule(1.0, 0.0, 0.0, 100.0)  # R >= 100
     img = np.array([[[0, 0, 99], [0, 0, 100], [0, 0, 101]]], np.uint8)  # BGR
-    assert rule.mask(img).tolist() == [[0, 255, 255]]
-    assert rule.mask(img[..., ::-1].copy(), rgb=True).tolist() == [[0, 255, 255]]
+    assert mask_of(rule, img).tolist() == [[0, 255, 255]]
+    assert mask_of(rule, img[..., ::-1].copy(), True).tolist() == [[0, 255, 255]]
 
 
-def test_frames_with_no_undecided_pixel():
+def test_integer_parameters_and_views(mask_of):
+    """Integer parameters, and frames that are views (a crop, a channel
+    flip), give the same mask as the reference."""
+    rule = LinearColorRule(1, 0, 0, 100)
+    img = np.random.default_rng(3).integers(0, 256, (30, 40, 3), dtype=np.uint8)
+    for view in (img[5:20, 7:33], img[:, ::-1], img[..., ::-1]):
+        assert np.array_equal(mask_of(rule, view), rule.mask_reference(view))
+
+
+def test_frames_with_no_undecided_pixel(mask_of):
     rule = LinearColorRule(*PAPER_RULE)
     for value in (0, 255):
         img = np.full((9, 13, 3), value, np.uint8)
-        assert np.array_equal(rule.mask(img), rule.mask_reference(img))
+        assert np.array_equal(mask_of(rule, img), rule.mask_reference(img))
 
 
 coef = st.floats(-3, 3, allow_nan=False).map(lambda v: round(v, 3))
@@ -44,8 +79,10 @@ coef = st.floats(-3, 3, allow_nan=False).map(lambda v: round(v, 3))
 def test_fast_equals_reference(x, y, z, t, seed, h, w, rgb):
     rule = LinearColorRule(x, y, z, t)
     img = np.random.default_rng(seed).integers(0, 256, (h, w, 3), dtype=np.uint8)
-    assert np.array_equal(rule.mask(img, rgb), rule.mask_reference(img, rgb))
-    assert np.array_equal(rule.mask(img, rgb), naive_mask(img, x, y, z, t, rgb))
+    ref = rule.mask_reference(img, rgb)
+    assert np.array_equal(ref, naive_mask(img, x, y, z, t, rgb))
+    assert np.array_equal(rule.mask_opencv(img, rgb), ref)
+    assert np.array_equal(rule.mask(img, rgb), ref)
 
 
 @pytest.mark.parametrize("bad,msg", [
@@ -54,6 +91,18 @@ def test_fast_equals_reference(x, y, z, t, seed, h, w, rgb):
     (np.zeros((4, 4, 3), np.float32), "dtype"),
     ([[1, 2, 3]], "numpy array"),
 ])
-def test_bad_frames(bad, msg):
+def test_bad_frames(bad, msg, mask_of):
     with pytest.raises(ImageFormatError, match=msg):
-        LinearColorRule().mask(bad)
+        mask_of(LinearColorRule(), bad)
+
+
+def test_without_numba_mask_uses_the_opencv_path(monkeypatch):
+    from teapluck.vision import segment
+
+    calls = []
+    monkeypatch.setattr(segment, "compiled_kernel", lambda: None)
+    real = LinearColorRule.mask_opencv
+    monkeypatch.setattr(LinearColorRule, "mask_opencv", lambda self, img, rgb=False: calls.append(1) or real(self, img, rgb))
+    rule = LinearColorRule()
+    img = np.random.default_rng(5).integers(0, 256, (20, 30, 3), dtype=np.uint8)
+    assert np.array_equal(rule.mask(img), rule.mask_reference(img)) and calls == [1]
