@@ -171,6 +171,7 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
     """
     clock = clock or MonotonicClock()
     source = QueueSource(clock)
+    stage = VisionStage.from_config(cfg.vision)  # before the finger streams: it may import and compile (numba)
     if camera is None and cfg.camera.kind == "synthetic":
         # a synthetic scene does not see what the real finger plucks: the
         # camera cannot verify outcomes (recorded in the log's config)
@@ -216,8 +217,8 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
             positioner = TravelPositioner(source, clock, cfg.positioner.speed_mm_s)
         core = Core(source, finger, positioner, recorder, stale_after_ns=ms(cfg.timeouts.sensor_stale_ms))
         machine = Plucker(core, cfg)
-        pipeline = FramePipeline(VisionStage.from_config(cfg.vision), recorder,
-                                 cfg.camera.encoding, cfg.camera.jpeg_quality, looking(machine))
+        pipeline = FramePipeline(stage, recorder, cfg.camera.encoding, cfg.camera.jpeg_quality,
+                                 looking(machine))
         cam_thread = CameraThread(camera, pipeline, source).start()
 
         if install_signals and threading.current_thread() is threading.main_thread():

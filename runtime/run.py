@@ -85,11 +85,14 @@ def run_metadata(cfg: Config, mode: str, extra: dict[str, Any] | None = None) ->
             **(extra or {})}
 
 
-def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None):
+def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None,
+              stage: VisionStage | None = None):
     """The simulated rig wired to a core and a machine, with the configured
     fault injected (``sim.fault``). Returns (core, machine, source, world);
     the caller runs ``core.run()``. ``source`` is the simulation's own source
-    (for interrupts); the core may see it through a fault wrapper."""
+    (for interrupts); the core may see it through a fault wrapper.
+    ``stage``: the vision stage, if the caller built it already (default:
+    from ``cfg.vision``)."""
     from teapluck.drivers.camera import SyntheticCamera
     from teapluck.drivers.physics import FingerParams, StemDistribution
     from teapluck.drivers.scenes import Scene
@@ -106,7 +109,7 @@ def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None
     finger = SimFinger(world, cfg.finger.force_rate_hz)
     positioner = SimPositioner(world, cfg.positioner.speed_mm_s)
     camera = SyntheticCamera(scene, np.random.default_rng(rng.integers(2**63)))
-    pipeline = FramePipeline(VisionStage.from_config(cfg.vision), recorder,
+    pipeline = FramePipeline(stage or VisionStage.from_config(cfg.vision), recorder,
                              cam.encoding, cam.jpeg_quality)
     source = SimSource(world, finger, positioner, camera, cam.fps, pipeline, clock)
     core_source: EventSource = source
@@ -137,6 +140,7 @@ def run_sim(cfg: Config, log_path: str | Path | None, *, realtime: bool = False,
 
     from teapluck.drivers.sim import PacedSource
 
+    stage = VisionStage.from_config(cfg.vision)  # before the log starts: it may import and compile (numba)
     recorder: Recorder = (McapRecorder(log_path, run_metadata(cfg, "sim", metadata), threaded=realtime,
                                        **cfg.run.recorder_options())
                           if log_path else NullRecorder())
@@ -144,7 +148,7 @@ def run_sim(cfg: Config, log_path: str | Path | None, *, realtime: bool = False,
         recorder = recorder_wrap(recorder)
     clock = VirtualClock()
     try:
-        core, machine, source, world = build_sim(cfg, recorder, clock)
+        core, machine, source, world = build_sim(cfg, recorder, clock, stage)
         if realtime:
             core.source = PacedSource(core.source)
         if on_source is not None:
