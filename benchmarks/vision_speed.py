@@ -17,7 +17,7 @@ import numpy as np
 
 from teapluck.vision.dataset import default_root, load_dataset, read_image
 from teapluck.vision.model import load_model
-from teapluck.vision.segment import LinearColorRule, compiled_kernel, naive_mask
+from teapluck.vision.segment import LinearColorRule, compiled_kernels, naive_mask
 from teapluck.vision.stage import VisionStage
 
 
@@ -74,7 +74,7 @@ def main() -> None:
     print(f"naive numpy float64 mask   {naive:7.2f} ms")
     print(f"(G,B)->R table (numpy)     {table:7.2f} ms")
     print(f"OpenCV fixed-point mask    {opencv:7.2f} ms   {naive / opencv:5.1f}x naive  (the path without numba)")
-    kind = "compiled (numba)" if compiled_kernel() is not None else "OpenCV: no numba"
+    kind = "compiled (numba)" if compiled_kernels() is not None else "OpenCV: no numba"
     print(f"exact mask, {kind:<15s}{fast:7.2f} ms   {naive / fast:5.1f}x naive")
     print(f"segment + detect (paper)   {full}")
     if a.model:

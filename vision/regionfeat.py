@@ -24,6 +24,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from teapluck.vision.segment import compiled_kernels
+
 FEATURES = ("log_area", "aspect", "fill", "log_elong", "log_major",
             "mean_b", "std_b", "rel_b", "ring_b", "mean_g", "std_g", "rel_g", "ring_g",
             "mean_r", "std_r", "rel_r", "ring_r", "exg", "mean_llr", "std_llr", "ring_llr", "mean_lap", "rel_lap",
@@ -75,14 +77,19 @@ def region_features(img: np.ndarray, llr: np.ndarray, klab: np.ndarray, off: tup
     lap_ref = max(float(cv2.mean(lapb)[0]), 1e-3)
     lap = take(lapb)[:, 0]
 
-    def bc(v: np.ndarray) -> np.ndarray:
-        return np.bincount(lab, weights=v, minlength=k + 1)[1:]
-
     a = stats[:, 4].astype(np.float64)
     bw, bh = stats[:, 2].astype(np.float64), stats[:, 3].astype(np.float64)
     dx = xs + (x0 - cents[:, 0])[lab - 1]
     dy = ys + (y0 - cents[:, 1])[lab - 1]
-    mxx, myy, mxy = bc(dx * dx) / a, bc(dy * dy) / a, bc(dx * dy) / a
+    # every per-region sum in one call: one row per summed quantity
+    summed = {"dx2": dx * dx, "dy2": dy * dy, "dxdy": dx * dy}
+    for c in range(3):
+        summed |= {f"px{c}": px[:, c], f"px2{c}": px[:, c] ** 2, f"loc{c}": loc[:, c], f"hsv{c}": hsv[:, c]}
+    summed |= {"ll": ll, "ll2": ll * ll, "locl": locl, "lap": lap,
+               "ll1": (ll >= 1.0).astype(np.float64), "ll2n": (ll >= 2.0).astype(np.float64)}
+    S = dict(zip(summed, region_sums(lab, np.stack(list(summed.values())), k)))
+
+    mxx, myy, mxy = S["dx2"] / a, S["dy2"] / a, S["dxdy"] / a
     tr, det = mxx + myy, mxx * myy - mxy * mxy
     disc = np.sqrt(np.maximum(tr * tr / 4 - det, 0.0))
     l1 = tr / 2 + disc
@@ -90,19 +97,37 @@ def region_features(img: np.ndarray, llr: np.ndarray, klab: np.ndarray, off: tup
     f = [np.log(a), bw / bh, a / (bw * bh), 0.5 * np.log(np.maximum(l1, 1e-3) / l2), np.log(np.maximum(l1, 1e-3))]
     mus = []
     for c in range(3):
-        mu = bc(px[:, c]) / a
-        sd = np.sqrt(np.maximum(bc(px[:, c] ** 2) / a - mu * mu, 0.0))
+        mu = S[f"px{c}"] / a
+        sd = np.sqrt(np.maximum(S[f"px2{c}"] / a - mu * mu, 0.0))
         mus.append(mu)
-        f += [mu / 255, sd / 255, (mu - frame_mean[c]) / 255, (mu - bc(loc[:, c]) / a) / 255]
+        f += [mu / 255, sd / 255, (mu - frame_mean[c]) / 255, (mu - S[f"loc{c}"] / a) / 255]
     f.append((2 * mus[1] - mus[0] - mus[2]) / 255)
-    ml = bc(ll) / a
-    f += [ml, np.sqrt(np.maximum(bc(ll * ll) / a - ml * ml, 0.0)), ml - bc(locl) / a]
-    ml = bc(lap) / a
+    ml = S["ll"] / a
+    f += [ml, np.sqrt(np.maximum(S["ll2"] / a - ml * ml, 0.0)), ml - S["locl"] / a]
+    ml = S["lap"] / a
     f += [ml / 32, ml / lap_ref]
-    f += [bc(hsv[:, c]) / a / 255 for c in range(3)]
-    n1, n2 = bc((ll >= 1.0).astype(np.float64)), bc((ll >= 2.0).astype(np.float64))
+    f += [S[f"hsv{c}"] / a / 255 for c in range(3)]
+    n1, n2 = S["ll1"], S["ll2n"]
     f += [n1 / a, n2 / a, np.log1p(n1), np.log1p(n2)]
     return np.stack(f, 1)
+
+
+def region_sums(lab: np.ndarray, rows: np.ndarray, k: int) -> np.ndarray:
+    """``(m, k)``: for each of the ``m`` rows of per-pixel quantities, its
+    sum over the pixels of each region 1..k (``lab``: each pixel's region).
+    One compiled pass with numba; else ``np.bincount`` per row. Both add in
+    pixel order, so the sums are the same to the last bit."""
+    kernels = compiled_kernels()
+    if kernels is not None:
+        out = np.zeros((k + 1, rows.shape[0]))
+        kernels.label_sums(np.ascontiguousarray(lab, np.int64), np.ascontiguousarray(rows, np.float64), out)
+        return out[1:].T
+    return region_sums_numpy(lab, rows, k)
+
+
+def region_sums_numpy(lab: np.ndarray, rows: np.ndarray, k: int) -> np.ndarray:
+    """:func:`region_sums` with ``np.bincount`` (the path without numba)."""
+    return np.stack([np.bincount(lab, weights=r, minlength=k + 1)[1:] for r in rows])
 
 
 class TreeEnsemble:
@@ -170,6 +195,24 @@ class TreeEnsemble:
         n = len(X)
         if n == 0:
             return np.zeros(0)
+        node = self.leaves(X)
+        return self.value[node].sum(1) + self.baseline
+
+    def leaves(self, X: np.ndarray) -> np.ndarray:
+        """The leaf each row reaches in each tree, ``(rows, trees)``: with the
+        compiled descent when numba is there (~20x quicker for a frame's
+        ~180 candidates), else with numpy, all rows and trees at once."""
+        X = np.ascontiguousarray(X, np.float64)
+        node = np.empty((len(X), len(self.roots)), np.int64)
+        kernels = compiled_kernels()
+        if kernels is not None:
+            kernels.tree_leaves(X, self.roots, self._feat, self._thr, self._child, self.depth, node)
+            return node
+        return self.leaves_numpy(X)
+
+    def leaves_numpy(self, X: np.ndarray) -> np.ndarray:
+        """:meth:`leaves` with numpy alone (the path without numba)."""
+        n = len(X)
         Xf = np.ascontiguousarray(X, np.float64).ravel()
         base = (np.arange(n, dtype=np.int64) * X.shape[1])[:, None]
         node = np.broadcast_to(self.roots, (n, len(self.roots))).copy()
@@ -177,7 +220,7 @@ class TreeEnsemble:
             # right when not (x <= threshold): NaN goes right, as in the sklearn trees' default
             right = ~(Xf[base + self._feat[node]] <= self._thr[node])
             node = self._child[2 * node + right]
-        return self.value[node].sum(1) + self.baseline
+        return node
 
     def proba(self, X: np.ndarray) -> np.ndarray:
         return 1.0 / (1.0 + np.exp(-np.clip(self.raw(X), -30, 30)))

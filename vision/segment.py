@@ -100,11 +100,11 @@ class LinearColorRule:
     def mask(self, img: np.ndarray, rgb: bool = False) -> np.ndarray:
         """Binary mask (0/255 uint8), exactly equal to :meth:`mask_reference`."""
         check_frame(img)
-        kernel = compiled_kernel()
-        if kernel is not None:
+        kernels = compiled_kernels()
+        if kernels is not None:
             out = np.empty(img.shape[:2], np.uint8)
-            kernel(np.ascontiguousarray(img).reshape(-1), out.reshape(-1),
-                   float(self.x), float(self.y), float(self.z), float(self.t), bool(rgb))
+            kernels.mask_into(np.ascontiguousarray(img).reshape(-1), out.reshape(-1),
+                              float(self.x), float(self.y), float(self.z), float(self.t), bool(rgb))
             return out
         return self.mask_opencv(img, rgb)
 
@@ -200,21 +200,21 @@ _FAST: dict[LinearColorRule, "_Fast | None"] = {}
 
 
 @lru_cache(maxsize=1)
-def compiled_kernel() -> Any:
-    """The compiled one-pass mask (:func:`._kernel.mask_into`), or ``None``
-    without numba. The first call in a process imports numba and loads the
-    machine's cached compilation (compiling it once per machine, ~1 s):
+def compiled_kernels() -> Any:
+    """The module of compiled kernels (:mod:`._kernel`), or ``None`` without
+    numba. The first call in a process imports numba and loads the
+    machine's cached compilations (compiling them once per machine, ~2 s):
     :class:`~teapluck.vision.stage.VisionStage` calls it when it is built,
     so no frame pays for it. Anything that stops numba here -- not
     installed, no writable cache directory, a CPU it cannot compile for --
     leaves the OpenCV path, which gives the same masks, only slower."""
     try:
-        from teapluck.vision._kernel import mask_into
+        from teapluck.vision import _kernel
 
-        mask_into(np.zeros(3, np.uint8), np.empty(1, np.uint8), 1.0, 1.0, 1.0, 0.0, False)  # compile or load
-    except Exception:  # noqa: BLE001 - any failure means: use the OpenCV path
+        _kernel.warm_up()
+    except Exception:  # noqa: BLE001 - any failure means: use the numpy/OpenCV paths
         return None
-    return mask_into
+    return _kernel
 
 
 def _calibration_image() -> np.ndarray:

@@ -13,7 +13,7 @@ import numpy as np
 
 from teapluck.vision.detect import Region, sort_targets, target_order, to_target
 from teapluck.vision.model import ColourRegionModel, LinearModel, load_model
-from teapluck.vision.segment import LinearColorRule, compiled_kernel
+from teapluck.vision.segment import LinearColorRule, compiled_kernels
 from teapluck.vision.targets import Target
 
 
@@ -33,8 +33,7 @@ class VisionStage:
                  max_area: int = 200_000, open_px: int = 3, pick: str = "below") -> None:
         self.model = LinearModel(rule) if isinstance(rule, LinearColorRule) else rule
         self.min_area, self.max_area, self.open_px, self.pick = min_area, max_area, open_px, pick
-        if isinstance(self.model, LinearModel):
-            compiled_kernel()  # numba's import and compilation now, not on the first frame
+        compiled_kernels()  # numba's import and compilation now, not on the first frame
 
     @property
     def rule(self) -> LinearColorRule | None:

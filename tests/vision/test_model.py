@@ -17,6 +17,44 @@ def test_tree_ensemble_equals_sklearn():
     assert np.array_equal(t2.proba(X), t.proba(X))
 
 
+def test_compiled_tree_descent_equals_numpy():
+    """The compiled descent reaches the same leaf as the numpy path for
+    every row and tree, NaN and infinities included (NaN goes right)."""
+    from teapluck.vision.segment import compiled_kernels
+
+    sk = pytest.importorskip("sklearn.ensemble")
+    if compiled_kernels() is None:
+        pytest.skip("numba is not installed: only the numpy descent exists here")
+    rng = np.random.default_rng(1)
+    X = rng.normal(size=(600, 6))
+    y = (X[:, 0] - X[:, 2] ** 2 + rng.normal(size=600)) > 0
+    t = TreeEnsemble.from_sklearn(sk.HistGradientBoostingClassifier(max_iter=40, max_leaf_nodes=15,
+                                                                    random_state=0).fit(X, y))
+    Xt = rng.normal(size=(300, 6))
+    Xt[rng.random(Xt.shape) < 0.05] = np.nan
+    Xt[rng.random(Xt.shape) < 0.02] = np.inf
+    Xt[rng.random(Xt.shape) < 0.02] = -np.inf
+    assert np.array_equal(t.leaves(Xt), t.leaves_numpy(Xt))
+    assert np.array_equal(t.leaves(Xt[:0]), t.leaves_numpy(Xt[:0]))
+    one = TreeEnsemble(np.array([-1]), np.zeros(1), np.zeros(1, np.int64), np.zeros(1, np.int64), np.array([0.5]),
+                       np.array([0]), 0.0)  # a single leaf
+    assert np.array_equal(one.leaves(Xt[:5, :1]), np.zeros((5, 1), np.int64))
+
+
+def test_compiled_region_sums_equal_bincount_to_the_bit():
+    from teapluck.vision.regionfeat import region_sums, region_sums_numpy
+    from teapluck.vision.segment import compiled_kernels
+
+    if compiled_kernels() is None:
+        pytest.skip("numba is not installed: only the bincount path exists here")
+    rng = np.random.default_rng(2)
+    lab = rng.integers(1, 40, 5000)
+    rows = rng.normal(size=(7, 5000)) * 10.0 ** rng.integers(-8, 8, (7, 1))  # sums that round
+    got, want = region_sums(lab, rows, 45), region_sums_numpy(lab, rows, 45)
+    assert got.shape == want.shape == (7, 45)
+    assert np.array_equal(got, want)
+
+
 def test_colour_region_fit_save_load_detect(tmp_path):
     pytest.importorskip("sklearn")
     import cv2

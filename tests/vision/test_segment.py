@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from teapluck.vision.segment import PAPER_RULE, ImageFormatError, LinearColorRule, compiled_kernel, naive_mask
+from teapluck.vision.segment import PAPER_RULE, ImageFormatError, LinearColorRule, compiled_kernels, naive_mask
 
 
 @pytest.fixture(params=["compiled", "opencv"])
@@ -10,7 +10,7 @@ def mask_of(request):
     """Both implementations of ``LinearColorRule.mask``: the compiled pass
     (the default) and the OpenCV path used without numba."""
     if request.param == "compiled":
-        if compiled_kernel() is None:
+        if compiled_kernels() is None:
             pytest.skip("numba is not installed: only the OpenCV path exists here")
         return lambda rule, img, rgb=False: rule.mask(img, rgb)
     return lambda rule, img, rgb=False: rule.mask_opencv(img, rgb)
@@ -43,7 +43,7 @@ def test_rules_with_rounding_ties_exact_on_every_colour(rule):
     for rgb in (False, True):
         ref = r.mask_reference(img, rgb)
         assert np.array_equal(r.mask_opencv(img, rgb), ref)
-        if compiled_kernel() is not None:
+        if compiled_kernels() is not None:
             assert np.array_equal(r.mask(img, rgb), ref)
 
 
@@ -100,7 +100,7 @@ def test_without_numba_mask_uses_the_opencv_path(monkeypatch):
     from teapluck.vision import segment
 
     calls = []
-    monkeypatch.setattr(segment, "compiled_kernel", lambda: None)
+    monkeypatch.setattr(segment, "compiled_kernels", lambda: None)
     real = LinearColorRule.mask_opencv
     monkeypatch.setattr(LinearColorRule, "mask_opencv", lambda self, img, rgb=False: calls.append(1) or real(self, img, rgb))
     rule = LinearColorRule()
