@@ -1,9 +1,10 @@
-"""Vectorised per-region features and a numpy tree-ensemble evaluator for
-the colour-region model (no per-region Python loop, no scikit-learn at run
-time).
+"""Vectorised per-region features and a tree-ensemble evaluator for the
+colour-region model (no per-region Python loop, no scikit-learn at run
+time; the per-region sums and the tree descent run compiled with numba
+when it is installed, with the same results as their numpy paths).
 
 Features (:data:`FEATURES`), per kept component of the candidate mask, all
-from ``np.bincount`` over the component labels of the candidate pixels:
+from per-region sums over the component labels of the candidate pixels:
 log area, box aspect (w/h), fill (area / box area), log elongation and log
 major variance of the second moments, per channel B, G, R (of the
 colour-normalised image) the mean, spread, mean minus the frame's mean and
@@ -131,8 +132,7 @@ def region_sums_numpy(lab: np.ndarray, rows: np.ndarray, k: int) -> np.ndarray:
 
 
 class TreeEnsemble:
-    """Sum of regression trees (+ baseline) -> logistic probability, evaluated
-    with numpy for all rows and all trees at once (depth iterations).
+    """Sum of regression trees (+ baseline) -> logistic probability.
 
     Arrays (one row per node, trees concatenated; child indices global):
     ``feature`` (int, -1 for a leaf), ``threshold`` (go left when x <=
@@ -203,12 +203,12 @@ class TreeEnsemble:
         compiled descent when numba is there (~20x quicker for a frame's
         ~180 candidates), else with numpy, all rows and trees at once."""
         X = np.ascontiguousarray(X, np.float64)
-        node = np.empty((len(X), len(self.roots)), np.int64)
         kernels = compiled_kernels()
-        if kernels is not None:
-            kernels.tree_leaves(X, self.roots, self._feat, self._thr, self._child, self.depth, node)
-            return node
-        return self.leaves_numpy(X)
+        if kernels is None:
+            return self.leaves_numpy(X)
+        node = np.empty((len(X), len(self.roots)), np.int64)
+        kernels.tree_leaves(X, self.roots, self._feat, self._thr, self._child, self.depth, node)
+        return node
 
     def leaves_numpy(self, X: np.ndarray) -> np.ndarray:
         """:meth:`leaves` with numpy alone (the path without numba)."""
