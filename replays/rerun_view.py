@@ -557,15 +557,22 @@ class _Masks:
         self._queue.put((t_ns, fmt, data))
 
     def _work(self) -> None:
-        while True:
-            item = self._queue.get()
-            if item is None:
-                return
-            if self._error is None:
-                try:
-                    self._mask(*item)
-                except BaseException as e:  # re-raised on the converting thread
-                    self._error = e
+        from contextlib import nullcontext
+
+        from teapluck.vision.segment import without_compiled_kernels
+
+        # a few masks (one per attempt) do not repay numba's start-up: ~0.9 s of CPU
+        # a conversion would otherwise spend; every frame's mask (``all``) does
+        with nullcontext() if self.mode == "all" else without_compiled_kernels():
+            while True:
+                item = self._queue.get()
+                if item is None:
+                    return
+                if self._error is None:
+                    try:
+                        self._mask(*item)
+                    except BaseException as e:  # re-raised on the converting thread
+                        self._error = e
 
     def close(self) -> None:
         if self._thread is not None:

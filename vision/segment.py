@@ -39,9 +39,10 @@ two implementations:
 from __future__ import annotations
 
 import threading
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any
+from typing import Any, Iterator
 
 import cv2
 import numpy as np
@@ -199,10 +200,35 @@ def _scratch(hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 _FAST: dict[LinearColorRule, "_Fast | None"] = {}
 
 
-@lru_cache(maxsize=1)
+_THREAD = threading.local()
+
+
+@contextmanager
+def without_compiled_kernels() -> Iterator[None]:
+    """Within this block, on this thread only, the numpy/OpenCV paths run
+    and numba is not loaded. For code that segments a handful of frames:
+    numba's start-up (its import and loading the cached kernels) costs
+    ~0.9 s of CPU, more than the compiled kernels save on a few frames --
+    a replay's lazy masks, say. The results are the same either way."""
+    before = getattr(_THREAD, "off", False)
+    _THREAD.off = True
+    try:
+        yield
+    finally:
+        _THREAD.off = before
+
+
 def compiled_kernels() -> Any:
-    """The module of compiled kernels (:mod:`._kernel`), or ``None`` without
-    numba. The first call in a process imports numba and loads the
+    """The module of compiled kernels (:mod:`._kernel`), or ``None``: without
+    numba, or inside :func:`without_compiled_kernels`."""
+    if getattr(_THREAD, "off", False):
+        return None
+    return _load_kernels()
+
+
+@lru_cache(maxsize=1)
+def _load_kernels() -> Any:
+    """:mod:`._kernel`, compiled, or ``None`` without numba. The first call in a process imports numba and loads the
     machine's cached compilations (compiling them once per machine, ~2 s):
     :class:`~teapluck.vision.stage.VisionStage` calls it when it is built,
     so no frame pays for it. Anything that stops numba here -- not

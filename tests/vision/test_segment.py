@@ -106,3 +106,22 @@ def test_without_numba_mask_uses_the_opencv_path(monkeypatch):
     rule = LinearColorRule()
     img = np.random.default_rng(5).integers(0, 256, (20, 30, 3), dtype=np.uint8)
     assert np.array_equal(rule.mask(img), rule.mask_reference(img)) and calls == [1]
+
+
+def test_without_compiled_kernels_is_scoped_to_the_block_and_thread():
+    import threading
+
+    from teapluck.vision.segment import without_compiled_kernels
+
+    available = compiled_kernels() is not None
+    seen = []
+    with without_compiled_kernels():
+        assert compiled_kernels() is None
+        t = threading.Thread(target=lambda: seen.append(compiled_kernels() is not None))
+        t.start()
+        t.join()
+        rule = LinearColorRule()
+        img = np.random.default_rng(9).integers(0, 256, (12, 17, 3), dtype=np.uint8)
+        assert np.array_equal(rule.mask(img), rule.mask_reference(img))
+    assert seen == [available]  # another thread is not affected
+    assert (compiled_kernels() is not None) == available
