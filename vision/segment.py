@@ -16,7 +16,8 @@ two implementations:
   with the reference's own float64 arithmetic, so it is exact by
   construction; the frame is read once and the mask written once.
 * *The OpenCV fixed-point path*, used when numba is not installed (a
-  platform without its wheels), ~1.7x slower:
+  platform without its wheels) or inside :func:`without_compiled_kernels`,
+  ~2x slower:
 
   1. *Decide almost every pixel with integer SIMD.* ``cv2.transform`` with a
      3x3(+offset) matrix runs OpenCV's fixed-point path and writes
@@ -111,7 +112,8 @@ class LinearColorRule:
 
     def mask_opencv(self, img: np.ndarray, rgb: bool = False) -> np.ndarray:
         """The OpenCV fixed-point path of :meth:`mask` (same result), used
-        when numba is not installed."""
+        without the compiled kernels (no numba, or inside
+        :func:`without_compiled_kernels`)."""
         check_frame(img)
         fast = _fast(self)
         if fast is None:
