@@ -87,7 +87,7 @@ def region_features(img: np.ndarray, llr: np.ndarray, klab: np.ndarray, off: tup
     for c in range(3):
         summed |= {f"px{c}": px[:, c], f"px2{c}": px[:, c] ** 2, f"loc{c}": loc[:, c], f"hsv{c}": hsv[:, c]}
     summed |= {"ll": ll, "ll2": ll * ll, "locl": locl, "lap": lap,
-               "ll1": (ll >= 1.0).astype(np.float64), "ll2n": (ll >= 2.0).astype(np.float64)}
+               "n_llr1": (ll >= 1.0).astype(np.float64), "n_llr2": (ll >= 2.0).astype(np.float64)}
     S = dict(zip(summed, region_sums(lab, np.stack(list(summed.values())), k)))
 
     mxx, myy, mxy = S["dx2"] / a, S["dy2"] / a, S["dxdy"] / a
@@ -108,7 +108,7 @@ def region_features(img: np.ndarray, llr: np.ndarray, klab: np.ndarray, off: tup
     ml = S["lap"] / a
     f += [ml / 32, ml / lap_ref]
     f += [S[f"hsv{c}"] / a / 255 for c in range(3)]
-    n1, n2 = S["ll1"], S["ll2n"]
+    n1, n2 = S["n_llr1"], S["n_llr2"]
     f += [n1 / a, n2 / a, np.log1p(n1), np.log1p(n2)]
     return np.stack(f, 1)
 
@@ -200,8 +200,9 @@ class TreeEnsemble:
 
     def leaves(self, X: np.ndarray) -> np.ndarray:
         """The leaf each row reaches in each tree, ``(rows, trees)``: with the
-        compiled descent when numba is there (~20x quicker for a frame's
-        ~180 candidates), else with numpy, all rows and trees at once."""
+        compiled descent when numba is there (~3x quicker for a frame's
+        ~180 candidates: 0.45 ms against 1.3), else with numpy, all rows and
+        trees at once."""
         X = np.ascontiguousarray(X, np.float64)
         kernels = compiled_kernels()
         if kernels is None:
