@@ -17,7 +17,7 @@ import numpy as np
 
 from teapluck.vision.dataset import default_root, load_dataset, read_image
 from teapluck.vision.model import load_model
-from teapluck.vision.segment import LinearColorRule, compiled_kernels, naive_mask
+from teapluck.vision.segment import LinearColorRule, compiled_kernels, naive_mask, without_compiled_kernels
 from teapluck.vision.stage import VisionStage
 
 
@@ -70,6 +70,16 @@ def main() -> None:
     fast = med(rule.mask, frames, 20)
     st = VisionStage(rule)
     full = dist(st, frames, 10)
+
+    def plain(stage):  # the same stage on the numpy/OpenCV paths (what runs without numba)
+        def run(f):
+            with without_compiled_kernels():
+                return stage(f)
+        return run
+
+    for f in frames:
+        assert st(f) == plain(st)(f)
+    full_plain = dist(plain(st), frames, 10)
     print(f"frames: {src}; one OpenCV thread; masks verified equal to the float64 reference")
     print(f"naive numpy float64 mask   {naive:7.2f} ms")
     print(f"(G,B)->R table (numpy)     {table:7.2f} ms")
@@ -77,10 +87,12 @@ def main() -> None:
     kind = "compiled (numba)" if compiled_kernels() is not None else "OpenCV: no numba"
     print(f"exact mask, {kind:<15s}{fast:7.2f} ms   {naive / fast:5.1f}x naive")
     print(f"segment + detect (paper)   {full}")
+    print(f"  ... numpy/OpenCV paths   {full_plain}")
     if a.model:
         m = load_model(a.model)
         st2 = VisionStage(m)
         print(f"segment + detect ({m.kind}) {dist(st2, frames, 10)}")
+        print(f"  ... numpy/OpenCV paths   {dist(plain(st2), frames, 10)}")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """Compiled kernels (numba) for the per-frame loops numpy and OpenCV do
 slowly: the linear colour rule over every pixel, and the colour-region
-model's per-region sums and tree descent.
+model's per-region sums and tree descent, and the detector's connected
+components (stats only).
 
 Loaded by :func:`teapluck.vision.segment.compiled_kernels`; without numba
 both callers keep their numpy/OpenCV paths, with the same results.
@@ -70,9 +71,115 @@ def label_sums(lab: np.ndarray, rows: np.ndarray, out: np.ndarray) -> None:
             out[r, c] += rows[c, j]
 
 
+@njit(cache=True, nogil=True, boundscheck=False)
+def _root(parent: np.ndarray, i: int) -> int:
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]  # path halving
+        i = parent[i]
+    return i
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def component_stats(m: np.ndarray, m64: np.ndarray, occupied: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """8-connected components of the nonzero pixels of the C-contiguous
+    uint8 ``m``: (stats, centroids) as ``cv2.connectedComponentsWithStats``
+    gives them (``x, y, w, h, area`` int32; centroid = exact integer pixel
+    sum / area in float64), row 0 zeros, components in raster order of their
+    first pixel.
+
+    Runs, not pixels: each row's runs of foreground are found (eight empty
+    pixels at a time through ``m64``, the same rows as uint64 words, when
+    the width is a multiple of 8; rows with ``occupied`` false are skipped
+    whole), joined by union-find to the runs of the row above that touch
+    them (8-connected: overlap widened by one pixel), and the stats are
+    summed per run. A dense 1080p canopy mask (25 % foreground, 300
+    components) takes ~1.7 ms where OpenCV's labelling with stats takes
+    6-7 ms. The run arrays are sized for the worst case (every other pixel)
+    up front: growing them inside the loop made numba keep reference counts
+    per pixel, 50x slower."""
+    h, w = m.shape
+    words = m64.shape[1] if m64.shape[0] == h else 0
+    cap = h * ((w + 1) // 2)
+    start = np.empty(cap, np.int32)
+    stop = np.empty(cap, np.int32)
+    row = np.empty(cap, np.int32)
+    parent = np.empty(cap, np.int32)
+    n = 0
+    prev_lo = 0
+    prev_hi = 0
+    for y in range(h):
+        lo = n
+        if occupied[y]:
+            j = prev_lo
+            x = 0
+            while x < w:
+                if (x & 7) == 0 and (x >> 3) < words and m64[y, x >> 3] == 0:
+                    x += 8
+                    continue
+                if m[y, x] == 0:
+                    x += 1
+                    continue
+                s = x
+                x += 1
+                while x < w and m[y, x] != 0:
+                    x += 1
+                start[n] = s
+                stop[n] = x
+                row[n] = y
+                parent[n] = n
+                while j < prev_hi and stop[j] < s:  # ends left of s - 1: touches no later run either
+                    j += 1
+                k = j
+                while k < prev_hi and start[k] <= x:  # starts at or left of x: touches [s - 1, x]
+                    a = _root(parent, n)
+                    b = _root(parent, k)
+                    if a < b:  # the root of a set is its first run
+                        parent[b] = a
+                    elif b < a:
+                        parent[a] = b
+                    k += 1
+                n += 1
+        prev_lo = lo
+        prev_hi = n
+    label = np.empty(n, np.int32)
+    count = 0
+    for i in range(n):
+        r = _root(parent, i)
+        if r == i:
+            count += 1
+            label[i] = count
+        else:
+            label[i] = label[r]  # r < i: already numbered
+    stats = np.zeros((count + 1, 5), np.int32)
+    sums = np.zeros((count + 1, 2), np.int64)
+    for c in range(1, count + 1):
+        stats[c, 0] = w
+        stats[c, 1] = h
+        stats[c, 2] = -1
+        stats[c, 3] = -1
+    for i in range(n):
+        c = label[i]
+        s, e, yy = start[i], stop[i], row[i]
+        stats[c, 0] = min(stats[c, 0], s)
+        stats[c, 1] = min(stats[c, 1], yy)
+        stats[c, 2] = max(stats[c, 2], e - 1)
+        stats[c, 3] = max(stats[c, 3], yy)
+        stats[c, 4] += e - s
+        sums[c, 0] += (np.int64(s) + e - 1) * (e - s) // 2
+        sums[c, 1] += np.int64(yy) * (e - s)
+    cents = np.zeros((count + 1, 2), np.float64)
+    for c in range(1, count + 1):
+        stats[c, 2] -= stats[c, 0] - 1
+        stats[c, 3] -= stats[c, 1] - 1
+        cents[c, 0] = sums[c, 0] / stats[c, 4]
+        cents[c, 1] = sums[c, 1] / stats[c, 4]
+    return stats, cents
+
+
 def warm_up() -> None:
     """Compile every kernel (or load it from numba's cache) now."""
     mask_into(np.zeros(3, np.uint8), np.empty(1, np.uint8), 1.0, 1.0, 1.0, 0.0, False)
     one = np.zeros(1, np.int64)
     tree_leaves(np.zeros((1, 1)), one, one, np.full(1, np.inf), np.zeros(2, np.int64), 1, np.empty((1, 1), np.int64))
     label_sums(one, np.zeros((1, 1)), np.zeros((1, 1)))
+    component_stats(np.zeros((1, 8), np.uint8), np.zeros((1, 1), np.uint64), np.ones(1, np.bool_))

@@ -89,3 +89,38 @@ def test_find_targets_fast_path_equals_analysis():
     for pick in ("below", "axis"):
         st = VisionStage(LinearColorRule(), pick=pick)
         assert st(img) == st.analyse(img).targets
+
+
+def test_compiled_stats_equal_opencv_reference():
+    """The compiled run-based labelling (the stats-only path with numba) and
+    the tiles (without) both give OpenCV's rows: random masks of every
+    density, widths that are and are not multiples of 8 (the word skip),
+    runs that touch only diagonally, empty rows, 0/1 and 0/255, views."""
+    import pytest
+
+    from teapluck.vision.detect import components
+    from teapluck.vision.segment import compiled_kernels, without_compiled_kernels
+    if compiled_kernels() is None:
+        pytest.skip("numba is not installed: the tiles path is the only one")
+    rng = np.random.default_rng(13)
+    cases = [np.eye(9, dtype=np.uint8)[::-1], np.eye(16, dtype=np.uint8), np.ones((3, 8), np.uint8),
+             np.zeros((5, 16), np.uint8), np.zeros((0, 8), np.uint8), np.ones((1, 1), np.uint8)]
+    for k in range(150):
+        h, w = int(rng.integers(1, 70)), int(rng.choice([int(rng.integers(1, 70)), 8 * int(rng.integers(1, 9))]))
+        m = (rng.random((h, w)) < rng.uniform(0.01, 0.9)).astype(np.uint8)
+        m[rng.random(h) < 0.2] = 0
+        cases.append(m * 255 if k % 3 == 0 else m)
+    big = np.zeros((60, 80), np.uint8)
+    big[::2, ::2] = 1  # worst case for the run arrays: every other pixel of every other row
+    cases += [big, big[:, 3:], np.ascontiguousarray(big.T)]
+
+    def rows(st, ce):
+        return sorted(zip(map(tuple, st[1:].tolist()), map(tuple, ce[1:].tolist())))
+
+    for m in cases:
+        n, _, st, ce = _ref_stats(m) if m.size else (1, None, np.zeros((1, 5), np.int32), np.zeros((1, 2)))
+        _, _, fst, fce = components(m, labels=False)
+        with without_compiled_kernels():
+            _, _, tst, tce = components(m, labels=False)
+        assert len(fst) == n and rows(fst, fce) == rows(st, ce) == rows(tst, tce)
+        assert fst.dtype == np.int32 and fce.dtype == np.float64
