@@ -61,14 +61,45 @@ def tree_leaves(X: np.ndarray, roots: np.ndarray, feat: np.ndarray, thr: np.ndar
 
 
 @njit(cache=True, nogil=True, boundscheck=False)
-def label_sums(lab: np.ndarray, rows: np.ndarray, out: np.ndarray) -> None:
-    """``out[lab[j], c] += rows[c, j]`` for every pixel ``j`` in order: what
-    ``np.bincount(lab, weights=rows[c])`` adds, in the same order (so the
-    same float64 sums), for all quantities ``c`` in one pass."""
+def feature_sums(lab: np.ndarray, xs: np.ndarray, ys: np.ndarray, at: np.ndarray, img: np.ndarray,
+                 local: np.ndarray, hsv: np.ndarray, llr: np.ndarray, local_llr: np.ndarray, lap: np.ndarray,
+                 cx: np.ndarray, cy: np.ndarray, x0: int, y0: int, out: np.ndarray) -> None:
+    """The colour-region features' per-region sums in one pass over the
+    candidate pixels, without the per-pixel quantity arrays: ``out[r, :]``
+    for region ``r`` gets, in :data:`~teapluck.vision.regionfeat.SUMS`
+    order, the sums of dx², dy², dx·dy, per channel c the pixel, its
+    square, its 9x9 mean and its HSV value, then the LLR, its square, its
+    9x9 mean, |Laplacian|, and the counts of LLR >= 1 and >= 2.
+
+    Pixel ``j`` is in region ``lab[j]`` at crop position (``xs[j]``,
+    ``ys[j]``) and at flat index ``at[j]`` of the filtered images (crop plus
+    margin); ``hsv`` is per pixel. Each quantity is computed with the same
+    float64 operations as the numpy path (``dx = xs + (x0 - cx)``, squares
+    as products) and added in pixel order, so the sums equal
+    ``np.bincount`` over those arrays (which adds in pixel order too) bit
+    for bit (tested). Why fused: building the 21 per-pixel arrays, stacking
+    and summing them cost ~1 ms of a colour-region frame's ~4."""
     for j in range(lab.size):
         r = lab[j]
-        for c in range(rows.shape[0]):
-            out[r, c] += rows[c, j]
+        b = at[j]
+        dx = np.float64(xs[j]) + (np.float64(x0) - cx[r - 1])
+        dy = np.float64(ys[j]) + (np.float64(y0) - cy[r - 1])
+        out[r, 0] += dx * dx
+        out[r, 1] += dy * dy
+        out[r, 2] += dx * dy
+        for c in range(3):
+            v = np.float64(img[b, c])
+            out[r, 3 + 4 * c] += v
+            out[r, 4 + 4 * c] += v * v
+            out[r, 5 + 4 * c] += np.float64(local[b, c])
+            out[r, 6 + 4 * c] += np.float64(hsv[j, c])
+        ll = np.float64(llr[b])
+        out[r, 15] += ll
+        out[r, 16] += ll * ll
+        out[r, 17] += np.float64(local_llr[b])
+        out[r, 18] += np.float64(lap[b])
+        out[r, 19] += 1.0 if ll >= 1.0 else 0.0
+        out[r, 20] += 1.0 if ll >= 2.0 else 0.0
 
 
 @njit(cache=True, nogil=True, boundscheck=False)
@@ -181,5 +212,6 @@ def warm_up() -> None:
     mask_into(np.zeros(3, np.uint8), np.empty(1, np.uint8), 1.0, 1.0, 1.0, 0.0, False)
     one = np.zeros(1, np.int64)
     tree_leaves(np.zeros((1, 1)), one, one, np.full(1, np.inf), np.zeros(2, np.int64), 1, np.empty((1, 1), np.int64))
-    label_sums(one, np.zeros((1, 1)), np.zeros((1, 1)))
+    f32, u8 = np.zeros(1, np.float32), np.zeros((1, 3), np.uint8)
+    feature_sums(one, one, one, one, u8, u8, u8, f32, f32, f32, np.zeros(1), np.zeros(1), 0, 0, np.zeros((2, 21)))
     component_stats(np.zeros((1, 8), np.uint8), np.zeros((1, 1), np.uint64), np.ones(1, np.bool_))

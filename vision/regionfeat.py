@@ -31,6 +31,9 @@ FEATURES = ("log_area", "aspect", "fill", "log_elong", "log_major",
             "mean_b", "std_b", "rel_b", "ring_b", "mean_g", "std_g", "rel_g", "ring_g",
             "mean_r", "std_r", "rel_r", "ring_r", "exg", "mean_llr", "std_llr", "ring_llr", "mean_lap", "rel_lap",
             "mean_h", "mean_s", "mean_v", "frac_llr1", "frac_llr2", "log_n_llr1", "log_n_llr2")
+# the per-region sums the features are made of (the compiled pass fills them in this order)
+SUMS = ("dx2", "dy2", "dxdy", "px0", "px20", "loc0", "hsv0", "px1", "px21", "loc1", "hsv1",
+        "px2", "px22", "loc2", "hsv2", "ll", "ll2", "locl", "lap", "n_llr1", "n_llr2")
 RING = 9  # px at the working scale: the local surround a region is compared with
 
 
@@ -67,28 +70,36 @@ def region_features(img: np.ndarray, llr: np.ndarray, klab: np.ndarray, off: tup
     def take(a: np.ndarray) -> np.ndarray:  # region pixels of a (crop+margin)-sized image, float64
         return np.take(a.reshape(len(a) * a.shape[1], -1), bidx, axis=0).astype(np.float64)
 
-    px = take(big)
-    loc = take(cv2.blur(big, (ring, ring), borderType=cv2.BORDER_REFLECT_101))
-    hsv = cv2.cvtColor(px.astype(np.uint8).reshape(-1, 1, 3), cv2.COLOR_BGR2HSV).reshape(-1, 3).astype(np.float64)
+    local = cv2.blur(big, (ring, ring), borderType=cv2.BORDER_REFLECT_101)
+    pxu = np.take(big.reshape(-1, 3), bidx, axis=0)
+    hsv = cv2.cvtColor(pxu.astype(np.uint8, copy=False).reshape(-1, 1, 3), cv2.COLOR_BGR2HSV).reshape(-1, 3)
     lb = np.ascontiguousarray(llr[ay0:ay1, ax0:ax1])
-    ll = take(lb)[:, 0]
-    locl = take(cv2.blur(lb, (ring, ring), borderType=cv2.BORDER_REFLECT_101))[:, 0]
+    local_lb = cv2.blur(lb, (ring, ring), borderType=cv2.BORDER_REFLECT_101)
     lapb = cv2.Laplacian(cv2.cvtColor(big, cv2.COLOR_BGR2GRAY), cv2.CV_32F, ksize=3)
     cv2.absdiff(lapb, 0.0, lapb)
     lap_ref = max(float(cv2.mean(lapb)[0]), 1e-3)
-    lap = take(lapb)[:, 0]
 
     a = stats[:, 4].astype(np.float64)
     bw, bh = stats[:, 2].astype(np.float64), stats[:, 3].astype(np.float64)
-    dx = xs + (x0 - cents[:, 0])[lab - 1]
-    dy = ys + (y0 - cents[:, 1])[lab - 1]
-    # every per-region sum in one call: one row per summed quantity
-    summed = {"dx2": dx * dx, "dy2": dy * dy, "dxdy": dx * dy}
-    for c in range(3):
-        summed |= {f"px{c}": px[:, c], f"px2{c}": px[:, c] ** 2, f"loc{c}": loc[:, c], f"hsv{c}": hsv[:, c]}
-    summed |= {"ll": ll, "ll2": ll * ll, "locl": locl, "lap": lap,
-               "n_llr1": (ll >= 1.0).astype(np.float64), "n_llr2": (ll >= 2.0).astype(np.float64)}
-    S = dict(zip(summed, region_sums(lab, np.stack(list(summed.values())), k)))
+    kernels = compiled_kernels()
+    if kernels is not None:  # one pass, no per-pixel arrays; the same sums as below, bit for bit
+        out = np.zeros((k + 1, len(SUMS)))
+        kernels.feature_sums(lab.astype(np.int64, copy=False), xs, ys, bidx.astype(np.int64, copy=False), big.reshape(-1, 3),
+                             local.reshape(-1, 3), hsv, lb.ravel(), local_lb.ravel(), lapb.ravel(),
+                             np.ascontiguousarray(cents[:, 0]), np.ascontiguousarray(cents[:, 1]), x0, y0, out)
+        S = dict(zip(SUMS, out[1:].T))
+    else:
+        px, loc, ll = pxu.astype(np.float64), take(local), take(lb)[:, 0]
+        dx = xs + (x0 - cents[:, 0])[lab - 1]
+        dy = ys + (y0 - cents[:, 1])[lab - 1]
+        # every per-region sum in one call: one row per summed quantity, in SUMS order
+        summed = {"dx2": dx * dx, "dy2": dy * dy, "dxdy": dx * dy}
+        for c in range(3):
+            summed |= {f"px{c}": px[:, c], f"px2{c}": px[:, c] ** 2, f"loc{c}": loc[:, c],
+                       f"hsv{c}": hsv[:, c].astype(np.float64)}
+        summed |= {"ll": ll, "ll2": ll * ll, "locl": take(local_lb)[:, 0], "lap": take(lapb)[:, 0],
+                   "n_llr1": (ll >= 1.0).astype(np.float64), "n_llr2": (ll >= 2.0).astype(np.float64)}
+        S = dict(zip(summed, region_sums_numpy(lab, np.stack(list(summed.values())), k)))
 
     mxx, myy, mxy = S["dx2"] / a, S["dy2"] / a, S["dxdy"] / a
     tr, det = mxx + myy, mxx * myy - mxy * mxy
@@ -113,21 +124,12 @@ def region_features(img: np.ndarray, llr: np.ndarray, klab: np.ndarray, off: tup
     return np.stack(f, 1)
 
 
-def region_sums(lab: np.ndarray, rows: np.ndarray, k: int) -> np.ndarray:
-    """``(m, k)``: for each of the ``m`` rows of per-pixel quantities, its
-    sum over the pixels of each region 1..k (``lab``: each pixel's region).
-    One compiled pass with numba; else ``np.bincount`` per row. Both add in
-    pixel order, so the sums are the same to the last bit."""
-    kernels = compiled_kernels()
-    if kernels is not None:
-        out = np.zeros((k + 1, rows.shape[0]))
-        kernels.label_sums(np.ascontiguousarray(lab, np.int64), np.ascontiguousarray(rows, np.float64), out)
-        return out[1:].T
-    return region_sums_numpy(lab, rows, k)
-
-
 def region_sums_numpy(lab: np.ndarray, rows: np.ndarray, k: int) -> np.ndarray:
-    """:func:`region_sums` with ``np.bincount`` (the path without numba)."""
+    """``(m, k)``: for each of the ``m`` rows of per-pixel quantities, its
+    sum over the pixels of each region 1..k (``lab``: each pixel's region),
+    with ``np.bincount``, which adds in pixel order (the path without numba;
+    the compiled :func:`~teapluck.vision._kernel.feature_sums` adds in the
+    same order)."""
     return np.stack([np.bincount(lab, weights=r, minlength=k + 1)[1:] for r in rows])
 
 

@@ -41,18 +41,35 @@ def test_compiled_tree_descent_equals_numpy():
     assert np.array_equal(one.leaves(Xt[:5, :1]), np.zeros((5, 1), np.int64))
 
 
-def test_compiled_region_sums_equal_bincount_to_the_bit():
-    from teapluck.vision.regionfeat import region_sums, region_sums_numpy
-    from teapluck.vision.segment import compiled_kernels
+def test_compiled_feature_sums_equal_the_numpy_path_to_the_bit():
+    """The compiled per-region sums give the same features as the numpy
+    path (``np.bincount`` over per-pixel arrays), to the last bit: random
+    normalised frames, LLR maps with values at and around the 1 and 2
+    counting levels, crops away from the origin and at the frame's edges."""
+    from teapluck.vision.detect import components
+    from teapluck.vision.regionfeat import region_features
+    from teapluck.vision.segment import compiled_kernels, without_compiled_kernels
 
     if compiled_kernels() is None:
-        pytest.skip("numba is not installed: only the bincount path exists here")
+        pytest.skip("numba is not installed: only the numpy path exists here")
     rng = np.random.default_rng(2)
-    lab = rng.integers(1, 40, 5000)
-    rows = rng.normal(size=(7, 5000)) * 10.0 ** rng.integers(-8, 8, (7, 1))  # sums that round
-    got, want = region_sums(lab, rows, 45), region_sums_numpy(lab, rows, 45)
-    assert got.shape == want.shape == (7, 45)
-    assert np.array_equal(got, want)
+    for k in range(12):
+        h, w = int(rng.integers(20, 120)), int(rng.integers(20, 160))
+        img = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        llr = (rng.normal(size=(h, w)) * 10.0 ** rng.integers(-3, 2)).astype(np.float32)
+        llr[rng.random((h, w)) < 0.1] = rng.choice([1.0, 2.0, np.nextafter(np.float32(1), np.float32(0))])
+        m = (rng.random((h, w)) < rng.uniform(0.05, 0.6)).astype(np.uint8)
+        if k % 2:
+            m[: h // 3] = 0
+            m[:, : w // 4] = 0
+        lab, off, stats, cents = components(m)
+        if len(stats) < 2:
+            continue
+        args = (img, llr, lab.astype(np.int32), off, stats[1:], cents[1:])
+        got = region_features(*args)
+        with without_compiled_kernels():
+            want = region_features(*args)
+        assert got.shape == want.shape and np.array_equal(got, want, equal_nan=True)
 
 
 def test_colour_region_fit_save_load_detect(tmp_path):
