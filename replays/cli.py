@@ -245,10 +245,11 @@ def _view(args: argparse.Namespace, logs: list[Path]) -> int:
         viewer.quiet_footer_warning()  # before rerun is imported
     import rerun as rr
 
-    from teapluck.replays.rerun_view import blueprint, log_to_rerun
+    from teapluck.replays.rerun_view import FooterIndex, blueprint, log_to_rerun
 
     rec = rr.RecordingStream("teapluck", recording_id=logs[0].stem)
     bp = blueprint()
+    footer = FooterIndex() if args.save and args.footer else None
     served = None
     try:
         if args.save:
@@ -275,7 +276,7 @@ def _view(args: argparse.Namespace, logs: list[Path]) -> int:
             bar = _bar(args, log)
             t0 = time.perf_counter()
             try:
-                st = log_to_rerun(log, rec, progress=bar, masks=args.masks, max_fps=args.max_fps)
+                st = log_to_rerun(log, rec, progress=bar, masks=args.masks, max_fps=args.max_fps, footer=footer)
             finally:
                 bar.close()
             _warn(log, st.problems)

@@ -51,7 +51,9 @@ from teapluck.replays.logfile import LogReader, Progress, check_fields, decode_i
 BATCH = 20_000  # samples per send_columns call: bounded memory for any log length
 IMAGE_BATCH = 32  # frames per send_columns call (~4 MB of 720p JPEG): interleaved A/B, 10-min log: 6.5 s vs 7.0-7.5 s for 16
 FLUSH_BYTES = 64 << 20  # frame bytes handed to Rerun between waits for its sink (bounds its queue; 256 MB: higher peaks, no faster)
-TRIM_EVERY = 4  # sink waits between returns of freed C heap to the system (every wait: +30 % system time, 60-min peak no lower)
+FOOTER_BYTES_PER_BATCH = 28 << 10  # window shrink per frame batch indexed in Rerun's footer (see FooterIndex)
+MIN_FLUSH_BYTES = 16 << 20  # the smallest window between waits that the footer's growth may shrink it to
+TRIM_BYTES = 256 << 20  # frame bytes between returns of freed C heap to the system (every 64 MB: +30 % system time, 60-min peak no lower)
 FRAME_RING = 64  # encoded frames kept for lazy masks (detections lag their frames)
 MASK_QUEUE = 16  # frames waiting for the mask worker (each holds a ~1 MB log chunk): bursts never block the converter
 STATE_COLOURS = {
@@ -108,6 +110,32 @@ def state_configuration(states: Iterable[str]) -> Any:
 
 
 @dataclass
+class FooterIndex:
+    """What a recording saved with Rerun's footer has indexed so far, shared
+    by the logs saved into it (:func:`log_to_rerun`'s ``footer``).
+
+    Why: the file sink keeps the footer's chunk index in memory until the
+    file is closed, and it grows with the number of chunks -- measured over
+    a 60-minute log (3,400 frame batches, ~5,000 chunks in all), Rerun's
+    heap grew from ~31 to ~80 MB with the footer, most of it in the first
+    half, and stayed at ~50 MB without it. So that the converter's peak
+    memory does not grow with the log's length, the window of frame bytes
+    handed to Rerun between waits for its sink shrinks by
+    :data:`FOOTER_BYTES_PER_BATCH` per batch already indexed
+    (:meth:`flush_window`), front-loaded like the growth: from
+    :data:`FLUSH_BYTES` (64 MB) down to :data:`MIN_FLUSH_BYTES` (16 MB),
+    which a log at 30 fps reaches after ~30 minutes (1,750 batches of 32
+    frames). ``--no-footer`` has no index. Shorter windows mean more waits:
+    how much slower a long log converts is in ``docs/guide.md``."""
+
+    batches: int = 0
+
+    def flush_window(self) -> int:
+        floor = min(MIN_FLUSH_BYTES, FLUSH_BYTES)
+        return max(floor, FLUSH_BYTES - FOOTER_BYTES_PER_BATCH * self.batches)
+
+
+@dataclass
 class ConvertStats:
     messages: int = 0
     force_samples: int = 0
@@ -156,8 +184,9 @@ class _Images:
     Rerun as one Arrow list array (one copy of the bytes, no per-frame
     conversion)."""
 
-    def __init__(self, rec: Any, max_fps: float | None = None) -> None:
+    def __init__(self, rec: Any, max_fps: float | None = None, footer: FooterIndex | None = None) -> None:
         self.rec = rec
+        self.footer = footer
         self.t: list[int] = []
         self.blobs: list[Any] = []
         self.types: list[str] = []
@@ -165,7 +194,7 @@ class _Images:
         self.last_t: int | None = None
         self.sent = 0
         self.unflushed = 0
-        self.waits = 0
+        self.untrimmed = 0
 
     def add(self, t_ns: int, data: Any, fmt: str) -> None:
         if self.min_gap:
@@ -201,14 +230,17 @@ class _Images:
                         columns=rr.EncodedImage.columns(blob=blobs, media_type=types), recording=self.rec)
         self.sent += len(self.t)
         self.unflushed += int(offsets[-1])
-        if self.unflushed >= FLUSH_BYTES:
+        self.untrimmed += int(offsets[-1])
+        if self.footer is not None:
+            self.footer.batches += 1
+        if self.unflushed >= (FLUSH_BYTES if self.footer is None else self.footer.flush_window()):
             # Rerun's sink queue is unbounded: wait for it to write what it has, or
             # a slow disk would let a fast converter pile the frames up in memory
             self.rec.flush()
             self.unflushed = 0
-            self.waits += 1
-            if self.waits % TRIM_EVERY == 0:
+            if self.untrimmed >= TRIM_BYTES:  # in bytes, not waits: the window shrinks (FooterIndex)
                 release_freed_memory()
+                self.untrimmed = 0
         self.t, self.blobs, self.types = [], [], []
 
 
@@ -617,15 +649,19 @@ def _fields(d: dict[str, Any], skip: tuple[str, ...] = ("seq", "t_ns", "kind")) 
 
 
 def log_to_rerun(path: str | Path, rec: Any, progress: Progress | None = None,
-                 masks: str = "attempts", max_fps: float | None = None) -> ConvertStats:
+                 masks: str = "attempts", max_fps: float | None = None,
+                 footer: FooterIndex | None = None) -> ConvertStats:
     """Stream one log into the recording stream ``rec`` (constant memory:
     bulk series are flushed every :data:`BATCH` samples). ``max_fps``: put
     at most that many frames per second of log time in the recording
-    (``stats.frames`` still counts the log's; masks still use every frame)."""
+    (``stats.frames`` still counts the log's; masks still use every frame).
+    ``footer``: when ``rec`` saves to a file with Rerun's footer, that
+    file's :class:`FooterIndex` (one per recording, shared by the logs
+    saved into it), so the sink's window allows for the index's growth."""
     if max_fps is not None and not max_fps > 0:
         raise ValueError(f"max_fps: must be > 0, got {max_fps!r}")
     with _interpreter_tuned(), _arrow_pool_for_conversion():
-        return _log_to_rerun(path, rec, progress, masks, max_fps)
+        return _log_to_rerun(path, rec, progress, masks, max_fps, footer)
 
 
 SWITCH_INTERVAL_S = 0.001  # GIL hand-over while converting (Python's default: 5 ms)
@@ -682,8 +718,8 @@ def release_freed_memory() -> None:
     chunks, joined bodies, Arrow buffers Rerun has written), and without
     this the process's resident memory crept up by ~45 MB over a 60-minute
     log (269 MB median in its first tenth, 316 MB in its last) while the
-    memory in use stayed flat. Called every :data:`TRIM_EVERY` waits for
-    the sink, the resident memory stays flat. It drops the GIL while it
+    memory in use stayed flat. Called at the first wait for the sink after
+    every :data:`TRIM_BYTES` of frames, the resident memory stays flat. It drops the GIL while it
     runs (a ctypes call)."""
     trim = _malloc_trim()
     if trim is not None:
@@ -706,7 +742,7 @@ def _malloc_trim() -> Any:
 
 
 def _log_to_rerun(path: str | Path, rec: Any, progress: Progress | None, masks: str,
-                  max_fps: float | None) -> ConvertStats:
+                  max_fps: float | None, footer: FooterIndex | None) -> ConvertStats:
     import rerun as rr
 
     stats = ConvertStats()
@@ -734,7 +770,7 @@ def _log_to_rerun(path: str | Path, rec: Any, progress: Progress | None, masks: 
             rr.log(f"force/{key}", rr.SeriesLines(names=f"{name} {ctl[key]} N", colors=[colour]),
                    static=True, recording=rec)
     force, motors = _Bulk(rec, "force", stats.problems), _Bulk(rec, "motors", stats.problems)
-    images, dets = _Images(rec, max_fps), _Detections(rec)
+    images, dets = _Images(rec, max_fps, footer), _Detections(rec)
     events, attempts = _TextRows(rec, "events"), _TextRows(rec, "attempts")
     lazy = _Masks(rec, cfg, masks)
     topics_out = {v: k for k, v in OUTPUT_TOPICS.items()}

@@ -127,27 +127,62 @@ def test_no_footer_needs_save(capsys, logs):
 
 def test_conversion_memory_settings_are_scoped(tmp_path, logs, monkeypatch):
     """While converting, pyarrow's default pool is the system allocator and
-    the freed C heap is handed back at every TRIM_EVERY-th wait for the sink;
-    after it, the caller's pool is back."""
+    the freed C heap is handed back at the first wait for the sink after
+    every TRIM_BYTES of frames; after it, the caller's pool is back."""
     import pyarrow as pa
     import rerun as rr
 
     from teapluck.replays import rerun_view as rv
 
     seen: list[str] = []
+    batches: list[int] = []
+    real_flush = rv._Images.flush
+
+    def flush(self):  # the bytes of each batch, as the converter counts them
+        batches.append(sum(len(b) for b in self.blobs))
+        real_flush(self)
+
+    monkeypatch.setattr(rv._Images, "flush", flush)
     monkeypatch.setattr(rv, "FLUSH_BYTES", 1)  # a wait after every batch of frames
-    monkeypatch.setattr(rv, "IMAGE_BATCH", 2)
-    monkeypatch.setattr(rv, "TRIM_EVERY", 3)
+    monkeypatch.setattr(rv, "IMAGE_BATCH", 1)
     monkeypatch.setattr(rv, "release_freed_memory", lambda: seen.append(pa.default_memory_pool().backend_name))
     before = pa.default_memory_pool().backend_name
     rec = rr.RecordingStream("teapluck-test")
     rec.save(str(tmp_path / "m.rrd"))
-    st = rv.log_to_rerun(logs / "sim_basic.mcap", rec)
+    st = rv.log_to_rerun(logs / "sim_basic.mcap", rec, footer=rv.FooterIndex())
     rec.flush()
-    waits = -(-st.frames // 2)  # one per batch of two frames, the last one included
-    assert len(seen) == waits // 3 > 0
+    frames = [b for b in batches if b]
+    assert len(frames) == st.frames > 4
+    every = sum(frames) // 3
+    monkeypatch.setattr(rv, "TRIM_BYTES", every)
+    want, acc = 0, 0
+    for b in frames:  # a trim at the first wait at or past each `every` bytes
+        acc += b
+        if acc >= every:
+            want, acc = want + 1, 0
+    seen.clear()
+    batches.clear()
+    rec2 = rr.RecordingStream("teapluck-test")
+    rec2.save(str(tmp_path / "m2.rrd"))
+    rv.log_to_rerun(logs / "sim_basic.mcap", rec2, footer=rv.FooterIndex())
+    rec2.flush()
+    assert len(seen) == want > 0
     assert set(seen) == {"system"}
     assert pa.default_memory_pool().backend_name == before
+
+
+def test_footer_index_shrinks_the_sink_window_to_a_floor():
+    """With Rerun's footer, the frame bytes allowed between waits for the
+    sink shrink with every batch indexed (the index's memory grows with the
+    chunks), down to MIN_FLUSH_BYTES; without a footer the window stays."""
+    from teapluck.replays import rerun_view as rv
+
+    f = rv.FooterIndex()
+    assert f.flush_window() == rv.FLUSH_BYTES
+    f.batches = 100
+    assert f.flush_window() == rv.FLUSH_BYTES - 100 * rv.FOOTER_BYTES_PER_BATCH
+    f.batches = 10**6
+    assert f.flush_window() == rv.MIN_FLUSH_BYTES < rv.FLUSH_BYTES
 
 
 def test_release_freed_memory_is_safe_to_call():
