@@ -53,7 +53,7 @@ IMAGE_BATCH = 32  # frames per send_columns call (~4 MB of 720p JPEG): interleav
 FLUSH_BYTES = 64 << 20  # frame bytes handed to Rerun between waits for its sink (bounds its queue; 256 MB: higher peaks, no faster)
 FOOTER_BYTES_PER_BATCH = 28 << 10  # window shrink per frame batch indexed in Rerun's footer (see FooterIndex)
 MIN_FLUSH_BYTES = 16 << 20  # the smallest window between waits that the footer's growth may shrink it to
-TRIM_BYTES = 256 << 20  # frame bytes between returns of freed C heap to the system (every 64 MB: +30 % system time, 60-min peak no lower)
+TRIM_BYTES = 256 << 20  # frame bytes between heap trims (every 64 MB: +30 % system time, 60-min peak no lower)
 FRAME_RING = 64  # encoded frames kept for lazy masks (detections lag their frames)
 MASK_QUEUE = 16  # frames waiting for the mask worker (each holds a ~1 MB log chunk): bursts never block the converter
 STATE_COLOURS = {
@@ -719,8 +719,8 @@ def release_freed_memory() -> None:
     this the process's resident memory crept up by ~45 MB over a 60-minute
     log (269 MB median in its first tenth, 316 MB in its last) while the
     memory in use stayed flat. Called at the first wait for the sink after
-    every :data:`TRIM_BYTES` of frames, the resident memory stays flat. It drops the GIL while it
-    runs (a ctypes call)."""
+    every :data:`TRIM_BYTES` of frames, the resident memory stays flat. It
+    drops the GIL while it runs (a ctypes call)."""
     trim = _malloc_trim()
     if trim is not None:
         trim(0)

@@ -84,22 +84,22 @@ def region_features(img: np.ndarray, llr: np.ndarray, klab: np.ndarray, off: tup
     kernels = compiled_kernels()
     if kernels is not None:  # one pass, no per-pixel arrays; the same sums as below, bit for bit
         out = np.zeros((k + 1, len(SUMS)))
-        kernels.feature_sums(lab.astype(np.int64, copy=False), xs, ys, bidx.astype(np.int64, copy=False), big.reshape(-1, 3),
-                             local.reshape(-1, 3), hsv, lb.ravel(), local_lb.ravel(), lapb.ravel(),
+        kernels.feature_sums(lab.astype(np.int64, copy=False), xs, ys, bidx.astype(np.int64, copy=False),
+                             big.reshape(-1, 3), local.reshape(-1, 3), hsv, lb.ravel(), local_lb.ravel(), lapb.ravel(),
                              np.ascontiguousarray(cents[:, 0]), np.ascontiguousarray(cents[:, 1]), x0, y0, out)
         S = dict(zip(SUMS, out[1:].T))
     else:
         px, loc, ll = pxu.astype(np.float64), take(local), take(lb)[:, 0]
         dx = xs + (x0 - cents[:, 0])[lab - 1]
         dy = ys + (y0 - cents[:, 1])[lab - 1]
-        # every per-region sum in one call: one row per summed quantity, in SUMS order
+        # every per-region sum in one call: one row per summed quantity
         summed = {"dx2": dx * dx, "dy2": dy * dy, "dxdy": dx * dy}
         for c in range(3):
             summed |= {f"px{c}": px[:, c], f"px2{c}": px[:, c] ** 2, f"loc{c}": loc[:, c],
                        f"hsv{c}": hsv[:, c].astype(np.float64)}
         summed |= {"ll": ll, "ll2": ll * ll, "locl": take(local_lb)[:, 0], "lap": take(lapb)[:, 0],
                    "n_llr1": (ll >= 1.0).astype(np.float64), "n_llr2": (ll >= 2.0).astype(np.float64)}
-        S = dict(zip(summed, region_sums_numpy(lab, np.stack(list(summed.values())), k)))
+        S = dict(zip(SUMS, region_sums_numpy(lab, np.stack([summed[q] for q in SUMS]), k)))
 
     mxx, myy, mxy = S["dx2"] / a, S["dy2"] / a, S["dxdy"] / a
     tr, det = mxx + myy, mxx * myy - mxy * mxy
