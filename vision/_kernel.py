@@ -1,10 +1,10 @@
 """Compiled kernels (numba) for the per-frame loops numpy and OpenCV do
-slowly: the linear colour rule over every pixel, and the colour-region
+slowly: the linear colour rule over every pixel, the colour-region
 model's per-region sums and tree descent, and the detector's connected
 components (stats only).
 
 Loaded by :func:`teapluck.vision.segment.compiled_kernels`; without numba
-both callers keep their numpy/OpenCV paths, with the same results.
+every caller keeps its numpy/OpenCV path, with the same results.
 
 The mask: each pixel is decided with the reference's own
 float64 arithmetic in the reference's order, ``(x*R + y*G) + z*B >= T``,

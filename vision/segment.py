@@ -230,8 +230,9 @@ def compiled_kernels() -> Any:
 
 @lru_cache(maxsize=1)
 def _load_kernels() -> Any:
-    """:mod:`._kernel`, compiled, or ``None`` without numba. The first call in a process imports numba and loads the
-    machine's cached compilations (compiling them once per machine, ~2 s):
+    """:mod:`._kernel`, compiled, or ``None`` without numba. The first call
+    in a process imports numba and loads the machine's cached compilations
+    (compiling them once per machine, ~3 s):
     :class:`~teapluck.vision.stage.VisionStage` calls it when it is built,
     so no frame pays for it. Anything that stops numba here -- not
     installed, no writable cache directory, a CPU it cannot compile for --
