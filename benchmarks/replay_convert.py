@@ -12,7 +12,21 @@ each with ``teapluck-replay --save`` in a fresh subprocess and reports
 * the converting process's peak resident memory (``ru_maxrss``), and its
   median resident memory in the second and in the last tenth of the
   conversion (sampled every 50 ms): memory that creeps with the log's
-  length shows as a last tenth above the second.
+  length shows as a last tenth above the second,
+
+against two baselines measured in the same run: plain writes of as many
+bytes to the same place (the disk's own share), and **Rerun alone** -- the
+log's own frames, as many as it holds, sent by the converter's own frame
+batcher (``_Images``: the same batches, sink waits and footer) into a fresh
+recording saved to the same place, in a fresh process, imports included,
+with nothing read from the log while timing. No conversion of the log can
+be faster than that floor, so "x real time" is bounded by it on this
+machine; the ratio conversion / floor is what the converter's own work
+(reading, decoding, the other channels) costs on top.
+
+The frames are 30 distinct noisy JPEGs (one second of video), so that
+frames never repeat within an MCAP chunk: zstd finds nothing to compress
+in them, as with a real camera.
 
 Usage::
 
@@ -43,7 +57,7 @@ W, H = 1280, 720
 PLUCK_EVERY_S = 6
 
 
-def _frames(n: int = 6) -> list[bytes]:
+def _frames(n: int = FPS) -> list[bytes]:
     import cv2
     import numpy as np
 
@@ -150,8 +164,45 @@ def convert_child(log: str, out: str, extra: list[str]) -> None:
                       "rss_late_mb": last[len(last) // 2] if last else 0.0}))
 
 
-def measure(log: Path, out: Path, extra: list[str]) -> dict:
-    p = subprocess.run([sys.executable, __file__, "--child", str(log), str(out), *extra],
+def floor_child(log: str, out: str, extra: list[str]) -> None:
+    """In the measuring subprocess: the Rerun-alone baseline (module
+    docstring). The distinct frames are read from the log before timing; the
+    timing includes importing Rerun, as the conversion's does."""
+    from mcap.reader import make_reader
+
+    from teapluck.runtime.recorder import IMAGE_TOPIC
+
+    with open(log, "rb") as fh:
+        reader = make_reader(fh)
+        stats = reader.get_summary().statistics
+        channels = {c.id: c.topic for c in reader.get_summary().channels.values()}
+        n = sum(k for cid, k in stats.channel_message_counts.items() if channels[cid] == IMAGE_TOPIC)
+        pool: list[bytes] = []
+        for _, _, msg in reader.iter_messages(topics=[IMAGE_TOPIC]):
+            pool.append(bytes(msg.data))
+            if len(pool) == FPS:
+                break
+    t0 = time.perf_counter()
+    import rerun as rr
+
+    from teapluck.replays.rerun_view import FooterIndex, _Images
+
+    footer = "--no-footer" not in extra
+    rec = rr.RecordingStream("teapluck", recording_id="floor")
+    rec.save(out, write_footer=footer)
+    images = _Images(rec, footer=FooterIndex() if footer else None)
+    period = 1_000_000_000 // FPS
+    for i in range(n):
+        images.add(i * period, pool[i % len(pool)], "jpeg")
+    images.flush()
+    rec.flush()
+    rec.disconnect()
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    print(json.dumps({"seconds": time.perf_counter() - t0, "frames": n, "peak_rss_mb": ru.ru_maxrss / 1024}))
+
+
+def measure(log: Path, out: Path, extra: list[str], mode: str = "--child") -> dict:
+    p = subprocess.run([sys.executable, __file__, mode, str(log), str(out), *extra],
                        capture_output=True, text=True)
     if p.returncode != 0:
         raise SystemExit(f"conversion failed: {p.stderr[-2000:]}")
@@ -186,9 +237,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=1, help="convert each log this many times; the median is "
                     "reported (the machine is shared and noisy)")
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
+    ap.add_argument("--floor-child", nargs="+", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
         convert_child(args.child[0], args.child[1], args.child[2:])
+        return 0
+    if args.floor_child:
+        floor_child(args.floor_child[0], args.floor_child[1], args.floor_child[2:])
         return 0
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="teapluck-bench-"))
     work.mkdir(parents=True, exist_ok=True)
@@ -202,8 +257,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"~{info['jpeg_bytes'] / 1e3:.0f} kB) in {time.perf_counter() - t0:.0f} s", flush=True)
         out = Path(args.rrd_dir or work) / f"synth_{minutes:g}min.rrd"
         extra = (["--max-fps", f"{args.max_fps:g}"] if args.max_fps else []) + (["--no-footer"] if args.no_footer else [])
-        runs = []
-        for _ in range(max(1, args.repeat)):
+        runs, floors = [], []
+        for _ in range(max(1, args.repeat)):  # conversion and floor interleaved: the host drifts
             r = measure(log, out, extra)
             speed = minutes * 60 / r["seconds"]
             print(f"{minutes:g} min: converted in {r['seconds']:.2f} s = {speed:.0f}x real time, "
@@ -211,17 +266,27 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['rss_late_mb']:.0f} MB in the last), CPU {r['cpu_s']:.1f} s (rc {r['rc']})", flush=True)
             runs.append((r, out.stat().st_size))
             out.unlink()
+            f = measure(log, out, extra, "--floor-child")
+            print(f"{minutes:g} min: Rerun alone, {f['frames']} frames in {f['seconds']:.2f} s = "
+                  f"{minutes * 60 / f['seconds']:.0f}x real time", flush=True)
+            floors.append(f["seconds"])
+            out.unlink()
         runs.sort(key=lambda x: x[0]["seconds"])
         r, rrd_bytes = runs[len(runs) // 2]
+        floor = sorted(floors)[len(floors) // 2]
         rows.append((minutes, log.stat().st_size, r["seconds"], minutes * 60 / r["seconds"],
-                     max(x[0]["peak_rss_mb"] for x in runs), rrd_bytes, write_baseline(out, rrd_bytes)))
+                     max(x[0]["peak_rss_mb"] for x in runs), rrd_bytes, write_baseline(out, rrd_bytes),
+                     floor))
         if not args.keep:
             log.unlink()
     print("\n(median seconds, highest peak RSS over the repeats; 'write s': the baseline of writing as many\n"
-          " bytes to the same place with plain 2 MB writes, i.e. what the disk alone costs)")
-    print("minutes  log GB  seconds  x realtime  peak RSS MB  rrd GB  write s")
-    for m, b, s, x, rss, rb, w in rows:
-        print(f"{m:>7g}  {b / 1e9:>6.2f}  {s:>7.2f}  {x:>10.0f}  {rss:>11.0f}  {rb / 1e9:>6.2f}  {w:>7.2f}")
+          " bytes to the same place with plain 2 MB writes, i.e. what the disk alone costs; 'Rerun s' / 'Rerun x':\n"
+          " the median of the Rerun-alone baseline, the log's frames through the converter's frame batcher and\n"
+          " nothing else, i.e. the fastest any conversion can be here; 'ratio': seconds / Rerun s)")
+    print("minutes  log GB  seconds  x realtime  peak RSS MB  rrd GB  write s  Rerun s  Rerun x  ratio")
+    for m, b, s, x, rss, rb, w, fl in rows:
+        print(f"{m:>7g}  {b / 1e9:>6.2f}  {s:>7.2f}  {x:>10.0f}  {rss:>11.0f}  {rb / 1e9:>6.2f}  {w:>7.2f}"
+              f"  {fl:>7.2f}  {m * 60 / fl:>7.0f}  {s / fl:>5.2f}")
     return 0
 
 
