@@ -22,6 +22,8 @@ diluted by leaf pixels).
 """
 from __future__ import annotations
 
+from typing import Sequence
+
 import cv2
 import numpy as np
 
@@ -182,6 +184,20 @@ class TreeEnsemble:
             base += len(nd)
         return cls(np.concatenate(feats), np.concatenate(thrs), np.concatenate(lefts), np.concatenate(rights),
                    np.concatenate(vals), np.array(roots), float(np.ravel(model._baseline_prediction)[0]))
+
+    @classmethod
+    def mean_of(cls, members: Sequence["TreeEnsemble"]) -> "TreeEnsemble":
+        """One ensemble whose raw score is the mean of the ``members``' raw
+        scores (their logits averaged): all their trees, each leaf value
+        divided by the number of members. One model file, one descent."""
+        if not members:
+            raise ValueError("TreeEnsemble.mean_of: no members")
+        k, base, parts = len(members), 0, []
+        for m in members:
+            parts.append((m.feature, m.threshold, m.left + base, m.right + base, m.value / k, m.roots + base))
+            base += len(m.feature)
+        cols = [np.concatenate(c) for c in zip(*parts)]
+        return cls(*cols, float(np.mean([m.baseline for m in members])))
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {"t_feature": self.feature, "t_threshold": self.threshold, "t_left": self.left,

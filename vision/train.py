@@ -14,7 +14,9 @@ labelled tiles.
    what accepting it is worth to R_i); features per
    :data:`~.regionfeat.FEATURES`; scikit-learn's
    ``HistGradientBoostingClassifier`` (leaves of >= 100 regions when there
-   are >= 5000) exported to numpy arrays.
+   are >= 5000) exported to numpy arrays -- with three or more cameras, one
+   per camera left out, their logits averaged into one tree ensemble
+   (:func:`_classifier`).
 3. The region threshold is chosen on *out-of-fold* probabilities of nested
    folds (one training camera held out at a time; table, candidates and
    classifier refitted without it): the highest R_i with R_m <= ``max_rm``
@@ -34,6 +36,7 @@ from teapluck.vision.model import BINS, ColourRegionModel
 from teapluck.vision.regionfeat import TreeEnsemble
 
 Progress = Callable[[str], None]
+TREES = 200  # boosting rounds of the region classifier, shared among its members (_classifier)
 
 
 def _quant_index(bgr: np.ndarray) -> np.ndarray:
@@ -131,7 +134,8 @@ def _weights(cands: Sequence[_Cand]) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros(0)
 
 
-def _boosted(X: np.ndarray, y: np.ndarray, seed: int = 0, w: np.ndarray | None = None):  # noqa: ANN202
+def _boosted(X: np.ndarray, y: np.ndarray, seed: int = 0, w: np.ndarray | None = None,  # noqa: ANN202
+             max_iter: int = TREES, learning_rate: float = 0.1):
     try:
         from sklearn.ensemble import HistGradientBoostingClassifier
     except ImportError as e:  # pragma: no cover - depends on the environment
@@ -139,10 +143,39 @@ def _boosted(X: np.ndarray, y: np.ndarray, seed: int = 0, w: np.ndarray | None =
     # depth <= 6: the numpy evaluation walks every tree to the deepest leaf, so depth is run time;
     # leaves of n/50 regions, from sklearn's default 20 (below 1000 regions) up to 100 (from 5000):
     # smoother scores on an unseen camera
-    return HistGradientBoostingClassifier(max_iter=200, learning_rate=0.1, max_leaf_nodes=15, max_depth=6,
-                                          l2_regularization=1.0,
+    return HistGradientBoostingClassifier(max_iter=max_iter, learning_rate=learning_rate, max_leaf_nodes=15,
+                                          max_depth=6, l2_regularization=1.0,
                                           min_samples_leaf=min(100, max(20, len(X) // 50)),
                                           random_state=seed).fit(X, y, sample_weight=w)
+
+
+def _classifier(cands: Sequence[_Cand], weigh: bool) -> TreeEnsemble:
+    """The region classifier for ``cands``. With three or more cameras: one
+    boosted model per camera left out, their logits averaged
+    (:meth:`TreeEnsemble.mean_of`) -- each member has not seen one of the
+    cameras, so the mean leans less on any one camera's look, which is what
+    an unseen camera needs (nested out-of-fold R_i 74.2 % against 72.9 % for
+    one model on all; ``docs/vision.md``). Each of the k members has
+    ``TREES // k`` trees at k times the learning rate, so the whole has as
+    many trees as one model: the same run time. Fewer cameras: one model."""
+    def fit(cs: Sequence[_Cand], n_trees: int) -> TreeEnsemble | None:
+        y = np.concatenate([c.pos for c in cs]) if cs else np.zeros(0, bool)
+        if not len(y) or y.min() == y.max():
+            return None
+        clf = _boosted(np.vstack([c.feats for c in cs]), y, w=_weights(cs) if weigh else None,
+                       max_iter=n_trees, learning_rate=0.1 * TREES / n_trees)
+        return TreeEnsemble.from_sklearn(clf)
+
+    groups = sorted({c.group for c in cands})
+    if len(groups) >= 3:
+        n_trees = TREES // len(groups)
+        members = [m for g in groups if (m := fit([c for c in cands if c.group != g], n_trees)) is not None]
+        if members:
+            return TreeEnsemble.mean_of(members)
+    one = fit(cands, TREES)
+    if one is None:
+        raise ValueError("fit_colour_region: need both shoot and non-shoot candidate regions")
+    return one
 
 
 def _score(cands: Sequence[_Cand], probs: Sequence[np.ndarray], thr: float) -> tuple[float, float]:
@@ -229,12 +262,11 @@ def fit_colour_region(items: Sequence[Item], min_area: int = 40, max_area: int =
         ytr = np.concatenate([c.pos for c in ctr]) if ctr else np.zeros(0, bool)
         if not len(ytr) or ytr.min() == ytr.max():
             continue
-        clf = TreeEnsemble.from_sklearn(_boosted(np.vstack([c.feats for c in ctr]), ytr,
-                                                 w=_weights(ctr) if weigh else None))
+        clf = _classifier(ctr, weigh)
         oof_c += cte
         oof_p += [clf.proba(c.feats) for c in cte]
     thr = choose_threshold(oof_c, oof_p, max_rm) if oof_c else 0.5
-    trees = TreeEnsemble.from_sklearn(_boosted(X, y, w=_weights(cands_all) if weigh else None))
+    trees = _classifier(cands_all, weigh)
     if progress:
         ri, rm = _score(oof_c, oof_p, thr) if oof_c else (float("nan"), float("nan"))
         progress(f"region classifier on {len(X)} regions ({int(y.sum())} shoot), threshold {thr:.2f} "

@@ -81,7 +81,7 @@ def test_colour_region_fit_save_load_detect(tmp_path):
     from teapluck.vision.stage import VisionStage
     from teapluck.vision.train import fit_colour_region
     rng = np.random.default_rng(7)
-    for i in range(6):
+    for i in range(12):  # four per camera: a nested fold (two cameras) has enough to set a real threshold
         img, mask = Scene.random(rng, 320, 240, n=6).render()
         col = [int(v) for v in np.median(img[mask > 0], axis=0)]
         for _ in range(4):  # unlabelled tender-coloured distractors: false candidates
@@ -91,7 +91,10 @@ def test_colour_region_fit_save_load_detect(tmp_path):
         cv2.imwrite(str(tmp_path / f"cam{i % 3}_{i}.png"), img)
         cv2.imwrite(str(tmp_path / f"cam{i % 3}_{i}_mask.png"), mask)
     ds = load_dataset(tmp_path)
-    m = fit_colour_region(ds.items, min_area=20, scale=2)
+    msgs: list[str] = []
+    m = fit_colour_region(ds.items, min_area=20, scale=2, progress=msgs.append)
+    assert 0.1 < m.region_thr < 0.95, msgs  # chosen on the nested folds, not a degenerate edge of the grid
+    assert len(m.trees.roots) <= 200  # three members (one per camera left out) of 66 trees: one model's run time
     save_model(m, tmp_path / "cr.npz")
     m2 = load_model(tmp_path / "cr.npz")
     st = VisionStage(m2, min_area=20)
@@ -99,6 +102,28 @@ def test_colour_region_fit_save_load_detect(tmp_path):
     assert rep["R_i"] > 0.7 and rep["R_m"] < 0.5
     img, _ = Scene.random(np.random.default_rng(1), 320, 240, n=6).render()
     assert st(img) == st.analyse(img).targets == VisionStage(m, min_area=20).analyse(img).targets
+
+
+def test_tree_ensemble_mean_of_members_averages_their_logits():
+    pytest.importorskip("sklearn")
+    from sklearn.ensemble import HistGradientBoostingClassifier
+    from teapluck.vision.regionfeat import TreeEnsemble
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(400, 5))
+    y = (X[:, 0] + 0.5 * X[:, 1] ** 2 + rng.normal(scale=0.5, size=400)) > 0.5
+    members = [TreeEnsemble.from_sklearn(HistGradientBoostingClassifier(max_iter=20 + 10 * k, max_depth=4,
+                                                                        random_state=k).fit(X[k::2], y[k::2]))
+               for k in range(2)] + [TreeEnsemble.from_sklearn(HistGradientBoostingClassifier(max_iter=5).fit(X, y))]
+    mean = TreeEnsemble.mean_of(members)
+    Xt = rng.normal(size=(300, 5))
+    want = np.mean([m.raw(Xt) for m in members], axis=0)
+    assert np.allclose(mean.raw(Xt), want, rtol=0, atol=1e-12)
+    assert np.allclose(mean.proba(Xt), 1 / (1 + np.exp(-want)))
+    assert len(mean.roots) == sum(len(m.roots) for m in members)
+    again = TreeEnsemble.from_arrays(mean.arrays())  # a model file holds it as one ensemble
+    assert np.array_equal(again.raw(Xt), mean.raw(Xt))
+    with pytest.raises(ValueError):
+        TreeEnsemble.mean_of([])
 
 
 @pytest.mark.parametrize("version", [2, 3, 4])
