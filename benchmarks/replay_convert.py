@@ -170,6 +170,7 @@ def floor_child(log: str, out: str, extra: list[str]) -> None:
     timing includes importing Rerun, as the conversion's does."""
     from mcap.reader import make_reader
 
+    from teapluck.replays.logfile import decode_image
     from teapluck.runtime.recorder import IMAGE_TOPIC
 
     with open(log, "rb") as fh:
@@ -177,9 +178,9 @@ def floor_child(log: str, out: str, extra: list[str]) -> None:
         stats = reader.get_summary().statistics
         channels = {c.id: c.topic for c in reader.get_summary().channels.values()}
         n = sum(k for cid, k in stats.channel_message_counts.items() if channels[cid] == IMAGE_TOPIC)
-        pool: list[bytes] = []
+        pool: list[bytes] = []  # the encoded frames, as the converter passes them on
         for _, _, msg in reader.iter_messages(topics=[IMAGE_TOPIC]):
-            pool.append(bytes(msg.data))
+            pool.append(decode_image(msg.data)[1])
             if len(pool) == FPS:
                 break
     t0 = time.perf_counter()
