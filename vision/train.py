@@ -149,7 +149,7 @@ def _boosted(X: np.ndarray, y: np.ndarray, seed: int = 0, w: np.ndarray | None =
                                           random_state=seed).fit(X, y, sample_weight=w)
 
 
-def _classifier(cands: Sequence[_Cand], weigh: bool) -> TreeEnsemble:
+def _classifier(cands: Sequence[_Cand], weigh: bool) -> TreeEnsemble | None:
     """The region classifier for ``cands``. With three or more cameras: one
     boosted model per camera left out, their logits averaged
     (:meth:`TreeEnsemble.mean_of`) -- each member has not seen one of the
@@ -157,7 +157,8 @@ def _classifier(cands: Sequence[_Cand], weigh: bool) -> TreeEnsemble:
     an unseen camera needs (nested out-of-fold R_i 74.2 % against 72.9 % for
     one model on all; ``docs/vision.md``). Each of the k members has
     ``TREES // k`` trees at k times the learning rate, so the whole has as
-    many trees as one model: the same run time. Fewer cameras: one model."""
+    many trees as one model: the same run time. Fewer cameras: one model.
+    ``None`` when ``cands`` hold one class only."""
     def fit(cs: Sequence[_Cand], n_trees: int) -> TreeEnsemble | None:
         y = np.concatenate([c.pos for c in cs]) if cs else np.zeros(0, bool)
         if not len(y) or y.min() == y.max():
@@ -172,10 +173,7 @@ def _classifier(cands: Sequence[_Cand], weigh: bool) -> TreeEnsemble:
         members = [m for g in groups if (m := fit([c for c in cands if c.group != g], n_trees)) is not None]
         if members:
             return TreeEnsemble.mean_of(members)
-    one = fit(cands, TREES)
-    if one is None:
-        raise ValueError("fit_colour_region: need both shoot and non-shoot candidate regions")
-    return one
+    return fit(cands, TREES)
 
 
 def _score(cands: Sequence[_Cand], probs: Sequence[np.ndarray], thr: float) -> tuple[float, float]:
@@ -259,14 +257,14 @@ def fit_colour_region(items: Sequence[Item], min_area: int = 40, max_area: int =
         te = [d for k, d in enumerate(data) if fold_of[k] == f]
         t2 = colour_table(tr)
         ctr, cte = _cands(tr, t2), _cands(te, t2)
-        ytr = np.concatenate([c.pos for c in ctr]) if ctr else np.zeros(0, bool)
-        if not len(ytr) or ytr.min() == ytr.max():
-            continue
         clf = _classifier(ctr, weigh)
+        if clf is None:  # this fold's training part has one class only
+            continue
         oof_c += cte
         oof_p += [clf.proba(c.feats) for c in cte]
     thr = choose_threshold(oof_c, oof_p, max_rm) if oof_c else 0.5
     trees = _classifier(cands_all, weigh)
+    assert trees is not None  # both classes were checked above
     if progress:
         ri, rm = _score(oof_c, oof_p, thr) if oof_c else (float("nan"), float("nan"))
         progress(f"region classifier on {len(X)} regions ({int(y.sum())} shoot), threshold {thr:.2f} "
