@@ -186,11 +186,12 @@ def floor_child(log: str, out: str, extra: list[str]) -> None:
     t0 = time.perf_counter()
     import rerun as rr
 
+    from teapluck.replays import viewer
     from teapluck.replays.rerun_view import FooterIndex, _Images
 
     footer = "--no-footer" not in extra
     rec = rr.RecordingStream("teapluck", recording_id="floor")
-    rec.save(out, write_footer=footer)
+    direct = viewer.save(rec, out, None, write_footer=footer)  # the converter's own way to the file
     images = _Images(rec, footer=FooterIndex() if footer else None)
     period = 1_000_000_000 // FPS
     for i in range(n):
@@ -198,6 +199,8 @@ def floor_child(log: str, out: str, extra: list[str]) -> None:
     images.flush()
     rec.flush()
     rec.disconnect()
+    if direct is not None:
+        direct.close()
     ru = resource.getrusage(resource.RUSAGE_SELF)
     print(json.dumps({"seconds": time.perf_counter() - t0, "frames": n, "peak_rss_mb": ru.ru_maxrss / 1024}))
 
@@ -211,15 +214,22 @@ def measure(log: Path, out: Path, extra: list[str], mode: str = "--child") -> di
 
 
 def write_baseline(out: Path, n_bytes: int) -> float:
-    """Seconds to write ``n_bytes`` to ``out`` in 2 MB pieces (then delete it):
-    the output medium's own cost, measured in the same run as the conversions."""
+    """Seconds to write ``n_bytes`` to ``out`` in 2 MB pieces (then delete it)
+    the way the converter writes its file (past the page cache where it can,
+    :mod:`teapluck.replays.rrdfile`): the output medium's own cost, measured
+    in the same run as the conversions."""
+    from teapluck.replays.rrdfile import DirectRrdFile
+
     block = b"\xa5" * (2 << 20)
     t0 = time.perf_counter()
-    with open(out, "wb") as fh:
+    direct = DirectRrdFile.open(out)
+    with open(direct.fifo if direct is not None else out, "wb") as fh:
         left = n_bytes
         while left > 0:
             fh.write(block[:min(left, len(block))])
             left -= len(block)
+    if direct is not None:
+        direct.close()
     dt = time.perf_counter() - t0
     out.unlink()
     return dt

@@ -5,7 +5,9 @@ A LOG argument may be a folder: every ``*.mcap`` in it, in name order.
 
 Exit status: 0 when everything asked for succeeded; 1 when ``--check`` found
 a divergence, or something in a log was lost or skipped (truncated, damaged
-chunk, newer format); 2 for bad input (not a log, missing file, bad option).
+chunk, newer format); 2 for bad input (not a log, missing file, bad option);
+130 when interrupted (Ctrl-C: a ``--save`` file is finished with what was
+converted until then).
 """
 from __future__ import annotations
 
@@ -17,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 EXIT_OK, EXIT_DIVERGED, EXIT_USAGE = 0, 1, 2
+EXIT_INTERRUPTED = 130  # Ctrl-C, as the shell reports it
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -133,6 +136,10 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # `teapluck-replay --summary ... | head`
         sys.stderr.close()
         return EXIT_OK
+    except KeyboardInterrupt:  # the recording was disconnected and its file finished on the way out
+        kept = f"; {args.save} holds what was converted until then" if args.save and not args.check else ""
+        print(f"teapluck-replay: interrupted{kept}", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 def expand_logs(items: list[str]) -> list[Path]:
@@ -250,14 +257,14 @@ def _view(args: argparse.Namespace, logs: list[Path]) -> int:
     rec = rr.RecordingStream("teapluck", recording_id=logs[0].stem)
     bp = blueprint()
     footer = FooterIndex() if args.save and args.footer else None
-    served = None
+    served = direct = None
     try:
         if args.save:
             out = Path(args.save)
             if out.suffix != ".rrd":
                 print(f"teapluck-replay: --save {out}: the file should end in .rrd", file=sys.stderr)
                 return EXIT_USAGE
-            rec.save(str(out), default_blueprint=bp, write_footer=args.footer)
+            direct = viewer.save(rec, out, bp, write_footer=args.footer)
         elif args.web:
             served = viewer.serve_web()
             viewer.connect(rec, served.grpc, bp)
@@ -288,15 +295,33 @@ def _view(args: argparse.Namespace, logs: list[Path]) -> int:
                       f"{st.transitions} transitions, {st.attempts} attempts "
                       f"({time.perf_counter() - t0:.1f} s)")
         rec.flush()
-        if args.save and not args.quiet:
-            print(f"saved {args.save}")
         if args.web and served is not None:
             _serve_until_interrupted(args.web_seconds, args.quiet)
     finally:
         rec.disconnect()
         if served is not None:
             served.stop()
+        written = _finish_file(direct, args.save)
+    if not written:
+        return EXIT_DIVERGED
+    if args.save and not args.quiet:
+        print(f"saved {args.save}")
     return status
+
+
+def _finish_file(direct: Any, save: str | None) -> bool:
+    """Close the ``--save`` file's writer (the file is complete only now);
+    False, with the reason on stderr, if it could not be written."""
+    from teapluck.replays.rrdfile import RrdWriteError
+
+    if direct is None:
+        return True
+    try:
+        direct.close()
+    except RrdWriteError as e:
+        print(f"teapluck-replay: --save {save}: {e.strerror}", file=sys.stderr)
+        return False
+    return True
 
 
 def _serve_until_interrupted(seconds: float | None, quiet: bool) -> None:

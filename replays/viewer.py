@@ -161,3 +161,22 @@ def quiet_footer_warning() -> None:
 def connect(rec: Any, url: str, blueprint: Any) -> None:
     """Send ``rec`` to the viewer or proxy at ``url`` (a rerun+http URL)."""
     rec.connect_grpc(url, default_blueprint=blueprint)
+
+
+def save(rec: Any, path: str | Path, blueprint: Any, write_footer: bool = True) -> Any:
+    """Save ``rec`` to the ``.rrd`` file ``path``. Where it can, the file is
+    written past the page cache by a :class:`~teapluck.replays.rrdfile.DirectRrdFile`
+    (returned: close it after ``rec.disconnect()``); elsewhere Rerun writes
+    it itself and this returns ``None``. The file's contents are the same."""
+    from teapluck.replays.rrdfile import DirectRrdFile
+
+    direct = DirectRrdFile.open(path)
+    try:
+        rec.save(direct.fifo if direct is not None else str(path), default_blueprint=blueprint,
+                 write_footer=write_footer)
+    except BaseException:
+        if direct is not None:
+            rec.disconnect()
+            direct.close()
+        raise
+    return direct

@@ -120,6 +120,41 @@ def test_footer_by_default_and_no_footer(tmp_path, logs):
     assert bare == _read(files["--footer"])[0]
 
 
+def test_cli_saves_through_rerun_where_direct_writing_is_not_possible(tmp_path, logs, monkeypatch):
+    """The fallback path gives a file with the same rows as the direct one."""
+    from teapluck.replays.rrdfile import DirectRrdFile
+
+    log = logs / "sim_basic.mcap"
+    assert replay_main(["--save", str(tmp_path / "d.rrd"), "--quiet", str(log)]) == 0
+    monkeypatch.setattr(DirectRrdFile, "open", classmethod(lambda cls, path: None))
+    assert replay_main(["--save", str(tmp_path / "r.rrd"), "--quiet", str(log)]) == 0
+    assert _read(tmp_path / "d.rrd")[:4] == _read(tmp_path / "r.rrd")[:4]
+
+
+def test_ctrl_c_finishes_the_file_with_what_was_converted(tmp_path, logs, monkeypatch, capsys):
+    from teapluck.replays import rerun_view
+
+    real = rerun_view.log_to_rerun
+    calls = []
+
+    def interrupted_on_second_log(*a, **kw):
+        calls.append(a[0])
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*a, **kw)
+
+    monkeypatch.setattr(rerun_view, "log_to_rerun", interrupted_on_second_log)
+    out = tmp_path / "i.rrd"
+    log = logs / "sim_basic.mcap"
+    assert replay_main(["--save", str(out), "--quiet", str(log), str(log)]) == 130
+    assert f"interrupted; {out} holds what was converted until then" in capsys.readouterr().err
+    verify = subprocess.run([str(Path(viewer.rerun_binary())), "rrd", "verify", str(out)],
+                            capture_output=True, text=True)
+    assert verify.returncode == 0, verify.stderr
+    rows = _read(out)[0]
+    assert rows[("/force/newtons", False)] == sum(1 for m in LogReader(log).messages() if m.topic == "/finger/force")
+
+
 def test_no_footer_needs_save(capsys, logs):
     assert replay_main(["--no-footer", "--summary", str(logs / "sim_basic.mcap")]) == 2
     assert "--no-footer goes with --save" in capsys.readouterr().err

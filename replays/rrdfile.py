@@ -1,0 +1,164 @@
+"""Writing a ``.rrd`` file past the page cache.
+
+Why: Rerun's file sink writes through the page cache, and on this project's
+reference machine (a VM whose host takes freed memory back) a page-cache
+write costs more than anything the conversion itself does. Measured with
+``dd`` of 2.3 GB, the size of a converted 10-minute log: 5.7-7.1 s of system
+CPU when the pages come fresh from the host (after ~15 s idle), 0.6-0.8 s
+when they were freed a moment before, and 0.2 s with ``O_DIRECT``
+(1.4-1.6 s wall, the disk keeps up). A conversion is a stream that nobody
+reads back at once, so caching it buys nothing.
+
+So :class:`DirectRrdFile` gives Rerun a FIFO to save into and drains it on
+its own thread into the real file, opened with ``O_DIRECT``, in aligned
+blocks from one reused buffer (no new memory per byte either). Where that is
+not possible -- not Linux, no FIFOs, a file system without ``O_DIRECT``
+(tmpfs, some network mounts) -- :meth:`DirectRrdFile.open` returns ``None``
+and the caller lets Rerun write the file itself; the bytes are the same.
+"""
+from __future__ import annotations
+
+import fcntl
+import mmap
+import os
+import tempfile
+import threading
+from pathlib import Path
+
+BLOCK = 4096  # O_DIRECT alignment of offsets, lengths and the buffer (512 or 4096 on common disks)
+BUFFER = 8 << 20  # bytes collected between writes; a write goes out when half of it is full
+PIPE_SIZE = 1 << 20  # the FIFO's kernel buffer (the unprivileged maximum on Linux)
+
+
+class RrdWriteError(OSError):
+    """The recording could not be written to its file (disk full, I/O error)."""
+
+
+class DirectRrdFile:
+    """A FIFO that Rerun saves into and a thread that copies it to ``path``.
+
+    Use :meth:`open`, pass :attr:`fifo` to ``RecordingStream.save``, and call
+    :meth:`close` after the recording is disconnected: it waits until Rerun
+    has closed the FIFO and everything is in the file. ``close`` is
+    idempotent and raises :class:`RrdWriteError` if a write failed; after a
+    failure the thread keeps draining the FIFO, so Rerun never blocks on it.
+    """
+
+    def __init__(self, path: Path, fd: int, tmpdir: str) -> None:
+        self.path = path
+        self._fd = fd
+        self._dir = tmpdir
+        self.fifo = os.path.join(tmpdir, "sink.rrd")
+        os.mkfifo(self.fifo, 0o600)
+        # the read end first, without waiting for a writer; then one write end of our own, so
+        # the drain sees end-of-file only after close(), never before Rerun has opened the FIFO
+        self._rd = os.open(self.fifo, os.O_RDONLY | os.O_NONBLOCK)
+        os.set_blocking(self._rd, True)
+        self._keep = os.open(self.fifo, os.O_WRONLY)
+        try:
+            fcntl.fcntl(self._rd, fcntl.F_SETPIPE_SZ, PIPE_SIZE)
+        except OSError:  # pragma: no cover - a lower pipe-max-size: the default buffer works too
+            pass
+        self.written = 0
+        self.error: OSError | None = None
+        self._closed = False
+        self._thread = threading.Thread(target=self._drain, name="teapluck-rrd-writer", daemon=True)
+        self._thread.start()
+
+    @classmethod
+    def open(cls, path: str | Path) -> DirectRrdFile | None:
+        """The writer for ``path`` (created or truncated), or ``None`` where
+        the platform or the file system cannot write it this way."""
+        if not (hasattr(os, "O_DIRECT") and hasattr(os, "mkfifo") and hasattr(fcntl, "F_SETPIPE_SZ")):
+            return None
+        path = Path(path)
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_DIRECT, 0o644)
+        except OSError:
+            return None  # EINVAL on tmpfs and others; a real problem (no such folder) shows in Rerun's own save
+        tmpdir = None
+        try:
+            tmpdir = tempfile.mkdtemp(prefix="teapluck-rrd-")
+            return cls(path, fd, tmpdir)
+        except OSError:
+            os.close(fd)
+            if tmpdir is not None:
+                _remove(tmpdir)
+            return None
+
+    def _drain(self) -> None:
+        buf = mmap.mmap(-1, BUFFER)  # page-aligned, as O_DIRECT needs
+        view = memoryview(buf)
+        fill = 0
+        try:
+            while True:
+                n = os.readv(self._rd, [view[fill:]])
+                if n == 0:
+                    break
+                if self.error is not None:
+                    continue  # keep the FIFO flowing after a failed write
+                fill += n
+                if fill >= BUFFER // 2:
+                    fill = self._write_blocks(view, fill)
+            if self.error is None:
+                self._write_tail(view, fill)
+        except OSError as e:
+            self.error = self.error or e
+        finally:
+            if self.error is not None:
+                self.error.__traceback__ = None  # its frames hold views of the buffer
+            view.release()
+            buf.close()
+
+    def _write_blocks(self, view: memoryview, fill: int) -> int:
+        """Write the whole blocks of ``view[:fill]``; keep the rest at the start."""
+        whole = fill - fill % BLOCK
+        try:
+            self._write(view[:whole])
+        except OSError as e:
+            self.error = e.with_traceback(None)
+            return 0
+        rest = fill - whole
+        view[:rest] = view[whole:fill]
+        return rest
+
+    def _write_tail(self, view: memoryview, fill: int) -> None:
+        """The last, partial block: written without O_DIRECT (which needs whole blocks)."""
+        if not fill:
+            return
+        whole = fill - fill % BLOCK
+        if whole:
+            self._write(view[:whole])
+        flags = fcntl.fcntl(self._fd, fcntl.F_GETFL)
+        fcntl.fcntl(self._fd, fcntl.F_SETFL, flags & ~os.O_DIRECT)
+        self._write(view[whole:fill])
+
+    def _write(self, data: memoryview) -> None:
+        done = 0
+        while done < len(data):
+            done += os.write(self._fd, data[done:])
+        self.written += done
+
+    def close(self) -> None:
+        """Wait for Rerun's end of the FIFO to close, finish the file, clean
+        up. Call it after ``RecordingStream.disconnect()``."""
+        if self._closed:
+            return
+        self._closed = True
+        os.close(self._keep)
+        self._thread.join()
+        os.close(self._rd)
+        os.close(self._fd)
+        _remove(self._dir)
+        if self.error is not None:
+            raise RrdWriteError(self.error.errno, f"could not write {self.path}: "
+                                f"{self.error.strerror or self.error}") from self.error
+
+
+def _remove(tmpdir: str) -> None:
+    try:
+        for name in os.listdir(tmpdir):
+            os.unlink(os.path.join(tmpdir, name))
+        os.rmdir(tmpdir)
+    except OSError:  # pragma: no cover - left in the temp folder, harmless
+        pass

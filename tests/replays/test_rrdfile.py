@@ -1,0 +1,101 @@
+"""The .rrd writer that bypasses the page cache: the bytes that go into its
+FIFO come out in the file, whatever their length; a failed write is reported
+and never blocks the writer; where O_DIRECT is not possible it says so (None)
+and the CLI lets Rerun write the file, with the same contents."""
+from __future__ import annotations
+
+import errno
+import os
+import random
+import threading
+from pathlib import Path
+
+import pytest
+
+from teapluck.replays import rrdfile
+from teapluck.replays.cli import main as replay_main
+from teapluck.replays.rrdfile import BLOCK, BUFFER, DirectRrdFile, RrdWriteError
+
+
+def _direct(path: Path) -> DirectRrdFile:
+    d = DirectRrdFile.open(path)
+    if d is None:
+        pytest.skip(f"{path.parent} does not take O_DIRECT writes (or this is not Linux): "
+                    "Rerun writes such files itself")
+    return d
+
+
+def _feed(fifo: str, data: bytes, piece: int) -> None:
+    """What Rerun's sink does: open the FIFO, write in pieces, close."""
+    with open(fifo, "wb", buffering=0) as fh:
+        for i in range(0, len(data), piece):
+            fh.write(data[i:i + piece])
+
+
+@pytest.mark.parametrize("n", [0, 1, BLOCK - 1, BLOCK, BLOCK + 1, BUFFER // 2, 3 * BUFFER // 2 + 13])
+def test_the_file_holds_exactly_the_bytes_written(tmp_path, n):
+    data = random.Random(n).randbytes(n)
+    out = tmp_path / "o.rrd"
+    d = _direct(out)
+    _feed(d.fifo, data, piece=65_537)  # pieces that do not line up with blocks
+    d.close()
+    assert out.read_bytes() == data
+    assert d.written == n
+    assert not Path(d.fifo).exists() and not Path(d.fifo).parent.exists()
+    d.close()  # idempotent
+
+
+def test_end_of_file_only_after_close(tmp_path):
+    """Two writers one after the other (Rerun reopening, or a slow start):
+    the drain waits for close(), so nothing after the first writer is lost."""
+    out = tmp_path / "o.rrd"
+    d = _direct(out)
+    _feed(d.fifo, b"a" * 5000, 1000)
+    _feed(d.fifo, b"b" * 7000, 3000)
+    d.close()
+    assert out.read_bytes() == b"a" * 5000 + b"b" * 7000
+
+
+def test_a_failed_write_is_reported_and_the_fifo_keeps_flowing(tmp_path, monkeypatch):
+    out = tmp_path / "o.rrd"
+    d = _direct(out)
+
+    def full(data):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(d, "_write", full)
+    feeder = threading.Thread(target=_feed, args=(d.fifo, bytes(3 * BUFFER), 1 << 20))
+    feeder.start()
+    feeder.join(timeout=60)
+    assert not feeder.is_alive(), "the writer blocked on a FIFO nobody drained"
+    with pytest.raises(RrdWriteError, match=r"could not write .*o\.rrd: No space left on device") as e:
+        d.close()
+    assert e.value.errno == errno.ENOSPC
+    d.close()  # reported once; closing again does nothing
+
+
+def test_no_direct_writer_where_it_cannot_be_opened(tmp_path, monkeypatch):
+    assert DirectRrdFile.open(tmp_path / "missing" / "o.rrd") is None
+    monkeypatch.delattr(os, "O_DIRECT", raising=False)
+    assert DirectRrdFile.open(tmp_path / "o.rrd") is None
+
+
+def test_cli_reports_a_file_it_could_not_write(tmp_path, logs, monkeypatch, capsys):
+    out = tmp_path / "o.rrd"
+    real_open = DirectRrdFile.open.__func__
+
+    def failing(cls, path):
+        d = real_open(cls, path)
+        if d is None:
+            pytest.skip(f"{tmp_path} does not take O_DIRECT writes")
+
+        def full(data):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        d._write = full
+        return d
+
+    monkeypatch.setattr(rrdfile.DirectRrdFile, "open", classmethod(failing))
+    assert replay_main(["--save", str(out), str(logs / "sim_basic.mcap")]) == 1
+    cap = capsys.readouterr()
+    assert f"--save {out}: could not write {out}: No space left on device" in cap.err
+    assert "saved" not in cap.out
