@@ -14,8 +14,8 @@ each with ``teapluck-replay --save`` in a fresh subprocess and reports
   conversion (sampled every 50 ms): memory that creeps with the log's
   length shows as a last tenth above the second,
 
-against two baselines measured in the same run: plain writes of as many
-bytes to the same place (the disk's own share), and **Rerun alone** -- the
+against two baselines measured in the same run: as many bytes written to
+the same place the way the converter writes (the disk's own share), and **Rerun alone** -- the
 log's own frames, as many as it holds, sent by the converter's own frame
 batcher (``_Images``: the same batches, sink waits and footer) into a fresh
 recording saved to the same place, in a fresh process, imports included,
@@ -291,7 +291,7 @@ def main(argv: list[str] | None = None) -> int:
         if not args.keep:
             log.unlink()
     print("\n(median seconds, highest peak RSS over the repeats; 'write s': the baseline of writing as many\n"
-          " bytes to the same place with plain 2 MB writes, i.e. what the disk alone costs; 'Rerun s' / 'Rerun x':\n"
+          " bytes to the same place in 2 MB writes as the converter writes, i.e. what the disk alone costs; 'Rerun s' / 'Rerun x':\n"
           " the median of the Rerun-alone baseline, the log's frames through the converter's frame batcher and\n"
           " nothing else, i.e. the fastest any conversion can be here; 'ratio': seconds / Rerun s)")
     print("minutes  log GB  seconds  x realtime  peak RSS MB  rrd GB  write s  Rerun s  Rerun x  ratio")
