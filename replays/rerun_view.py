@@ -52,7 +52,7 @@ BATCH = 20_000  # samples per send_columns call: bounded memory for any log leng
 IMAGE_BATCH = 32  # frames per send_columns call (~4 MB of 720p JPEG): interleaved A/B, 10-min log: 6.5 s vs 7.0-7.5 s for 16
 FLUSH_BYTES = 64 << 20  # frame bytes handed to Rerun between waits for its sink (bounds its queue; 256 MB: higher peaks, no faster)
 FOOTER_BYTES_PER_BATCH = 28 << 10  # window shrink per frame batch indexed in Rerun's footer (see FooterIndex)
-MIN_FLUSH_BYTES = 16 << 20  # the smallest window between waits that the footer's growth may shrink it to
+MIN_FLUSH_BYTES = 8 << 20  # the smallest window between waits that the footer's growth may shrink it to (FooterIndex)
 TRIM_BYTES = 256 << 20  # frame bytes between heap trims (every 64 MB: +30 % system time, 60-min peak no lower)
 FRAME_RING = 64  # encoded frames kept for lazy masks (detections lag their frames)
 MASK_QUEUE = 16  # frames waiting for the mask worker (each holds a ~1 MB log chunk): bursts never block the converter
@@ -123,10 +123,14 @@ class FooterIndex:
     handed to Rerun between waits for its sink shrinks by
     :data:`FOOTER_BYTES_PER_BATCH` per batch already indexed
     (:meth:`flush_window`), front-loaded like the growth: from
-    :data:`FLUSH_BYTES` (64 MB) down to :data:`MIN_FLUSH_BYTES` (16 MB),
-    which a log at 30 fps reaches after ~30 minutes (1,750 batches of 32
-    frames). ``--no-footer`` has no index. Shorter windows mean more waits:
-    how much slower a long log converts is in ``docs/guide.md``."""
+    :data:`FLUSH_BYTES` (64 MB) down to :data:`MIN_FLUSH_BYTES` (8 MB),
+    which a log at 30 fps reaches after ~36 minutes (2,050 batches of 32
+    frames). With a 16 MB floor (reached after ~30 minutes) a 60-minute
+    log still crept: interleaved, three pairs, median RSS 327-329 MB in its
+    last tenth and peaks of 338-343 MB, against 301-310 MB and 314-320 MB
+    with 8 MB (36.6-40.4 s against 35.5-39.8 s). ``--no-footer`` has no
+    index. Shorter windows mean more waits: how much slower a long log
+    converts is in ``docs/guide.md``."""
 
     batches: int = 0
 
