@@ -18,6 +18,7 @@ and the caller lets Rerun write the file itself; the bytes are the same.
 """
 from __future__ import annotations
 
+import errno
 import fcntl
 import mmap
 import os
@@ -60,6 +61,7 @@ class DirectRrdFile:
         except OSError:  # pragma: no cover - a lower pipe-max-size: the default buffer works too
             pass
         self.written = 0
+        self._direct = True
         self.error: OSError | None = None
         self._closed = False
         self._thread = threading.Thread(target=self._drain, name="teapluck-rrd-writer", daemon=True)
@@ -123,21 +125,39 @@ class DirectRrdFile:
         return rest
 
     def _write_tail(self, view: memoryview, fill: int) -> None:
-        """The last, partial block: written without O_DIRECT (which needs whole blocks)."""
-        if not fill:
-            return
+        """The whole blocks left, then the last, partial one without O_DIRECT
+        (which takes whole blocks only)."""
         whole = fill - fill % BLOCK
         if whole:
             self._write(view[:whole])
-        flags = fcntl.fcntl(self._fd, fcntl.F_GETFL)
-        fcntl.fcntl(self._fd, fcntl.F_SETFL, flags & ~os.O_DIRECT)
-        self._write(view[whole:fill])
+        if fill > whole:
+            self._buffered()
+            self._write(view[whole:fill])
+
+    def _buffered(self) -> None:
+        """Go on without O_DIRECT: a second descriptor on the same file, at
+        the same offset."""
+        if not self._direct:
+            return
+        fd = os.open(self.path, os.O_WRONLY)
+        os.lseek(fd, self.written, os.SEEK_SET)
+        os.close(self._fd)
+        self._fd, self._direct = fd, False
 
     def _write(self, data: memoryview) -> None:
         done = 0
         while done < len(data):
-            done += os.write(self._fd, data[done:])
-        self.written += done
+            try:
+                n = os.write(self._fd, data[done:])
+            except OSError as e:
+                # a file system that opens with O_DIRECT but refuses these writes (alignment):
+                # the rest goes through the page cache rather than being lost
+                if e.errno != errno.EINVAL or not self._direct:
+                    raise
+                self._buffered()
+                continue
+            done += n
+            self.written += n
 
     def close(self) -> None:
         """Wait for Rerun's end of the FIFO to close, finish the file, clean

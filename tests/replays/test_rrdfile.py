@@ -56,6 +56,27 @@ def test_end_of_file_only_after_close(tmp_path):
     assert out.read_bytes() == b"a" * 5000 + b"b" * 7000
 
 
+def test_o_direct_refused_mid_file_goes_on_through_the_page_cache(tmp_path, monkeypatch):
+    """A file system that opens with O_DIRECT but refuses a write (EINVAL):
+    the rest of the file is written without it, nothing is lost."""
+    data = random.Random(7).randbytes(2 * BUFFER + 999)
+    out = tmp_path / "o.rrd"
+    d = _direct(out)
+    real_write, refused = os.write, []
+
+    def write(fd, buf):
+        if fd == d._fd and d._direct and d.written >= BUFFER // 2:
+            refused.append(d.written)
+            raise OSError(errno.EINVAL, os.strerror(errno.EINVAL))
+        return real_write(fd, buf)
+
+    monkeypatch.setattr(rrdfile.os, "write", write)
+    _feed(d.fifo, data, piece=100_000)
+    d.close()
+    assert refused and not d._direct
+    assert out.read_bytes() == data
+
+
 def test_a_failed_write_is_reported_and_the_fifo_keeps_flowing(tmp_path, monkeypatch):
     out = tmp_path / "o.rrd"
     d = _direct(out)
