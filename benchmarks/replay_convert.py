@@ -15,10 +15,11 @@ each with ``teapluck-replay --save`` in a fresh subprocess and reports
   length shows as a last tenth above the second,
 
 against two baselines measured in the same run: as many bytes written to
-the same place the way the converter writes (the disk's own share), and **Rerun alone** -- the
-log's own frames, as many as it holds, sent by the converter's own frame
-batcher (``_Images``: the same batches, sink waits and footer) into a fresh
-recording saved to the same place, in a fresh process, imports included,
+the same place the way the converter writes them (the disk's own share),
+and **Rerun alone** -- the log's own frames, as many as it holds, sent by
+the converter's own frame batcher (``_Images``: the same batches, sink
+waits and footer) into a fresh recording saved to the same place, in the
+same way (:func:`teapluck.replays.viewer.save`), in a fresh process, imports included,
 with nothing read from the log while timing. No conversion of the log can
 be faster than that floor, so "x real time" is bounded by it on this
 machine; the ratio conversion / floor is what the converter's own work

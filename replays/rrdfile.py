@@ -108,7 +108,7 @@ class DirectRrdFile:
             self.error = self.error or e
         finally:
             if self.error is not None:
-                self.error.__traceback__ = None  # its frames hold views of the buffer
+                self.error.__traceback__ = None  # its frames hold views of the buffer, which must close
             view.release()
             buf.close()
 
@@ -118,7 +118,7 @@ class DirectRrdFile:
         try:
             self._write(view[:whole])
         except OSError as e:
-            self.error = e.with_traceback(None)
+            self.error = e
             return 0
         rest = fill - whole
         view[:rest] = view[whole:fill]
