@@ -170,13 +170,18 @@ def save(rec: Any, path: str | Path, blueprint: Any, write_footer: bool = True) 
     it itself and this returns ``None``. The file's contents are the same."""
     from teapluck.replays.rrdfile import DirectRrdFile
 
+    path = Path(path)
+    if not path.parent.is_dir():
+        raise ViewerError(f"--save {path}: there is no folder {path.parent}")
     direct = DirectRrdFile.open(path)
     try:
         rec.save(direct.fifo if direct is not None else str(path), default_blueprint=blueprint,
                  write_footer=write_footer)
-    except BaseException:
+    except BaseException as e:
         if direct is not None:
             rec.disconnect()
             direct.close()
+        if isinstance(e, RuntimeError):  # Rerun's own "Failed to create file: ..."
+            raise ViewerError(f"--save {path}: {e}") from e
         raise
     return direct

@@ -120,3 +120,19 @@ def test_cli_reports_a_file_it_could_not_write(tmp_path, logs, monkeypatch, caps
     cap = capsys.readouterr()
     assert f"--save {out}: could not write {out}: No space left on device" in cap.err
     assert "saved" not in cap.out
+
+
+def test_cli_names_a_save_path_it_cannot_create(tmp_path, logs, capsys):
+    out = tmp_path / "missing" / "o.rrd"
+    assert replay_main(["--save", str(out), "--quiet", str(logs / "sim_basic.mcap")]) == 2
+    assert f"--save {out}: there is no folder {out.parent}" in capsys.readouterr().err
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        if os.access(locked, os.W_OK):
+            return  # root: the folder is writable whatever its mode
+        assert replay_main(["--save", str(locked / "o.rrd"), "--quiet", str(logs / "sim_basic.mcap")]) == 2
+        assert f"--save {locked / 'o.rrd'}: " in capsys.readouterr().err
+    finally:
+        locked.chmod(0o700)
