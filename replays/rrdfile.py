@@ -19,12 +19,16 @@ and the caller lets Rerun write the file itself; the bytes are the same.
 from __future__ import annotations
 
 import errno
-import fcntl
 import mmap
 import os
 import tempfile
 import threading
 from pathlib import Path
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - Windows: no FIFOs either; Rerun writes the file itself
+    fcntl = None  # type: ignore[assignment]
 
 BLOCK = 4096  # O_DIRECT alignment of offsets, lengths and the buffer (512 or 4096 on common disks)
 BUFFER = 8 << 20  # bytes collected between writes; a write goes out when half of it is full
@@ -71,7 +75,7 @@ class DirectRrdFile:
     def open(cls, path: str | Path) -> DirectRrdFile | None:
         """The writer for ``path`` (created or truncated), or ``None`` where
         the platform or the file system cannot write it this way."""
-        if not (hasattr(os, "O_DIRECT") and hasattr(os, "mkfifo") and hasattr(fcntl, "F_SETPIPE_SZ")):
+        if fcntl is None or not (hasattr(os, "O_DIRECT") and hasattr(os, "mkfifo") and hasattr(fcntl, "F_SETPIPE_SZ")):
             return None
         path = Path(path)
         try:
