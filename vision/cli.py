@@ -80,12 +80,24 @@ def _read_boxes(path: Path) -> dict[str, dict[str, list[tuple[int, int]]]]:
     return out
 
 
+def _zooms(text: str) -> tuple[float, ...]:
+    try:
+        zs = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: need factors separated by commas, e.g. 0.7,1,1.4") from None
+    if not zs or any(not 0.1 <= z <= 10 for z in zs):
+        raise argparse.ArgumentTypeError(f"{text!r}: each zoom must be between 0.1 and 10")
+    return zs
+
+
 def cmd_fit(a: argparse.Namespace) -> int:
     ds = load_dataset(a.dataset, a.group_by)
     if a.kind == "colour-region":
-        from teapluck.vision.train import fit_colour_region
-        model = fit_colour_region(ds.items, a.min_area, a.max_area)
-        save_model(model, a.out, {"trained_on": sorted({i.group for i in ds.items})})
+        from teapluck.vision.train import ZOOMS, fit_colour_region
+        zooms = a.zooms or ZOOMS
+        model = fit_colour_region(ds.items, a.min_area, a.max_area, zooms=zooms)
+        save_model(model, a.out, {"trained_on": sorted({i.group for i in ds.items}),
+                                  "zooms": sorted({1.0, *zooms})})
         print(json.dumps({"model": str(a.out), **model.meta()}) if a.json else f"wrote {a.out} ({model.kind})")
         return 0
     rng = np.random.default_rng(a.seed)
@@ -182,6 +194,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--boxes-per-image", type=int, default=10)
     f.add_argument("--max-images", type=int, default=0)
     f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--zooms", type=_zooms, default=None, metavar="Z,Z,...",
+                   help="colour-region: also train on the tiles resized by these factors "
+                        "(default 0.7,1,1.4; 1 fits on the tiles as taken only)")
     f.set_defaults(fn=cmd_fit)
     e = sub.add_parser("eval", parents=[common], help="R_i, R_m and pixel scores on a labelled set")
     e.add_argument("dataset")

@@ -1,6 +1,10 @@
 """Fitting the stronger model (:class:`~.model.ColourRegionModel`) from
 labelled tiles.
 
+0. Training frames: every tile as taken and resized by each factor in
+   :data:`ZOOMS` (a nearer and a farther camera; :func:`_load`). The
+   zoomed copies train the table and the classifier; only the tiles as
+   taken are scored in the nested folds (3.).
 1. Colour table: tender and background histograms (32 levels per channel)
    of the training images' *working frames* (shrunk by ``scale``, colour
    normalised per frame), every camera weighted equally, Laplace-smoothed;
@@ -25,7 +29,7 @@ labelled tiles.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable, NamedTuple, Sequence
 
 import cv2
 import numpy as np
@@ -37,6 +41,7 @@ from teapluck.vision.regionfeat import TreeEnsemble
 
 Progress = Callable[[str], None]
 TREES = 200  # boosting rounds of the region classifier, shared among its members (_classifier)
+ZOOMS = (0.7, 1.0, 1.4)  # the training tiles' zoomed copies (fit_colour_region)
 
 
 def _quant_index(bgr: np.ndarray) -> np.ndarray:
@@ -71,40 +76,62 @@ class _Cand:
     group: str
 
 
-def _load(items: Sequence[Item], proto: ColourRegionModel) -> list[tuple[Item, np.ndarray, np.ndarray, list[np.ndarray]]]:
-    """(item, working frame, tender fraction per working pixel, shoot masks at the working scale).
+class _Frame(NamedTuple):
+    """One training image at the working scale: ``small`` (shrunk and colour
+    normalised), ``frac`` the tender fraction per working pixel, ``shoots``
+    one working-scale mask per labelled shoot, ``zoom`` the factor the tile
+    was resized by first (1 = as taken; other values are augmented copies)."""
+    item: Item
+    small: np.ndarray
+    frac: np.ndarray
+    shoots: list[np.ndarray]
+    zoom: float
 
-    A shoot's working mask holds every working pixel whose frame block (the
-    nearest-neighbour enlargement the label image uses) touches the shoot,
-    so "a candidate overlaps a shoot" here is the evaluation's overlap rule."""
+
+def _load(items: Sequence[Item], proto: ColourRegionModel, zooms: Sequence[float] = (1.0,)) -> list[_Frame]:
+    """The training frames: every item at every zoom in ``zooms``.
+
+    A zoomed copy is the tile (and its shoot masks, nearest neighbour)
+    resized by that factor before the working frame is made, i.e. the
+    same canopy seen by a camera nearer or farther. A shoot's working mask
+    holds every working pixel whose frame block (the nearest-neighbour
+    enlargement the label image uses) touches the shoot, so "a candidate
+    overlaps a shoot" here is the evaluation's overlap rule."""
     out = []
     for it in items:
-        img = read_image(it.image_path)
-        H, W = img.shape[:2]
-        shoots = instance_masks(it, img.shape[:2])
-        small = proto.downscale(img)
-        h, w = small.shape[:2]
-        gt = np.zeros((H, W), np.uint8)
-        ws = []
-        for s in shoots:
-            gt |= (s > 0).astype(np.uint8)
-            ys, xs = np.nonzero(s)
-            z = np.zeros((h, w), np.uint8)
-            z[np.minimum(ys * h // H, h - 1), np.minimum(xs * w // W, w - 1)] = 1
-            ws.append(z)
-        frac = cv2.resize(gt.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA) if (h, w) != (H, W) \
-            else gt.astype(np.float32)
-        out.append((it, small, frac, ws))
+        img0 = read_image(it.image_path)
+        shoots0 = instance_masks(it, img0.shape[:2])
+        for z in zooms:
+            if z == 1.0:
+                img, shoots = img0, shoots0
+            else:
+                size = (int(round(img0.shape[1] * z)), int(round(img0.shape[0] * z)))
+                img = cv2.resize(img0, size, interpolation=cv2.INTER_AREA if z < 1 else cv2.INTER_LINEAR)
+                shoots = [m for s in shoots0 if (m := cv2.resize(s, size, interpolation=cv2.INTER_NEAREST)).any()]
+            H, W = img.shape[:2]
+            small = proto.downscale(img)
+            h, w = small.shape[:2]
+            gt = np.zeros((H, W), np.uint8)
+            ws = []
+            for s in shoots:
+                gt |= (s > 0).astype(np.uint8)
+                ys, xs = np.nonzero(s)
+                m = np.zeros((h, w), np.uint8)
+                m[np.minimum(ys * h // H, h - 1), np.minimum(xs * w // W, w - 1)] = 1
+                ws.append(m)
+            frac = cv2.resize(gt.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA) if (h, w) != (H, W) \
+                else gt.astype(np.float32)
+            out.append(_Frame(it, small, frac, ws, float(z)))
     return out
 
 
-def colour_table(data: Sequence[tuple[Item, np.ndarray, np.ndarray, list[np.ndarray]]]) -> np.ndarray:
+def colour_table(data: Sequence[_Frame]) -> np.ndarray:
     """LLR table with every camera (group) weighted equally: per-group
     tender and background histograms (working pixels at least half inside a
     shoot are tender) normalised to sum 1, summed, Laplace-smoothed with one
     pixel of an average group."""
     by: dict[str, list[np.ndarray]] = {}
-    for it, small, frac, _ in data:
+    for it, small, frac, *_ in data:
         idx = _quant_index(small)
         gt = frac >= 0.5
         t = np.bincount(idx[gt], minlength=BINS ** 3).astype(np.float64)
@@ -205,10 +232,19 @@ def _stub() -> TreeEnsemble:
 def fit_colour_region(items: Sequence[Item], min_area: int = 40, max_area: int = 200_000, scale: int = 6,
                       blur: int = 1, pixel_llr: float = 0.0, max_rm: float = 0.08, norm: str = "median",
                       open_px: int = 3, min_px: int = 3, weigh: bool = True,
-                      progress: Progress | None = None) -> ColourRegionModel:
-    """Fit the colour table and region classifier on ``items`` (seconds to
-    a minute for 130 tiles; needs scikit-learn at fit time only).
+                      zooms: Sequence[float] = ZOOMS, progress: Progress | None = None) -> ColourRegionModel:
+    """Fit the colour table and region classifier on ``items`` (a few
+    minutes for 130 tiles; needs scikit-learn at fit time only).
     ``weigh``: weight each training region by the shoots it overlaps.
+    ``zooms``: the tiles are also used resized by these factors (1 is
+    always included; ``(1,)`` fits on the tiles as taken only). Cameras
+    see the canopy from different distances -- the median shoot is
+    100-135 px long in four cameras' tiles and 253 px in the fifth's --
+    and sizes are among the classifier's features, so copies at other
+    zooms teach it shoots and
+    leaves at sizes the training cameras do not show (nested out-of-fold
+    R_i 76.5 % against 74.2 % for v6; ``docs/vision.md``). Only fitting
+    changes: the model and its run time are those of a model without.
 
     The threshold comes from out-of-fold probabilities of *nested* folds
     (one camera of the training set held out at a time when it has several;
@@ -219,14 +255,17 @@ def fit_colour_region(items: Sequence[Item], min_area: int = 40, max_area: int =
         raise ValueError("fit_colour_region: no training images")
     proto = ColourRegionModel(np.zeros((BINS, BINS, BINS), np.float32), _stub(), pixel_llr, 0.5, scale, blur,
                               norm=norm, min_px=min_px)
-    data = _load(items, proto)
+    zooms = tuple(sorted({1.0, *(float(z) for z in zooms)}))
+    if any(not 0.1 <= z <= 10 for z in zooms):
+        raise ValueError(f"fit_colour_region: zooms must be between 0.1 and 10, got {zooms}")
+    data = _load(items, proto, zooms)
     opx = max(1, open_px // scale)  # what ColourRegionModel.candidates uses at the working scale
 
     def _cands(d, t):  # noqa: ANN001, ANN202 - candidates of working frames (already shrunk and normalised)
         proto_t = ColourRegionModel(t, _stub(), pixel_llr, 0.5, 1, blur, norm="none", min_px=min_px)
         out = []
         lo_a, hi_a = max(1, min_area // scale ** 2), max(1, max_area // scale ** 2)
-        for it, small, _, shoots in d:
+        for it, small, _, shoots, _ in d:
             _, _, klab, off, st, _, feats = proto_t.candidates(small, lo_a, hi_a, opx)
             lab = full_labels(klab, off, small.shape[:2])
             pos = np.zeros(len(st), bool)
@@ -242,19 +281,22 @@ def fit_colour_region(items: Sequence[Item], min_area: int = 40, max_area: int =
     table = colour_table(data)
     cands_all = _cands(data, table)
     if progress:
-        progress(f"colour table from {len(data)} images ({len({it.group for it, *_ in data})} groups, "
-                 f"equal weight), {sum(len(c.feats) for c in cands_all)} candidate regions")
+        progress(f"colour table from {len(items)} images at zooms {', '.join(f'{z:g}' for z in zooms)} "
+                 f"({len({it.group for it in items})} groups, equal weight), "
+                 f"{sum(len(c.feats) for c in cands_all)} candidate regions")
     X = np.vstack([c.feats for c in cands_all])
     y = np.concatenate([c.pos for c in cands_all])
     if len(X) == 0 or y.min() == y.max():
         raise ValueError("fit_colour_region: need both shoot and non-shoot candidate regions")
-    groups = sorted({it.group for it, *_ in data})
-    fold_of = [it.group if len(groups) >= 2 else str(k % 3) for k, (it, *_) in enumerate(data)]
+    groups = sorted({it.group for it in items})
+    # folds by image, so an image's zoomed copies are always on the same side
+    fold_by_item = {id(it): it.group if len(groups) >= 2 else str(k % 3) for k, it in enumerate(items)}
+    fold_of = [fold_by_item[id(d.item)] for d in data]
     oof_c: list[_Cand] = []
     oof_p: list[np.ndarray] = []
     for f in sorted(set(fold_of)):
         tr = [d for k, d in enumerate(data) if fold_of[k] != f]
-        te = [d for k, d in enumerate(data) if fold_of[k] == f]
+        te = [d for k, d in enumerate(data) if fold_of[k] == f and d.zoom == 1.0]  # scored as taken
         t2 = colour_table(tr)
         ctr, cte = _cands(tr, t2), _cands(te, t2)
         clf = _classifier(ctr, weigh)

@@ -104,6 +104,43 @@ def test_colour_region_fit_save_load_detect(tmp_path):
     assert st(img) == st.analyse(img).targets == VisionStage(m, min_area=20).analyse(img).targets
 
 
+def test_zoomed_training_frames_are_the_tiles_resized_with_their_shoots(tmp_path):
+    """Each tile is loaded at every zoom: the working frame is that of the
+    resized tile, and every shoot keeps a working mask that overlaps it."""
+    import cv2
+    from teapluck.vision.dataset import load_dataset
+    from teapluck.vision.model import BINS, ColourRegionModel
+    from teapluck.vision.train import _load, _stub
+    img, mask = Scene.random(np.random.default_rng(5), 480, 360, n=5).render()
+    cv2.imwrite(str(tmp_path / "cam0_0.png"), img)
+    cv2.imwrite(str(tmp_path / "cam0_0_mask.png"), mask)
+    ds = load_dataset(tmp_path)
+    proto = ColourRegionModel(np.zeros((BINS,) * 3, np.float32), _stub(), 0.0, 0.5, 6, 1)
+    frames = _load(ds.items, proto, (0.5, 1.0, 2.0))
+    assert [f.zoom for f in frames] == [0.5, 1.0, 2.0]
+    assert [f.small.shape[:2] for f in frames] == [(30, 40), (60, 80), (120, 160)]
+    assert np.array_equal(frames[1].small, proto.downscale(img))
+    n_shoots = len(frames[1].shoots)
+    assert n_shoots >= 3 and all(len(f.shoots) == n_shoots for f in frames)
+    for f in frames:  # the tender fraction lies where the shoot masks are
+        inside = np.logical_or.reduce([s > 0 for s in f.shoots])
+        assert f.frac[~inside].max() == 0 and f.frac[inside].mean() > 0.3
+    # a larger zoom: shoots cover more working pixels, in proportion to the area
+    areas = [sum(int(s.sum()) for s in f.shoots) for f in frames]
+    assert areas[0] < areas[1] < areas[2] and 2.5 < areas[2] / areas[1] < 5.5
+
+
+def test_fit_refuses_bad_zooms_and_cli_names_the_option(tmp_path, capsys):
+    pytest.importorskip("sklearn")
+    from teapluck.vision.cli import main
+    from teapluck.vision.train import fit_colour_region
+    with pytest.raises(ValueError, match="zooms must be between 0.1 and 10"):
+        fit_colour_region([object()], zooms=(0.0,))  # checked before any image is read
+    with pytest.raises(SystemExit):
+        main(["fit", str(tmp_path), "--kind", "colour-region", "--out", str(tmp_path / "m.npz"), "--zooms", "0.7,x"])
+    assert "--zooms: '0.7,x': need factors separated by commas" in capsys.readouterr().err
+
+
 def test_tree_ensemble_mean_of_members_averages_their_logits():
     pytest.importorskip("sklearn")
     from sklearn.ensemble import HistGradientBoostingClassifier
