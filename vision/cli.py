@@ -81,23 +81,21 @@ def _read_boxes(path: Path) -> dict[str, dict[str, list[tuple[int, int]]]]:
 
 
 def _zooms(text: str) -> tuple[float, ...]:
+    from teapluck.vision.train import check_zooms
     try:
-        zs = tuple(float(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: need factors separated by commas, e.g. 0.7,1,1.4") from None
-    if not zs or any(not 0.1 <= z <= 10 for z in zs):
-        raise argparse.ArgumentTypeError(f"{text!r}: each zoom must be between 0.1 and 10")
-    return zs
+        return check_zooms([float(v) for v in text.split(",")])
+    except ValueError as e:
+        why = e if "zooms" in str(e) else "need factors separated by commas, e.g. 0.7,1,1.4"
+        raise argparse.ArgumentTypeError(f"{text!r}: {why}") from None
 
 
 def cmd_fit(a: argparse.Namespace) -> int:
     ds = load_dataset(a.dataset, a.group_by)
     if a.kind == "colour-region":
-        from teapluck.vision.train import ZOOMS, fit_colour_region
-        zooms = a.zooms or ZOOMS
+        from teapluck.vision.train import ZOOMS, check_zooms, fit_colour_region
+        zooms = a.zooms or check_zooms(ZOOMS)
         model = fit_colour_region(ds.items, a.min_area, a.max_area, zooms=zooms)
-        save_model(model, a.out, {"trained_on": sorted({i.group for i in ds.items}),
-                                  "zooms": sorted({1.0, *zooms})})
+        save_model(model, a.out, {"trained_on": sorted({i.group for i in ds.items}), "zooms": list(zooms)})
         print(json.dumps({"model": str(a.out), **model.meta()}) if a.json else f"wrote {a.out} ({model.kind})")
         return 0
     rng = np.random.default_rng(a.seed)

@@ -44,6 +44,15 @@ TREES = 200  # boosting rounds of the region classifier, shared among its member
 ZOOMS = (0.7, 1.0, 1.4)  # the training tiles' zoomed copies (fit_colour_region)
 
 
+def check_zooms(zooms: Sequence[float]) -> tuple[float, ...]:
+    """The training zooms as :func:`fit_colour_region` uses them: sorted,
+    1 included; ``ValueError`` for a factor outside 0.1..10 (or NaN)."""
+    zs = tuple(sorted({1.0, *(float(z) for z in zooms)}))
+    if any(not 0.1 <= z <= 10 for z in zs):
+        raise ValueError(f"zooms must be between 0.1 and 10, got {', '.join(f'{z:g}' for z in zs)}")
+    return zs
+
+
 def _quant_index(bgr: np.ndarray) -> np.ndarray:
     q = (bgr >> 3).astype(np.int32)
     return (q[..., 0] * BINS + q[..., 1]) * BINS + q[..., 2]
@@ -241,10 +250,10 @@ def fit_colour_region(items: Sequence[Item], min_area: int = 40, max_area: int =
     see the canopy from different distances -- the median shoot is
     100-135 px long in four cameras' tiles and 253 px in the fifth's --
     and sizes are among the classifier's features, so copies at other
-    zooms teach it shoots and
-    leaves at sizes the training cameras do not show (nested out-of-fold
-    R_i 76.5 % against 74.2 % for v6; ``docs/vision.md``). Only fitting
-    changes: the model and its run time are those of a model without.
+    zooms teach it shoots and leaves at sizes the training cameras do not
+    show (nested out-of-fold R_i 76.5 % against 74.2 % for v6;
+    ``docs/vision.md``). Only fitting changes: the model and its run time
+    are those of a model without.
 
     The threshold comes from out-of-fold probabilities of *nested* folds
     (one camera of the training set held out at a time when it has several;
@@ -255,9 +264,7 @@ def fit_colour_region(items: Sequence[Item], min_area: int = 40, max_area: int =
         raise ValueError("fit_colour_region: no training images")
     proto = ColourRegionModel(np.zeros((BINS, BINS, BINS), np.float32), _stub(), pixel_llr, 0.5, scale, blur,
                               norm=norm, min_px=min_px)
-    zooms = tuple(sorted({1.0, *(float(z) for z in zooms)}))
-    if any(not 0.1 <= z <= 10 for z in zooms):
-        raise ValueError(f"fit_colour_region: zooms must be between 0.1 and 10, got {zooms}")
+    zooms = check_zooms(zooms)
     data = _load(items, proto, zooms)
     opx = max(1, open_px // scale)  # what ColourRegionModel.candidates uses at the working scale
 

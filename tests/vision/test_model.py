@@ -136,9 +136,12 @@ def test_fit_refuses_bad_zooms_and_cli_names_the_option(tmp_path, capsys):
     from teapluck.vision.train import fit_colour_region
     with pytest.raises(ValueError, match="zooms must be between 0.1 and 10"):
         fit_colour_region([object()], zooms=(0.0,))  # checked before any image is read
-    with pytest.raises(SystemExit):
-        main(["fit", str(tmp_path), "--kind", "colour-region", "--out", str(tmp_path / "m.npz"), "--zooms", "0.7,x"])
-    assert "--zooms: '0.7,x': need factors separated by commas" in capsys.readouterr().err
+    out = str(tmp_path / "m.npz")
+    for bad, why in [("0.7,x", "need factors separated by commas"), ("0.7,,1.4", "need factors separated by commas"),
+                     ("0.05", "zooms must be between 0.1 and 10"), ("nan", "zooms must be between 0.1 and 10")]:
+        with pytest.raises(SystemExit):
+            main(["fit", str(tmp_path), "--kind", "colour-region", "--out", out, "--zooms", bad])
+        assert f"--zooms: '{bad}': {why}" in capsys.readouterr().err
 
 
 def test_tree_ensemble_mean_of_members_averages_their_logits():
