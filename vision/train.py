@@ -15,7 +15,8 @@ labelled tiles.
 2. Region classifier: candidate regions of the training images, labelled
    positive when they overlap a labelled shoot (the evaluation's overlap
    rule), each weighted by the number of shoots it overlaps (at least 1:
-   what accepting it is worth to R_i); features per
+   what accepting it is worth to R_i), every camera's regions weighing the
+   same in total; features per
    :data:`~.regionfeat.FEATURES`; scikit-learn's
    ``HistGradientBoostingClassifier`` (leaves of >= 100 regions when there
    are >= 5000) exported to numpy arrays -- with three or more cameras, one
@@ -161,13 +162,28 @@ def colour_table(data: Sequence[_Frame]) -> np.ndarray:
 
 
 def _weights(cands: Sequence[_Cand]) -> np.ndarray:
-    """Per candidate: the number of shoots it overlaps (at least 1)."""
+    """Per candidate: the number of shoots it overlaps (at least 1), then
+    scaled so that every camera (group) has the same total weight. NODE1
+    holds 58 % of the labelled shoots; with every camera counting alike the
+    classifier cannot lean on the one most shoots come from (nested
+    out-of-fold R_i 76.7 % against 76.5 % with the shoot counts alone, both
+    with the zoomed copies; ``docs/vision.md``)."""
     out = []
     for c in cands:
         cv = [v for v in c.cover if len(v)]
         cnt = np.bincount(np.concatenate(cv), minlength=len(c.pos)) if cv else np.zeros(len(c.pos))
         out.append(np.maximum(cnt, 1).astype(np.float64))
-    return np.concatenate(out) if out else np.zeros(0)
+    w = np.concatenate(out) if out else np.zeros(0)
+    if not len(w):
+        return w
+    group = np.concatenate([[c.group] * len(c.pos) for c in cands])
+    names = sorted(set(group.tolist()))
+    each = w.sum() / len(names)
+    scaled = w.copy()
+    for g in names:
+        sel = group == g
+        scaled[sel] = w[sel] * each / w[sel].sum()
+    return scaled
 
 
 def _boosted(X: np.ndarray, y: np.ndarray, seed: int = 0, w: np.ndarray | None = None,  # noqa: ANN202
