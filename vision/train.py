@@ -260,7 +260,8 @@ def fit_colour_region(items: Sequence[Item], min_area: int = 40, max_area: int =
                       zooms: Sequence[float] = ZOOMS, progress: Progress | None = None) -> ColourRegionModel:
     """Fit the colour table and region classifier on ``items`` (a few
     minutes for 130 tiles; needs scikit-learn at fit time only).
-    ``weigh``: weight each training region by the shoots it overlaps.
+    ``weigh``: weight each training region by the shoots it overlaps, every
+    camera's regions scaled to the same total (:func:`_weights`).
     ``zooms``: the tiles are also used resized by these factors (1 is
     always included; ``(1,)`` fits on the tiles as taken only). Cameras
     see the canopy from different distances -- the median shoot is
