@@ -198,6 +198,7 @@ def floor_child(log: str, out: str, extra: list[str]) -> None:
     for i in range(n):
         images.add(i * period, pool[i % len(pool)], "jpeg")
     images.flush()
+    images.wait()
     rec.flush()
     rec.disconnect()
     if direct is not None:

@@ -34,6 +34,7 @@ import gc
 import json
 import re
 import sys
+import threading
 import zlib
 from collections import OrderedDict
 from contextlib import contextmanager
@@ -50,9 +51,9 @@ from teapluck.replays.logfile import LogReader, Progress, check_fields, decode_i
 
 BATCH = 20_000  # samples per send_columns call: bounded memory for any log length
 IMAGE_BATCH = 32  # frames per send_columns call (~4 MB of 720p JPEG): interleaved A/B, 10-min log: 6.5 s vs 7.0-7.5 s for 16
-FLUSH_BYTES = 64 << 20  # frame bytes handed to Rerun between waits for its sink (bounds its queue; 256 MB: higher peaks, no faster)
-FOOTER_BYTES_PER_BATCH = 28 << 10  # window shrink per frame batch indexed in Rerun's footer (see FooterIndex)
-MIN_FLUSH_BYTES = 8 << 20  # the smallest window between waits that the footer's growth may shrink it to (FooterIndex)
+FLUSH_BYTES = 32 << 20  # frame bytes handed to Rerun per wait for its sink; two such windows in flight (_Images.flush)
+FOOTER_BYTES_PER_BATCH = 14 << 10  # window shrink per frame batch indexed in Rerun's footer (see FooterIndex)
+MIN_FLUSH_BYTES = 4 << 20  # the smallest window between waits that the footer's growth may shrink it to (FooterIndex)
 TRIM_BYTES = 256 << 20  # frame bytes between heap trims (every 64 MB: +30 % system time, 60-min peak no lower)
 FRAME_RING = 64  # encoded frames kept for lazy masks (detections lag their frames)
 MASK_QUEUE = 16  # frames waiting for the mask worker (each holds a ~1 MB log chunk): bursts never block the converter
@@ -199,6 +200,7 @@ class _Images:
         self.sent = 0
         self.unflushed = 0
         self.untrimmed = 0
+        self._flusher = None
 
     def add(self, t_ns: int, data: Any, fmt: str) -> None:
         if self.min_gap:
@@ -238,14 +240,25 @@ class _Images:
         if self.footer is not None:
             self.footer.batches += 1
         if self.unflushed >= (FLUSH_BYTES if self.footer is None else self.footer.flush_window()):
-            # Rerun's sink queue is unbounded: wait for it to write what it has, or
-            # a slow disk would let a fast converter pile the frames up in memory
-            self.rec.flush()
+            # Rerun's sink queue is unbounded: wait for it to write what it had at the last
+            # wait, or a slow disk would let a fast converter pile the frames up in memory. The
+            # wait for this window runs on its own thread meanwhile: waiting for each window on
+            # this one left Rerun's writer idle while the next was made (10-minute log, 3x3
+            # interleaved: 5.4-6.2 s against 5.9-6.5 s with one 64 MB window, same peak)
+            self.wait()
+            self._flusher = threading.Thread(target=self.rec.flush, name="teapluck-rerun-flush", daemon=True)
+            self._flusher.start()
             self.unflushed = 0
             if self.untrimmed >= TRIM_BYTES:  # in bytes, not waits: the window shrinks (FooterIndex)
                 release_freed_memory()
                 self.untrimmed = 0
         self.t, self.blobs, self.types = [], [], []
+
+    def wait(self) -> None:
+        """Until Rerun's sink has written what it had at the last window's end."""
+        if self._flusher is not None:
+            self._flusher.join()
+            self._flusher = None
 
 
 class _Bulk:
@@ -840,6 +853,7 @@ def _log_to_rerun(path: str | Path, rec: Any, progress: Progress | None, masks: 
         lazy.close()
     for b in (force, motors, images, dets, events, attempts):
         b.flush()
+    images.wait()
     stats.force_samples, stats.motor_samples = force.count, motors.count
     stats.frames_recorded = images.sent
     if force.first_t is not None:

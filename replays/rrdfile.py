@@ -11,16 +11,24 @@ reads back at once, so caching it buys nothing.
 
 So :class:`DirectRrdFile` gives Rerun a FIFO to save into and drains it on
 its own thread into the real file, opened with ``O_DIRECT``, in aligned
-blocks from one reused buffer (no new memory per byte either). Where that is
+blocks from a few reused buffers (no new memory per byte either). Where that is
 not possible -- not Linux, no FIFOs, a file system without ``O_DIRECT``
 (tmpfs, some network mounts) -- :meth:`DirectRrdFile.open` returns ``None``
 and the caller lets Rerun write the file itself; the bytes are the same.
+
+An ``O_DIRECT`` write returns only once the disk has the bytes, so reading
+the FIFO and writing the file are two threads with buffers passed between
+them: on one thread, Rerun's writer stood blocked on the full FIFO for as
+long as every disk write took, and the two costs added up. Measured on the
+Rerun-alone baseline of a 10-minute log (`benchmarks/replay_convert.py`),
+see ``docs/guide.md``.
 """
 from __future__ import annotations
 
 import errno
 import mmap
 import os
+import queue
 import tempfile
 import threading
 from pathlib import Path
@@ -31,7 +39,8 @@ except ImportError:  # pragma: no cover - Windows: no FIFOs either; Rerun writes
     fcntl = None  # type: ignore[assignment]
 
 BLOCK = 4096  # O_DIRECT alignment of offsets, lengths and the buffer (512 or 4096 on common disks)
-BUFFER = 8 << 20  # bytes collected between writes; a write goes out when half of it is full
+BUFFER = 4 << 20  # bytes per disk write (a whole number of blocks; the last write of a file excepted)
+BUFFERS = 4  # buffers in all: one filling from the FIFO while the others wait for or are in a write
 PIPE_SIZE = 1 << 20  # the FIFO's kernel buffer (the unprivileged maximum on Linux)
 
 
@@ -93,40 +102,53 @@ class DirectRrdFile:
             return None
 
     def _drain(self) -> None:
-        buf = mmap.mmap(-1, BUFFER)  # page-aligned, as O_DIRECT needs
-        view = memoryview(buf)
-        fill = 0
+        """Read the FIFO into whole buffers and hand them to :meth:`_writes`;
+        never stops reading, so Rerun never blocks on a slow or failed disk
+        for longer than the buffers in flight take."""
+        bufs = [mmap.mmap(-1, BUFFER) for _ in range(BUFFERS)]  # page-aligned, as O_DIRECT needs
+        free: queue.SimpleQueue[mmap.mmap] = queue.SimpleQueue()
+        full: queue.SimpleQueue[tuple[mmap.mmap, int] | None] = queue.SimpleQueue()
+        for b in bufs:
+            free.put(b)
+        writer = threading.Thread(target=self._writes, args=(full, free), name="teapluck-rrd-disk", daemon=True)
+        writer.start()
         try:
+            buf, fill = free.get(), 0
             while True:
-                n = os.readv(self._rd, [view[fill:]])
+                with memoryview(buf) as view:
+                    n = os.readv(self._rd, [view[fill:]])
                 if n == 0:
                     break
-                if self.error is not None:
-                    continue  # keep the FIFO flowing after a failed write
                 fill += n
-                if fill >= BUFFER // 2:
-                    fill = self._write_blocks(view, fill)
-            if self.error is None:
-                self._write_tail(view, fill)
+                if fill == BUFFER:
+                    full.put((buf, fill))
+                    buf, fill = free.get(), 0
+            full.put((buf, fill))
         except OSError as e:
             self.error = self.error or e
         finally:
+            full.put(None)
+            writer.join()
             if self.error is not None:
-                self.error.__traceback__ = None  # its frames hold views of the buffer, which must close
-            view.release()
-            buf.close()
+                self.error.__traceback__ = None  # its frames hold views of the buffers, which must close
+            for b in bufs:
+                b.close()
 
-    def _write_blocks(self, view: memoryview, fill: int) -> int:
-        """Write the whole blocks of ``view[:fill]``; keep the rest at the start."""
-        whole = fill - fill % BLOCK
-        try:
-            self._write(view[:whole])
-        except OSError as e:
-            self.error = e
-            return 0
-        rest = fill - whole
-        view[:rest] = view[whole:fill]
-        return rest
+    def _writes(self, full: queue.SimpleQueue, free: queue.SimpleQueue) -> None:
+        """The disk side: write each full buffer, give it back. Every buffer
+        but the last is whole blocks; the last one ends the file."""
+        while (item := full.get()) is not None:
+            buf, fill = item
+            if self.error is None:
+                with memoryview(buf) as view:
+                    try:
+                        if fill == BUFFER:
+                            self._write(view[:fill])
+                        else:
+                            self._write_tail(view, fill)
+                    except OSError as e:
+                        self.error = e
+            free.put(buf)
 
     def _write_tail(self, view: memoryview, fill: int) -> None:
         """The whole blocks left, then the last, partial one without O_DIRECT

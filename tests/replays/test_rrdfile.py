@@ -14,7 +14,7 @@ import pytest
 
 from teapluck.replays import rrdfile
 from teapluck.replays.cli import main as replay_main
-from teapluck.replays.rrdfile import BLOCK, BUFFER, DirectRrdFile, RrdWriteError
+from teapluck.replays.rrdfile import BLOCK, BUFFER, BUFFERS, DirectRrdFile, RrdWriteError
 
 
 def _direct(path: Path) -> DirectRrdFile:
@@ -93,6 +93,34 @@ def test_a_failed_write_is_reported_and_the_fifo_keeps_flowing(tmp_path, monkeyp
         d.close()
     assert e.value.errno == errno.ENOSPC
     d.close()  # reported once; closing again does nothing
+
+
+def test_the_fifo_is_read_while_the_disk_writes(tmp_path, monkeypatch):
+    """An O_DIRECT write returns only when the disk has the bytes: while one
+    is under way, the FIFO goes on being read into the other buffers, so
+    Rerun's writer is not held up by the disk (it was, with one buffer)."""
+    data = random.Random(3).randbytes((BUFFERS - 1) * BUFFER)
+    out = tmp_path / "o.rrd"
+    d = _direct(out)
+    real_write, in_write, release = d._write, threading.Event(), threading.Event()
+
+    def slow_disk(view):
+        in_write.set()
+        assert release.wait(60), "the test never released the disk"
+        real_write(view)
+
+    monkeypatch.setattr(d, "_write", slow_disk)
+    feeder = threading.Thread(target=_feed, args=(d.fifo, data, 1 << 20))
+    feeder.start()
+    assert in_write.wait(60), "no disk write began"
+    feeder.join(timeout=60)  # all of it went into the FIFO while the first write was held
+    try:
+        assert not feeder.is_alive(), "the FIFO was not read while the disk wrote"
+    finally:
+        release.set()
+        feeder.join(timeout=60)
+        d.close()
+    assert out.read_bytes() == data
 
 
 def test_no_direct_writer_where_it_cannot_be_opened(tmp_path, monkeypatch):
