@@ -24,6 +24,7 @@ skipped", and the CLIs exit non-zero on it.
 from __future__ import annotations
 
 import json
+import os
 import queue
 import struct
 import threading
@@ -49,6 +50,7 @@ OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 1, 2, 3, 4, 
 OP_MESSAGE_INDEX, OP_METADATA, OP_DATA_END = 7, 0x0C, 0x0F
 KNOWN_OPCODES = set(range(1, 0x10))
 MAX_RECORD = 1 << 31  # no teapluck record is near this; a longer length is damage
+CACHE_DROP_BYTES = 32 << 20  # the walk lets go of the log's cached pages this far behind it (_drop_cached)
 
 _U16 = struct.Struct("<H")
 _U32 = struct.Struct("<I")
@@ -234,6 +236,7 @@ class LogReader:
         with open(self.path, "rb") as fh:
             fh.seek(8)
             pos, next_report = 8, 0
+            dropped = 0  # the file's pages before this have left the page cache (_drop_cached)
             while True:
                 if pos >= next_report:
                     if progress is not None:
@@ -270,6 +273,8 @@ class LogReader:
                     continue
                 body = fh.read(length)
                 at, pos = pos, pos + 9 + length
+                if pos - dropped >= CACHE_DROP_BYTES:
+                    dropped = _drop_cached(fh, dropped, pos)
                 if stop_after_metadata and op in (OP_CHUNK, OP_MESSAGE):
                     return  # the recorder writes its metadata before any data
                 if op == OP_CHUNK:
@@ -581,6 +586,28 @@ class LogReader:
 
     def _problem(self, text: str) -> None:
         self.problems.append(text)
+
+
+def _drop_cached(fh: BinaryIO, start: int, end: int) -> int:
+    """Tell the kernel that the log's bytes ``start:end`` will not be read
+    again (``POSIX_FADV_DONTNEED``); returns where the next drop starts.
+
+    Why: a log is read once, front to back, and on this project's reference
+    machine (a VM whose host takes freed memory back) filling the page
+    cache with a log that was not in it cost more than all the rest of
+    reading it -- converting a 10-minute log (2.3 GB) just evicted from the
+    cache took 9.9-10.0 s with 7.9-8.2 s of system CPU, against 6.2-6.5 s
+    when it was cached. Dropping the pages already read lets the kernel
+    reuse them for the pages read next, which are then as cheap as they
+    were: 6.0-6.8 s from a cold cache, the same as from a warm one
+    (interleaved, two rounds; ``docs/guide.md`` section 10). The price is
+    that a log read twice in a row is read from the disk the second time.
+    Where there is no ``posix_fadvise`` this does nothing."""
+    try:
+        os.posix_fadvise(fh.fileno(), start, end - start, os.POSIX_FADV_DONTNEED)
+    except (AttributeError, OSError):  # not POSIX (Windows), or a file system that refuses advice
+        pass
+    return end
 
 
 def _plausible_chunk(head: bytes, length: int) -> bool:

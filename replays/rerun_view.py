@@ -124,14 +124,16 @@ class FooterIndex:
     handed to Rerun between waits for its sink shrinks by
     :data:`FOOTER_BYTES_PER_BATCH` per batch already indexed
     (:meth:`flush_window`), front-loaded like the growth: from
-    :data:`FLUSH_BYTES` (64 MB) down to :data:`MIN_FLUSH_BYTES` (8 MB),
+    :data:`FLUSH_BYTES` (32 MB) down to :data:`MIN_FLUSH_BYTES` (4 MB),
     which a log at 30 fps reaches after ~36 minutes (2,050 batches of 32
-    frames). With a 16 MB floor (reached after ~30 minutes) a 60-minute
-    log still crept: interleaved, three pairs, median RSS 327-329 MB in its
-    last tenth and peaks of 338-343 MB, against 301-310 MB and 314-320 MB
-    with 8 MB (36.6-40.4 s against 35.5-39.8 s). ``--no-footer`` has no
-    index. Shorter windows mean more waits: how much slower a long log
-    converts is in ``docs/guide.md``."""
+    frames). Two windows are in flight at a time (:meth:`_Images.flush`),
+    so Rerun holds at most 64 MB, then 8 MB, of frames, as it did with one
+    window of twice the size. With a floor of twice the size (reached after
+    ~30 minutes) a 60-minute log still crept: interleaved, three pairs,
+    median RSS 327-329 MB in its last tenth and peaks of 338-343 MB,
+    against 301-310 MB and 314-320 MB (36.6-40.4 s against 35.5-39.8 s).
+    ``--no-footer`` has no index. Shorter windows mean more waits: how much
+    slower a long log converts is in ``docs/guide.md``."""
 
     batches: int = 0
 

@@ -137,6 +137,30 @@ def test_prefetching_batches_match_the_plain_walk(chunky):
     assert plain[2][-1][0] == plain[2][-1][1]
 
 
+def test_the_walk_drops_the_cache_behind_it_and_reads_the_same(chunky, monkeypatch):
+    """The pages already read leave the page cache as the walk goes
+    (``POSIX_FADV_DONTNEED``, in order, never ahead of the walk); the
+    messages are the same as without."""
+    from teapluck.replays import logfile
+
+    before = [(m.topic, m.log_time) for m in LogReader(chunky).messages()]
+    calls: list[tuple[int, int]] = []
+    real = logfile.os.posix_fadvise
+
+    def advise(fd, offset, length, advice):
+        calls.append((offset, length))
+        assert advice == logfile.os.POSIX_FADV_DONTNEED
+        return real(fd, offset, length, advice)
+
+    monkeypatch.setattr(logfile, "CACHE_DROP_BYTES", 4096)
+    monkeypatch.setattr(logfile.os, "posix_fadvise", advise)
+    after = [(m.topic, m.log_time) for m in LogReader(chunky).messages()]
+    assert after == before
+    assert len(calls) > 3 and calls[0][0] == 0
+    assert all(a + n == b for (a, n), (b, _) in zip(calls, calls[1:]))  # back to back, in file order
+    assert calls[-1][0] + calls[-1][1] <= chunky.stat().st_size
+
+
 def test_detections_reader_matches_json():
     from teapluck.replays.rerun_view import _Detections
 
