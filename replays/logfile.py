@@ -106,6 +106,8 @@ class LogReader:
             raise LogError(f"{self.path}: is a directory, not a log")
         try:
             with open(self.path, "rb") as fh:
+                # asked before anything is read: the reads below (and the probes) bring pages in
+                self._uncached = _mostly_uncached(fh, self.path.stat().st_size)
                 magic = fh.read(8)
                 fh.seek(0, 2)
                 end = fh.tell()
@@ -236,7 +238,9 @@ class LogReader:
         with open(self.path, "rb") as fh:
             fh.seek(8)
             pos, next_report = 8, 0
-            dropped = 0  # the file's pages before this have left the page cache (_drop_cached)
+            # the file's pages before ``dropped`` have left the page cache (_drop_cached); a log
+            # mostly cached already stays so (a second look at it reads it from memory)
+            dropped = 0 if self._uncached else self.size
             while True:
                 if pos >= next_report:
                     if progress is not None:
@@ -273,7 +277,7 @@ class LogReader:
                     continue
                 body = fh.read(length)
                 at, pos = pos, pos + 9 + length
-                if pos - dropped >= CACHE_DROP_BYTES:
+                if pos - dropped >= CACHE_DROP_BYTES and dropped < self.size:
                     dropped = _drop_cached(fh, dropped, pos)
                 if stop_after_metadata and op in (OP_CHUNK, OP_MESSAGE):
                     return  # the recorder writes its metadata before any data
@@ -588,6 +592,25 @@ class LogReader:
         self.problems.append(text)
 
 
+def _mostly_uncached(fh: BinaryIO, size: int, probes: int = 32) -> bool:
+    """Whether most of the file is not in the page cache: one byte read
+    without waiting for the disk (``RWF_NOWAIT``) at each of ``probes``
+    places spread over it. ``False`` where that cannot be asked."""
+    if size < CACHE_DROP_BYTES or not (hasattr(os, "preadv") and hasattr(os, "RWF_NOWAIT")):
+        return False
+    missing = 0
+    one = bytearray(1)
+    for k in range(probes):
+        at = (size * k // probes) & ~4095
+        try:
+            os.preadv(fh.fileno(), [one], at, os.RWF_NOWAIT)
+        except BlockingIOError:
+            missing += 1
+        except OSError:  # a file system or kernel without RWF_NOWAIT reads
+            return False
+    return missing * 2 > probes
+
+
 def _drop_cached(fh: BinaryIO, start: int, end: int) -> int:
     """Tell the kernel that the log's bytes ``start:end`` will not be read
     again (``POSIX_FADV_DONTNEED``); returns where the next drop starts.
@@ -596,13 +619,14 @@ def _drop_cached(fh: BinaryIO, start: int, end: int) -> int:
     machine (a VM whose host takes freed memory back) filling the page
     cache with a log that was not in it cost more than all the rest of
     reading it -- converting a 10-minute log (2.3 GB) just evicted from the
-    cache took 9.9-10.0 s with 7.9-8.2 s of system CPU, against 6.2-6.5 s
+    cache took 8.5-11.0 s with 5.8-8.8 s of system CPU, against 6.2-6.8 s
     when it was cached. Dropping the pages already read lets the kernel
-    reuse them for the pages read next, which are then as cheap as they
-    were: 6.0-6.8 s from a cold cache, the same as from a warm one
-    (interleaved, two rounds; ``docs/guide.md`` section 10). The price is
-    that a log read twice in a row is read from the disk the second time.
-    Where there is no ``posix_fadvise`` this does nothing."""
+    reuse them for the pages read next, which are then nearly as cheap:
+    6.5-8.0 s from a cold cache (``docs/guide.md`` section 10). Only for a
+    log that was mostly not cached when the reader opened it
+    (:func:`_mostly_uncached`): one that was is left there, so looking at a
+    log twice reads it from memory the second time. Where there is no
+    ``posix_fadvise`` this does nothing."""
     try:
         os.posix_fadvise(fh.fileno(), start, end - start, os.POSIX_FADV_DONTNEED)
     except (AttributeError, OSError):  # not POSIX (Windows), or a file system that refuses advice

@@ -138,12 +138,13 @@ def test_prefetching_batches_match_the_plain_walk(chunky):
 
 
 def test_the_walk_drops_the_cache_behind_it_and_reads_the_same(chunky, monkeypatch):
-    """The pages already read leave the page cache as the walk goes
+    """A log that was not in the page cache leaves it as the walk goes
     (``POSIX_FADV_DONTNEED``, in order, never ahead of the walk); the
     messages are the same as without."""
     from teapluck.replays import logfile
 
     before = [(m.topic, m.log_time) for m in LogReader(chunky).messages()]
+    monkeypatch.setattr(logfile, "_mostly_uncached", lambda fh, size: True)
     calls: list[tuple[int, int]] = []
     real = logfile.os.posix_fadvise
 
@@ -159,6 +160,25 @@ def test_the_walk_drops_the_cache_behind_it_and_reads_the_same(chunky, monkeypat
     assert len(calls) > 3 and calls[0][0] == 0
     assert all(a + n == b for (a, n), (b, _) in zip(calls, calls[1:]))  # back to back, in file order
     assert calls[-1][0] + calls[-1][1] <= chunky.stat().st_size
+
+
+def test_a_cached_log_is_left_cached_and_an_evicted_one_is_seen(tmp_path, monkeypatch):
+    import os
+
+    from teapluck.replays import logfile
+
+    monkeypatch.setattr(logfile, "CACHE_DROP_BYTES", 4096)
+    path = tmp_path / "big.bin"
+    path.write_bytes(os.urandom(1 << 20))
+    with open(path, "rb") as fh:
+        assert not logfile._mostly_uncached(fh, 1 << 20)  # just written: in the cache
+        os.fsync(fh.fileno())
+        os.posix_fadvise(fh.fileno(), 0, 0, os.POSIX_FADV_DONTNEED)
+        if not logfile._mostly_uncached(fh, 1 << 20):
+            pytest.skip(f"{tmp_path}'s file system keeps files in memory (tmpfs) or reads "
+                        "without waiting regardless: nothing to drop")
+    with open(os.devnull, "rb") as fh:
+        assert not logfile._mostly_uncached(fh, 0)  # too small to matter
 
 
 def test_detections_reader_matches_json():
