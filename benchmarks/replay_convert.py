@@ -36,6 +36,7 @@ Usage::
     python benchmarks/replay_convert.py --keep DIR     # keep the logs (reused when present)
     python benchmarks/replay_convert.py --rrd-dir /dev/shm   # output to RAM: the converter, not the disk
     python benchmarks/replay_convert.py --no-footer          # without Rerun's chunk manifest
+    python benchmarks/replay_convert.py --cache cold         # each log evicted from the page cache first
 
 Goals (issue 6): >= 100x real time for a 10-minute log; peak RSS < 1 GB, and no
 higher for 60 minutes than for 10.
@@ -237,6 +238,27 @@ def write_baseline(out: Path, n_bytes: int) -> float:
     return dt
 
 
+def set_cache(log: Path, state: str) -> None:
+    """Put ``log`` in the page cache (``warm``: read it through once), out of
+    it (``cold``: ``POSIX_FADV_DONTNEED``), or leave it (``as-is``), outside
+    the timing. Why: the reader treats the two differently
+    (:func:`teapluck.replays.logfile._drop_cached`), and on this host a
+    cold log costs more to read; either state is a real use (converting a
+    log just looked at, or one copied in), so the benchmark says which."""
+    if state == "as-is":
+        return
+    fd = os.open(log, os.O_RDONLY)
+    try:
+        if state == "cold":
+            os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+        else:
+            buf = bytearray(8 << 20)
+            while os.readv(fd, [buf]):
+                pass
+    finally:
+        os.close(fd)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--minutes", type=float, nargs="+", default=[10, 60])
@@ -249,6 +271,10 @@ def main(argv: list[str] | None = None) -> int:
                     "kept in memory)")
     ap.add_argument("--repeat", type=int, default=1, help="convert each log this many times; the median is "
                     "reported (the machine is shared and noisy)")
+    ap.add_argument("--cache", choices=("warm", "cold", "as-is"), default="warm",
+                    help="the log's state in the page cache before each conversion: 'warm' reads it through "
+                    "first, 'cold' evicts it (what converting a log copied in from the rig sees), 'as-is' "
+                    "leaves it as the last run did (default: warm)")
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     ap.add_argument("--floor-child", nargs="+", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -272,6 +298,7 @@ def main(argv: list[str] | None = None) -> int:
         extra = (["--max-fps", f"{args.max_fps:g}"] if args.max_fps else []) + (["--no-footer"] if args.no_footer else [])
         runs, floors = [], []
         for _ in range(max(1, args.repeat)):  # conversion and floor interleaved: the host drifts
+            set_cache(log, args.cache)
             r = measure(log, out, extra)
             speed = minutes * 60 / r["seconds"]
             print(f"{minutes:g} min: converted in {r['seconds']:.2f} s = {speed:.0f}x real time, "
@@ -292,7 +319,10 @@ def main(argv: list[str] | None = None) -> int:
                      floor))
         if not args.keep:
             log.unlink()
-    print("\n(median seconds, highest peak RSS over the repeats; 'write s': the baseline of writing as many\n"
+    cache = {"warm": "read through just before", "cold": "evicted from the page cache before",
+             "as-is": "left as the last run left it before"}[args.cache]
+    print(f"\n(the log {cache} each conversion;\n"
+          " median seconds, highest peak RSS over the repeats; 'write s': the baseline of writing as many\n"
           " bytes to the same place in 2 MB writes as the converter writes, i.e. what the disk alone costs; 'Rerun s' / 'Rerun x':\n"
           " the median of the Rerun-alone baseline, the log's frames through the converter's frame batcher and\n"
           " nothing else, i.e. the fastest any conversion can be here; 'ratio': seconds / Rerun s)")
