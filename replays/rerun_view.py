@@ -853,6 +853,7 @@ def _log_to_rerun(path: str | Path, rec: Any, progress: Progress | None, masks: 
                                "INFO" if d.get("kind") == "start" else "WARN")
     finally:
         lazy.close()
+        images.wait()  # no wait for Rerun's sink left running, whatever ended the loop
     for b in (force, motors, images, dets, events, attempts):
         b.flush()
     images.wait()
