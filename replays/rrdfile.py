@@ -19,9 +19,9 @@ and the caller lets Rerun write the file itself; the bytes are the same.
 An ``O_DIRECT`` write returns only once the disk has the bytes, so reading
 the FIFO and writing the file are two threads with buffers passed between
 them: on one thread, Rerun's writer stood blocked on the full FIFO for as
-long as every disk write took, and the two costs added up. Measured on the
-Rerun-alone baseline of a 10-minute log (`benchmarks/replay_convert.py`),
-see ``docs/guide.md``.
+long as every disk write took, and the two costs added up. The Rerun-alone
+baseline of a 10-minute log (``benchmarks/replay_convert.py``) took 3.0-3.4 s
+this way against 4.7-5.9 s (``docs/guide.md`` section 10).
 """
 from __future__ import annotations
 
