@@ -28,7 +28,7 @@ import os
 import queue
 import struct
 import threading
-from collections import Counter
+from collections import Counter, OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO, Callable, Iterator
@@ -592,12 +592,33 @@ class LogReader:
         self.problems.append(text)
 
 
+_CACHE_STATE: OrderedDict[tuple[int, int, int, int], bool] = OrderedDict()  # (dev, inode, size, mtime) -> uncached
+
+
 def _mostly_uncached(fh: BinaryIO, size: int, probes: int = 32) -> bool:
     """Whether most of the file is not in the page cache: one byte read
     without waiting for the disk (``RWF_NOWAIT``) at each of ``probes``
-    places spread over it. ``False`` where that cannot be asked."""
+    places spread over it. ``False`` where that cannot be asked.
+
+    The answer is kept for the file (while it is unchanged) for the rest of
+    the process: asking starts the kernel's readahead at the probes, and a
+    second reader of the same log (the CLI reads the metadata with one,
+    converts with another) would otherwise find it cached by the first."""
     if size < CACHE_DROP_BYTES or not (hasattr(os, "preadv") and hasattr(os, "RWF_NOWAIT")):
         return False
+    st = os.fstat(fh.fileno())
+    key = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
+    if key in _CACHE_STATE:
+        _CACHE_STATE.move_to_end(key)
+        return _CACHE_STATE[key]
+    uncached = _probe_uncached(fh, size, probes)
+    _CACHE_STATE[key] = uncached
+    while len(_CACHE_STATE) > 64:
+        _CACHE_STATE.popitem(last=False)
+    return uncached
+
+
+def _probe_uncached(fh: BinaryIO, size: int, probes: int) -> bool:
     missing = 0
     one = bytearray(1)
     for k in range(probes):

@@ -174,7 +174,10 @@ def test_a_cached_log_is_left_cached_and_an_evicted_one_is_seen(tmp_path, monkey
         assert not logfile._mostly_uncached(fh, 1 << 20)  # just written: in the cache
         os.fsync(fh.fileno())
         os.posix_fadvise(fh.fileno(), 0, 0, os.POSIX_FADV_DONTNEED)
-        if not logfile._mostly_uncached(fh, 1 << 20):
+        # the answer stays what it was for the rest of the process (a second reader of the
+        # same log would otherwise find the first one's probes cached)
+        assert not logfile._mostly_uncached(fh, 1 << 20)
+        if not logfile._probe_uncached(fh, 1 << 20, 32):
             pytest.skip(f"{tmp_path}'s file system keeps files in memory (tmpfs) or reads "
                         "without waiting regardless: nothing to drop")
     with open(os.devnull, "rb") as fh:
