@@ -642,8 +642,9 @@ def _drop_cached(fh: BinaryIO, start: int, end: int) -> int:
     reading it -- converting a 10-minute log (2.3 GB) just evicted from the
     cache took 8.5-11.0 s with 5.8-8.8 s of system CPU, against 6.2-6.8 s
     when it was cached. Dropping the pages already read lets the kernel
-    reuse them for the pages read next, which are then nearly as cheap:
-    6.5-8.0 s from a cold cache (``docs/guide.md`` section 10). Only for a
+    reuse them for the pages read next, which are then as cheap: 6.2-6.5 s
+    from a cold cache against 9.3-9.6 s without the drop, interleaved
+    (``docs/guide.md`` section 10). Only for a
     log that was mostly not cached when the reader opened it
     (:func:`_mostly_uncached`): one that was is left there, so looking at a
     log twice reads it from memory the second time. Where there is no
