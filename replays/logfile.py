@@ -107,7 +107,7 @@ class LogReader:
         try:
             with open(self.path, "rb") as fh:
                 # asked before anything is read: the reads below (and the probes) bring pages in
-                self._uncached = _mostly_uncached(fh, self.path.stat().st_size)
+                self._uncached = _mostly_uncached(fh)
                 magic = fh.read(8)
                 fh.seek(0, 2)
                 end = fh.tell()
@@ -277,7 +277,7 @@ class LogReader:
                     continue
                 body = fh.read(length)
                 at, pos = pos, pos + 9 + length
-                if pos - dropped >= CACHE_DROP_BYTES and dropped < self.size:
+                if pos - dropped >= CACHE_DROP_BYTES:  # never, for a log left cached (dropped = size)
                     dropped = _drop_cached(fh, dropped, pos)
                 if stop_after_metadata and op in (OP_CHUNK, OP_MESSAGE):
                     return  # the recorder writes its metadata before any data
@@ -595,7 +595,7 @@ class LogReader:
 _CACHE_STATE: OrderedDict[tuple[int, int, int, int], bool] = OrderedDict()  # (dev, inode, size, mtime) -> uncached
 
 
-def _mostly_uncached(fh: BinaryIO, size: int, probes: int = 32) -> bool:
+def _mostly_uncached(fh: BinaryIO, probes: int = 32) -> bool:
     """Whether most of the file is not in the page cache: one byte read
     without waiting for the disk (``RWF_NOWAIT``) at each of ``probes``
     places spread over it. ``False`` where that cannot be asked.
@@ -604,14 +604,14 @@ def _mostly_uncached(fh: BinaryIO, size: int, probes: int = 32) -> bool:
     the process: asking starts the kernel's readahead at the probes, and a
     second reader of the same log (the CLI reads the metadata with one,
     converts with another) would otherwise find it cached by the first."""
-    if size < CACHE_DROP_BYTES or not (hasattr(os, "preadv") and hasattr(os, "RWF_NOWAIT")):
-        return False
     st = os.fstat(fh.fileno())
+    if st.st_size < CACHE_DROP_BYTES or not (hasattr(os, "preadv") and hasattr(os, "RWF_NOWAIT")):
+        return False
     key = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
     if key in _CACHE_STATE:
         _CACHE_STATE.move_to_end(key)
         return _CACHE_STATE[key]
-    uncached = _probe_uncached(fh, size, probes)
+    uncached = _probe_uncached(fh, st.st_size, probes)
     _CACHE_STATE[key] = uncached
     while len(_CACHE_STATE) > 64:
         _CACHE_STATE.popitem(last=False)

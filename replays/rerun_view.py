@@ -202,7 +202,7 @@ class _Images:
         self.sent = 0
         self.unflushed = 0
         self.untrimmed = 0
-        self._flusher = None
+        self._flusher: threading.Thread | None = None  # the wait for Rerun's sink, running (flush)
 
     def add(self, t_ns: int, data: Any, fmt: str) -> None:
         if self.min_gap:

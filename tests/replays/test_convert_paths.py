@@ -144,7 +144,7 @@ def test_the_walk_drops_the_cache_behind_it_and_reads_the_same(chunky, monkeypat
     from teapluck.replays import logfile
 
     before = [(m.topic, m.log_time) for m in LogReader(chunky).messages()]
-    monkeypatch.setattr(logfile, "_mostly_uncached", lambda fh, size: True)
+    monkeypatch.setattr(logfile, "_mostly_uncached", lambda fh: True)
     calls: list[tuple[int, int]] = []
     real = logfile.os.posix_fadvise
 
@@ -171,17 +171,17 @@ def test_a_cached_log_is_left_cached_and_an_evicted_one_is_seen(tmp_path, monkey
     path = tmp_path / "big.bin"
     path.write_bytes(os.urandom(1 << 20))
     with open(path, "rb") as fh:
-        assert not logfile._mostly_uncached(fh, 1 << 20)  # just written: in the cache
+        assert not logfile._mostly_uncached(fh)  # just written: in the cache
         os.fsync(fh.fileno())
         os.posix_fadvise(fh.fileno(), 0, 0, os.POSIX_FADV_DONTNEED)
         # the answer stays what it was for the rest of the process (a second reader of the
         # same log would otherwise find the first one's probes cached)
-        assert not logfile._mostly_uncached(fh, 1 << 20)
+        assert not logfile._mostly_uncached(fh)
         if not logfile._probe_uncached(fh, 1 << 20, 32):
             pytest.skip(f"{tmp_path}'s file system keeps files in memory (tmpfs) or reads "
                         "without waiting regardless: nothing to drop")
     with open(os.devnull, "rb") as fh:
-        assert not logfile._mostly_uncached(fh, 0)  # too small to matter
+        assert not logfile._mostly_uncached(fh)  # too small to matter
 
 
 def test_detections_reader_matches_json():
