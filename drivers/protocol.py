@@ -1,4 +1,4 @@
-"""The finger's wire protocol, version 1: framing, messages and the codec.
+"""The finger's wire protocol, versions 1 and 2: framing, messages and the codec.
 
 Shared by the host driver (:mod:`.serial_finger`) and the firmware emulator
 (:mod:`.emulator`), so the two cannot drift apart; ``docs/protocol.md`` is the
@@ -14,6 +14,10 @@ little-endian, CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, as
 every zero byte from the frame body, so 0x00 only ever ends a frame: a reader
 that lost its place (garbage, a cut cable, a reset) resynchronises at the next
 0x00. The decoder never raises on bad input; it counts what it threw away.
+
+Version 2 adds the guarded close (the device stops closing at a force and
+reports it) and a device-side force limit; the handshake settles on the
+lower of the two sides' versions (``docs/protocol.md``, section 3).
 """
 from __future__ import annotations
 
@@ -24,7 +28,10 @@ import struct
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2  # the highest version this codec speaks
+PROTOCOL_VERSIONS = (1, 2)
+GUARD_MAX_SPEED = 2000.0  # steps/s: the fastest guarded close (the motors stop dead from it)
+DEFAULT_FORCE_LIMIT_N = 10.0  # the device's force limit in a v2 session until SET_FORCE_LIMIT
 MAX_FRAME = 254  # decoded bytes (header + payload + crc): one COBS block, no overhead beyond 1 byte
 HEADER = struct.Struct("<BHI")
 CRC = struct.Struct("<H")
@@ -86,6 +93,7 @@ class Message:
     TYPE: ClassVar[int] = 0
     FMT: ClassVar[str | None] = None
     ACKED: ClassVar[bool] = False  # host->device: device answers ACK or NAK
+    VERSION: ClassVar[int] = 1  # the protocol version that introduced the message
 
     def pack(self) -> bytes:
         assert self.FMT is not None
@@ -196,6 +204,40 @@ class TareMsg(Message):
     TYPE: ClassVar[int] = 0x16
     FMT: ClassVar[str] = "<"
     ACKED: ClassVar[bool] = True
+
+
+@dataclass(frozen=True)
+class GuardedCloseMsg(Message):
+    """v2: close the masked switch motors at ``speed`` until the device's
+    force reaches ``force_n``, then stop dead and hold; answered by ACK, and
+    by one GUARD_DONE when the move ends."""
+    mask: int = 0b101
+    speed: float = 0.0
+    force_n: float = 4.0
+    TYPE: ClassVar[int] = 0x17
+    FMT: ClassVar[str] = "<Bff"
+    ACKED: ClassVar[bool] = True
+    VERSION: ClassVar[int] = 2
+
+
+@dataclass(frozen=True)
+class SetForceLimit(Message):
+    """v2: the device's hard force limit (newtons): above it the device stops,
+    opens and latches an ``overforce`` FAULT."""
+    limit_n: float = DEFAULT_FORCE_LIMIT_N
+    TYPE: ClassVar[int] = 0x18
+    FMT: ClassVar[str] = "<f"
+    ACKED: ClassVar[bool] = True
+    VERSION: ClassVar[int] = 2
+
+
+@dataclass(frozen=True)
+class ClearFaultMsg(Message):
+    """v2: clear a latched ``overforce`` fault (a watchdog fault needs HELLO)."""
+    TYPE: ClassVar[int] = 0x19
+    FMT: ClassVar[str] = "<"
+    ACKED: ClassVar[bool] = True
+    VERSION: ClassVar[int] = 2
 
 
 # device -> host ----------------------------------------------------------------
@@ -317,10 +359,39 @@ class Pong(Message):
     FMT: ClassVar[str] = "<I"
 
 
+GUARD_REASONS = {1: "reached", 2: "limit", 3: "stalled", 4: "cancelled"}
+GRD = {v: k for k, v in GUARD_REASONS.items()}
+
+
+@dataclass(frozen=True)
+class GuardDone(Message):
+    """v2: a guarded close ended (``reason``: GUARD_REASONS); ``raw`` and
+    ``newtons`` are the sample it ended on (taken at the frame's time_us),
+    ``positions`` the three motors' positions where they stopped."""
+    reason: int = 1
+    raw: int = 0
+    newtons: float = 0.0
+    positions: tuple[int, int, int] = (0, 0, 0)
+    TYPE: ClassVar[int] = 0x88
+    VERSION: ClassVar[int] = 2
+    _S: ClassVar[struct.Struct] = struct.Struct("<BHfiii")
+
+    def pack(self) -> bytes:
+        try:
+            return self._S.pack(self.reason, self.raw, self.newtons, *self.positions)
+        except struct.error as e:
+            raise ProtocolError(f"GuardDone: {e}") from e
+
+    @classmethod
+    def unpack(cls, payload: bytes) -> "GuardDone":
+        v = cls._S.unpack(payload)
+        return cls(v[0], v[1], v[2], (v[3], v[4], v[5]))
+
+
 MESSAGES: dict[int, type[Message]] = {c.TYPE: c for c in (
     Hello, SetRate, SetCalibration, Heartbeat, Ping, MoveToMsg, VelocityMsg, SyncPullMsg,
-    StopMsg, EStopMsg, HomeMsg, TareMsg,
-    HelloReply, Ack, Nak, Force, Status, Fault, Pong)}
+    StopMsg, EStopMsg, HomeMsg, TareMsg, GuardedCloseMsg, SetForceLimit, ClearFaultMsg,
+    HelloReply, Ack, Nak, Force, Status, Fault, Pong, GuardDone)}
 
 # NAK error codes
 ERRORS = {1: "bad_length", 2: "unknown_type", 3: "bad_motor", 4: "speed_range",
@@ -328,7 +399,7 @@ ERRORS = {1: "bad_length", 2: "unknown_type", 3: "bad_motor", 4: "speed_range",
           9: "bad_value", 10: "protocol_version"}
 ERR = {v: k for k, v in ERRORS.items()}
 # FAULT codes
-FAULTS = {1: "watchdog", 2: "estop", 3: "driver", 4: "adc_saturated", 5: "rx_overflow"}
+FAULTS = {1: "watchdog", 2: "estop", 3: "driver", 4: "adc_saturated", 5: "rx_overflow", 6: "overforce"}
 FLT = {v: k for k, v in FAULTS.items()}
 
 
@@ -419,8 +490,8 @@ def f32(x: float) -> float:
 # -- worked examples (docs/protocol.md; a test keeps the page in step) -------------
 
 EXAMPLES: tuple[tuple[str, Message, int, int], ...] = (
-    ("HELLO", Hello(PROTOCOL_VERSION), 1, 1_000),
-    ("HELLO_REPLY", HelloReply(PROTOCOL_VERSION, 1, 0, 0, 2000, 6000, 12, "teapluck-emu"), 0, 1_250),
+    ("HELLO", Hello(1), 1, 1_000),
+    ("HELLO_REPLY", HelloReply(1, 1, 0, 0, 2000, 6000, 12, "teapluck-emu"), 0, 1_250),
     ("SET_RATE", SetRate(2000, 100), 2, 2_000),
     ("SET_CALIBRATION", SetCalibration(200.0, 512.0), 3, 2_500),
     ("HEARTBEAT", Heartbeat(), 4, 50_000),
@@ -440,16 +511,30 @@ EXAMPLES: tuple[tuple[str, Message, int, int], ...] = (
     ("STATUS", Status(((1000, MOVING), (0, 0), (1000, MOVING | STALLED))), 14, 1_010_000),
     ("FAULT", Fault(FLT["watchdog"], 0, "watchdog"), 15, 1_300_000),
 )
+"""Version 1's examples (section 8 of docs/protocol.md)."""
+
+EXAMPLES_V2: tuple[tuple[str, Message, int, int], ...] = (
+    ("HELLO (v2 host)", Hello(2), 1, 1_000),
+    ("HELLO_REPLY (v2 device)", HelloReply(2, 2, 0, 0, 2000, 6000, 12, "teapluck-emu"), 0, 1_250),
+    ("SET_FORCE_LIMIT", SetForceLimit(7.0), 4, 3_000),
+    ("GUARDED_CLOSE", GuardedCloseMsg(0b101, 400.0, 4.0), 20, 500_000),
+    ("GUARD_DONE (reached)", GuardDone(GRD["reached"], 1313, 4.005, (920, 0, 930)), 612, 812_000),
+    ("GUARD_DONE (jaws closed on nothing)", GuardDone(GRD["limit"], 513, 0.005, (1200, 0, 1200)), 700, 900_000),
+    ("CLEAR_FAULT", ClearFaultMsg(), 31, 2_000_000),
+    ("FAULT (overforce)", Fault(FLT["overforce"], 0, "force 7.21 N > limit 7.00 N"), 640, 1_500_000),
+    ("NAK (v2 message in a v1 session)", Nak(20, GuardedCloseMsg.TYPE, ERR["protocol_version"]), 40, 500_120),
+)
+"""Version 2's examples (section 10 of docs/protocol.md)."""
 
 
 def _hex(b: bytes) -> str:
     return " ".join(f"{x:02x}" for x in b)
 
 
-def example_text() -> str:
-    """The examples block of docs/protocol.md, exactly."""
+def example_text(examples: tuple[tuple[str, Message, int, int], ...] = EXAMPLES) -> str:
+    """An examples block of docs/protocol.md, exactly (default: version 1's)."""
     lines = []
-    for title, msg, seq, t_us in EXAMPLES:
+    for title, msg, seq, t_us in examples:
         body = HEADER.pack(msg.TYPE, seq, t_us) + msg.pack()
         lines.append(f"{title}: {msg!r}  seq={seq} time_us={t_us}")
         lines.append(f"  header   {_hex(body[:HEADER.size])}")
@@ -460,5 +545,7 @@ def example_text() -> str:
     return "\n".join(lines).rstrip() + "\n"
 
 
-if __name__ == "__main__":  # pragma: no cover - `python -m teapluck.drivers.protocol`
-    print(example_text(), end="")
+if __name__ == "__main__":  # pragma: no cover - `python -m teapluck.drivers.protocol [--v2]`
+    import sys
+
+    print(example_text(EXAMPLES_V2 if "--v2" in sys.argv[1:] else EXAMPLES), end="")

@@ -238,13 +238,13 @@ def test_wrong_protocol_version() -> None:
                 return
             for pkt in dec.feed(data):
                 if isinstance(pkt.msg, P.Hello):
-                    os.write(master, P.encode(P.HelloReply(2, 9, 0, 0, 2000, 6000, 12, "future"), 0, 0))
+                    os.write(master, P.encode(P.HelloReply(3, 9, 0, 0, 2000, 6000, 12, "future"), 0, 0))
                     return
 
     t = threading.Thread(target=device, daemon=True)
     t.start()
     try:
-        with pytest.raises(FingerConnectError, match="protocol version 2"):
+        with pytest.raises(FingerConnectError, match="protocol version 3"):
             SerialFinger(os.ttyname(slave), MonotonicClock()).connect(lambda e: None)
     finally:
         done.set()

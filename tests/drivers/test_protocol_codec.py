@@ -35,6 +35,10 @@ MESSAGES = st.one_of(
     st.builds(P.Status, st.tuples(*[st.tuples(i32, u8)] * 3)),
     st.builds(P.Fault, u8, u8, text),
     st.builds(P.Pong, u32),
+    st.builds(P.GuardedCloseMsg, u8, f32, f32),
+    st.builds(P.SetForceLimit, f32),
+    st.just(P.ClearFaultMsg()),
+    st.builds(P.GuardDone, u8, u16, f32, st.tuples(i32, i32, i32)),
 )
 FRAMES = st.tuples(MESSAGES, u16, u32)
 
@@ -143,4 +147,4 @@ def test_encode_rejects_out_of_range() -> None:
 
 
 def test_every_message_type_has_an_example() -> None:
-    assert {type(m) for _, m, _, _ in P.EXAMPLES} == set(P.MESSAGES.values())
+    assert {type(m) for _, m, _, _ in P.EXAMPLES + P.EXAMPLES_V2} == set(P.MESSAGES.values())
