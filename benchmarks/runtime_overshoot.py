@@ -1,53 +1,72 @@
-"""Clamp-force overshoot above the 4 N target, at the default closing speed.
+"""Clamp-force overshoot above the 4 N target: the stop on the host
+(protocol 1) beside the stop on the device (protocol 2's guarded close),
+with host latency injected.
 
-Runs the real machine on the simulated rig over many stems (diameters
-0.8-2.5 mm) and reports the overshoot (clamp force at the stop minus 4 N, as
-the host read it, and the true peak in the physical model). Baseline, same
-run: the slow-down disabled (closing at the fast travel speed to contact).
+Runs the real machine, one pluck per seeded stem (diameters 0.8-2.5 mm, the
+study's trial rig), at each injected latency (every command reaches the
+motors that much later: the host's dispatch and write delay). The overshoot
+is the true clamping force of the upper pair (the physical model's, not a
+reading) at its peak before the pull begins, minus the 4 N target; beside it
+the force the machine recorded at the stop, and what became of the stems.
+Baseline, same run: the host-side stop at the same latency.
 """
 from __future__ import annotations
 
 import argparse
 import statistics
 from collections import Counter
-import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-
-from simhelpers import small_config  # noqa: E402
-from teapluck.runtime.run import run_sim  # noqa: E402
+from teapluck.runtime.study.trial import TrialParams, _result, build_trial
 
 
-def overshoots(seed: int, plucks: int, **control) -> tuple[list[float], Counter]:
-    cfg = small_config(run={"plucks": plucks}, sim={"seed": seed, "shoots": 12}, control=control,
-                       camera={"width": 160, "height": 120, "fps": 5.0})
-    res = run_sim(cfg, None)
-    target = cfg.control.clamp_force_n
-    xs = [a["clamp_force_n"] - target for a in res.attempts if a.get("clamp_force_n", 0) > 0]
-    return xs, Counter(a["outcome"] for a in res.attempts)
+def trial(seed: int, params: TrialParams) -> tuple[float, float, str]:
+    """(true peak clamp force - target, recorded clamp force - target, truth)."""
+    core, machine, world = build_trial(seed, params)
+    ph = world.physics
+    peak = [0.0]
+
+    def watch(ev) -> None:
+        if ph.motors[1].pos <= 0.5:  # before A-pull starts lifting: the clamp alone
+            peak[0] = max(peak[0], ph._clamp_force(ph.gaps_mm()[0]))
+    core.add_listener(watch)
+    try:
+        reason = core.run()
+    finally:
+        core.finger.close()
+        world.finish()
+    res = _result(seed, core, machine, world, reason)
+    target = params.clamp_force_n
+    recorded = res.clamp_force_n - target if res.clamp_force_n > 0 else float("nan")
+    return peak[0] - target, recorded, res.truth
+
+
+def pct(xs: list[float], q: float) -> float:
+    return xs[min(len(xs) - 1, int(q * (len(xs) - 1) + 0.5))]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--plucks", type=int, default=40)
-    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--trials", type=int, default=100, help="stems per cell (default 100)")
+    ap.add_argument("--latency-ms", default="0,5,20,50,200", help="injected host latencies, ms")
+    ap.add_argument("--seed", type=int, default=0, help="first stem seed")
     a = ap.parse_args()
-    for label, ctl in (("default profile (slow near contact)", {}),
-                       ("baseline: fast all the way", {"slow_close_mm_s": 20.0})):
-        xs: list[float] = []
-        outcomes: Counter = Counter()
-        for seed in range(1, a.seeds + 1):
-            x, c = overshoots(seed, a.plucks, **ctl)
-            xs += x
-            outcomes += c
-        xs.sort()
-        if xs:
-            print(f"{label:38s} n={len(xs):4d}  overshoot median {statistics.median(xs):+.3f} N  "
-                  f"p90 {xs[int(0.9 * (len(xs) - 1))]:+.3f} N  max {xs[-1]:+.3f} N")
-        else:
-            print(f"{label:38s} no clamp reached the pull")
-        print(f"{'':38s} outcomes: {dict(outcomes)}")
+    lats = [float(x) for x in a.latency_ms.split(",")]
+    print(f"{a.trials} stems per cell, slow close 2 mm/s, target 4 N; overshoot = true peak clamp force - 4 N")
+    print(f"{'latency':>8} {'stop on':>7} {'median':>8} {'p90':>8} {'max':>8} {'recorded med':>13}  outcomes")
+    for lat in lats:
+        for label, protocol in (("host", 1), ("device", 2)):
+            params = TrialParams(latency_ms=lat, protocol=protocol)
+            over, rec, truths = [], [], Counter()
+            for seed in range(a.seed, a.seed + a.trials):
+                o, r, truth = trial(seed, params)
+                over.append(o)
+                if r == r:
+                    rec.append(r)
+                truths[truth] += 1
+            over.sort()
+            rmed = f"{statistics.median(rec):+.3f} N" if rec else "-"
+            print(f"{lat:6.0f}ms {label:>7} {statistics.median(over):+7.3f}N {pct(over, 0.9):+7.3f}N "
+                  f"{over[-1]:+7.3f}N {rmed:>13}  {dict(truths)}")
 
 
 if __name__ == "__main__":

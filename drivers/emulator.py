@@ -9,7 +9,9 @@ in real time like a firmware does, with fault injection on the link
 (corruption, dropped frames, latency and jitter, a disconnect) and on the
 device (stuck sensor, stalled motor, sensor drift, via :class:`FingerParams`).
 The host driver opens the other end (:attr:`Emulator.port`) exactly as it
-would open ``/dev/ttyACM0``.
+would open ``/dev/ttyACM0``. It speaks protocol versions 1 and 2 (the guarded
+close and the force limit of :mod:`.guard`, in the ADC tick); ``protocol=1``
+makes it a version 1 device, as the boards before version 2 are.
 
 The emulated world has one stem at a time between the jaws: a fresh one is
 drawn (seeded) each time the grippers open fully after having been closed, so
@@ -33,11 +35,13 @@ from typing import Callable
 import numpy as np
 
 from teapluck.drivers import protocol as P
+from teapluck.drivers.guard import DeviceGuard, GuardEnd, GuardError, Overforce
 from teapluck.drivers.physics import FingerParams, FingerPhysics, Stem, StemDistribution
 from teapluck.runtime.events import MOTORS
 
 FIRMWARE_NAME = "teapluck-emu"
-FIRMWARE_VERSION = (1, 0, 0)
+FIRMWARE_VERSIONS = {1: (1, 0, 0), 2: (2, 0, 0)}  # by the highest protocol version spoken
+FIRMWARE_VERSION = FIRMWARE_VERSIONS[P.PROTOCOL_VERSION]
 WATCHDOG_US = 250_000
 STALL_FORGIVE_US = 20_000  # a gap between emulator cycles longer than this is the OS, not the host
 MAX_RATE_HZ = 2000
@@ -68,10 +72,16 @@ class Firmware:
 
     def __init__(self, params: FingerParams, rng: np.random.Generator, *,
                  stem: Stem | None = None, stems: StemDistribution | None = StemDistribution(),
-                 no_stem: bool = False) -> None:
+                 no_stem: bool = False, protocol: int = P.PROTOCOL_VERSION) -> None:
+        if protocol not in P.PROTOCOL_VERSIONS:
+            raise ValueError(f"protocol {protocol}: the emulator speaks {P.PROTOCOL_VERSIONS}")
         self.params = params
         self.rng = rng
         self.physics = FingerPhysics(params, np.random.default_rng(rng.integers(2**63)))
+        self.max_protocol = protocol  # the highest version this device speaks
+        self.version = 0  # the session's version (0: none yet)
+        self.guard = DeviceGuard(self.physics, None)
+        self.rx_malformed = 0  # frames of a version this device does not speak
         self._fixed_stem, self._stems, self._no_stem = stem, stems, no_stem
         self.outbox: deque[tuple[P.Message, int]] = deque()
         self.session = False
@@ -124,16 +134,19 @@ class Firmware:
             for _ in range(self.substeps):
                 ph.step(dt)
             self.now_us = t
-            if self.session and self.latched is None and t - self.last_rx_us > WATCHDOG_US:
+            if self.session and self.latched != "watchdog" and t - self.last_rx_us > WATCHDOG_US:
                 self._trip_watchdog(t)
             raw = ph.read_raw()
+            newtons = ph.newtons(raw)
             if not self._batch:
                 self._batch_t0 = t
-            self._batch.append((raw, ph.newtons(raw)))
+            self._batch.append((raw, newtons))
             if len(self._batch) >= self.batch:
                 if self.session:
                     self.outbox.append((P.Force(self.period_us, tuple(self._batch)), self._batch_t0))
                 self._batch = []
+            if self.session and self.version >= 2:
+                self._guard_tick(raw, newtons, t)
             if t >= self.next_status_us:
                 self.next_status_us += self.status_period_us
                 if self.session:
@@ -168,6 +181,23 @@ class Firmware:
         self.watchdog_trips += 1
         self.outbox.append((P.Fault(P.FLT["watchdog"], 0,
                                     f"no host frame for {WATCHDOG_US // 1000} ms: motors stopped, grippers open"), t))
+        self._guard_done(self.guard.cancel(), t)
+
+    def _guard_tick(self, raw: int, newtons: float, t: int) -> None:
+        """Version 2, every ADC tick: the force limit, then the guarded close."""
+        for r in self.guard.tick(raw, newtons):
+            if isinstance(r, Overforce):
+                self.latched = self.latched or "overforce"
+                self.outbox.append((P.Fault(P.FLT["overforce"], 0, r.message), t))
+            else:
+                self._guard_done(r, t)
+
+    def _guard_done(self, end: GuardEnd | None, t: int) -> None:
+        if end is not None:
+            self.outbox.append((P.GuardDone(P.GRD[end.reason], end.raw, end.newtons, end.positions), t))
+
+    def _cancel_guard(self, motors: tuple[int, ...] | None = None) -> None:
+        self._guard_done(self.guard.cancel(motors), self.now_us)
 
     def status(self) -> P.Status:
         return P.Status(tuple(
@@ -180,13 +210,11 @@ class Firmware:
         """Act on one host packet (already CRC-checked)."""
         self.feed(self.now_us)
         msg = pkt.msg
+        if msg.VERSION > self.max_protocol:  # a type this device's codec does not know
+            self.rx_malformed += 1
+            return
         if isinstance(msg, P.Hello):
-            self.outbox.append((P.HelloReply(P.PROTOCOL_VERSION, *FIRMWARE_VERSION, MAX_RATE_HZ,
-                                             int(self.params.max_speed), self.params.adc_bits,
-                                             FIRMWARE_NAME), self.now_us))
-            if msg.protocol == P.PROTOCOL_VERSION:
-                self.session, self.latched, self._last_cmd = True, None, None
-                self.physics.stop()
+            self._hello(msg.protocol)
             return
         if isinstance(msg, (P.Heartbeat,)):
             return
@@ -205,14 +233,30 @@ class Firmware:
         self._last_cmd = (pkt.seq, reply)
         self.outbox.append((reply, self.now_us))
 
+    def _hello(self, version: int) -> None:
+        """Version negotiation (protocol, section 3): a v1 device starts a
+        session only on its own version; a v2 device on 1 or 2, in the lower."""
+        mine = self.max_protocol
+        agreed = min(version, mine) if mine >= 2 and version >= 1 else mine
+        self.outbox.append((P.HelloReply(agreed, *FIRMWARE_VERSIONS[mine], MAX_RATE_HZ,
+                                         int(self.params.max_speed), self.params.adc_bits,
+                                         FIRMWARE_NAME), self.now_us))
+        if version == agreed and version in P.PROTOCOL_VERSIONS:
+            self.session, self.latched, self._last_cmd = True, None, None
+            self.version = version
+            self.guard.reset(P.DEFAULT_FORCE_LIMIT_N if version >= 2 else None)
+            self.physics.stop()
+
     def _execute(self, msg: P.Message) -> str | None:
         ph, vmax = self.physics, self.params.max_speed
         speed = getattr(msg, "speed", 0.0)
+        if msg.VERSION > self.version:
+            return "protocol_version"
         if not all(math.isfinite(v) for v in dataclasses.astuple(msg) if isinstance(v, float)):
             return "bad_value"
         if abs(speed) > vmax + 1e-3:
             return "speed_range"
-        motion = isinstance(msg, (P.MoveToMsg, P.VelocityMsg, P.SyncPullMsg, P.HomeMsg))
+        motion = isinstance(msg, (P.MoveToMsg, P.VelocityMsg, P.SyncPullMsg, P.HomeMsg, P.GuardedCloseMsg))
         if motion and self.latched:
             return "fault_latched"
         if isinstance(msg, P.MoveToMsg):
@@ -220,23 +264,45 @@ class Firmware:
                 return "bad_motor"
             if not 0 <= msg.position <= (self.params.gap_open_mm + self.params.max_lift_mm) * self.params.steps_per_mm:
                 return "position_range"
+            self._cancel_guard((msg.motor,))
             ph.move_to(msg.motor, msg.position, msg.speed)
         elif isinstance(msg, P.VelocityMsg):
             if msg.mask & ~0b111:
                 return "bad_motor"
+            self._cancel_guard(_motors(msg.mask))
             for i in range(3):
                 if msg.mask >> i & 1:
                     ph.set_velocity(i, msg.speed)
         elif isinstance(msg, P.SyncPullMsg):
+            self._cancel_guard((0, 1))
             ph.sync_pull(msg.steps, msg.speed)
         elif isinstance(msg, P.StopMsg):
             if msg.mask & ~0b111:
                 return "bad_motor"
-            ph.stop(tuple(i for i in range(3) if msg.mask >> i & 1))
+            self._cancel_guard(_motors(msg.mask))
+            ph.stop(_motors(msg.mask))
         elif isinstance(msg, P.EStopMsg):
+            self._cancel_guard()
             ph.estop()
         elif isinstance(msg, P.HomeMsg):
+            self._cancel_guard()
             ph.home(msg.speed)
+        elif isinstance(msg, P.GuardedCloseMsg):
+            if msg.mask & ~0b101 or not msg.mask:
+                return "bad_motor"
+            try:
+                self._guard_done(self.guard.start(_motors(msg.mask), msg.speed, msg.force_n), self.now_us)
+            except GuardError as e:
+                return e.code
+        elif isinstance(msg, P.SetForceLimit):
+            try:
+                self.guard.set_limit(msg.limit_n)
+            except GuardError as e:
+                return e.code
+        elif isinstance(msg, P.ClearFaultMsg):
+            if self.latched == "watchdog" or (self.latched == "overforce" and not self.guard.clear()):
+                return "fault_latched"
+            self.latched = None
         elif isinstance(msg, P.TareMsg):
             ph.tare()
         elif isinstance(msg, P.SetCalibration):
@@ -252,6 +318,10 @@ class Firmware:
         return None
 
 
+def _motors(mask: int) -> tuple[int, ...]:
+    return tuple(i for i in range(3) if mask >> i & 1)
+
+
 class Emulator:
     """The firmware on a pseudo-terminal, in real time, on its own thread.
 
@@ -262,12 +332,12 @@ class Emulator:
 
     def __init__(self, params: FingerParams | None = None, stem: Stem | None = None, seed: int = 0,
                  faults: LinkFaults | None = None, *, stems: StemDistribution | None = StemDistribution(),
-                 no_stem: bool = False) -> None:
+                 no_stem: bool = False, protocol: int = P.PROTOCOL_VERSION) -> None:
         rng = np.random.default_rng(seed)
         self.params = params or FingerParams()
         self.faults = faults or LinkFaults()
         self.firmware = Firmware(self.params, np.random.default_rng(rng.integers(2**63)),
-                                 stem=stem, stems=stems, no_stem=no_stem)
+                                 stem=stem, stems=stems, no_stem=no_stem, protocol=protocol)
         self._frng = np.random.default_rng(rng.integers(2**63))  # link faults
         self.cond = threading.Condition()
         self._decoder = P.Decoder()
@@ -513,6 +583,8 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--stall-at", type=float, default=0.0, metavar="S")
     g.add_argument("--drift", type=float, default=0.0, metavar="COUNTS_PER_S", help="sensor offset drift")
     g.add_argument("--noise", type=float, default=FingerParams.noise_counts, metavar="COUNTS")
+    ap.add_argument("--protocol", type=int, choices=P.PROTOCOL_VERSIONS, default=P.PROTOCOL_VERSION,
+                    help="the highest protocol version the device speaks (1: a version 1 device)")
     return ap
 
 
@@ -522,7 +594,8 @@ def emulator_from_args(args: argparse.Namespace) -> Emulator:
                           noise_counts=args.noise)
     faults = LinkFaults(args.corrupt, args.drop, args.latency_ms, args.jitter_ms, args.disconnect_at)
     stem = Stem(diameter_mm=args.stem_diameter) if args.stem_diameter else None
-    return Emulator(params, stem, args.seed, faults, no_stem=args.no_stem)
+    return Emulator(params, stem, args.seed, faults, no_stem=args.no_stem,
+                    protocol=getattr(args, "protocol", P.PROTOCOL_VERSION))
 
 
 def main(argv: list[str] | None = None) -> int:

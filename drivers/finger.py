@@ -129,9 +129,41 @@ class SetRate(Command):
     name: ClassVar[str] = "set_rate"
 
 
+@dataclass(frozen=True, slots=True)
+class GuardedClose(Command):
+    """Protocol 2: close the named switch motors at ``speed`` until the
+    device's force reaches ``force_n``; the device stops them dead, holds, and
+    reports the force at the stop (a ``guard_done`` event)."""
+
+    motors: tuple[str, ...]
+    speed: float
+    force_n: float
+    name: ClassVar[str] = "guarded_close"
+
+    def __post_init__(self) -> None:
+        for m in self.motors:
+            _check_motor(m)
+
+
+@dataclass(frozen=True, slots=True)
+class SetForceLimit(Command):
+    """Protocol 2: the device's hard force limit; above it the device stops,
+    opens the grippers and latches an ``overforce`` fault, whatever the host does."""
+
+    limit_n: float
+    name: ClassVar[str] = "set_force_limit"
+
+
+@dataclass(frozen=True, slots=True)
+class ClearFault(Command):
+    """Protocol 2: clear the device's latched ``overforce`` fault."""
+
+    name: ClassVar[str] = "clear_fault"
+
+
 COMMAND_TYPES: dict[str, type[Command]] = {
     c.name: c for c in (MoveTo, Velocity, SyncPull, Stop, EmergencyStop, Home, Tare,
-                        SetCalibration, SetRate)
+                        SetCalibration, SetRate, GuardedClose, SetForceLimit, ClearFault)
 }
 
 

@@ -219,6 +219,13 @@ class FingerPhysics:
                 m.vel = 0.0
             m.mode, m.target_vel = "velocity", 0.0
 
+    def halt(self, motors: tuple[int, ...] = (0, 1, 2)) -> None:
+        """Stop the named motors dead (no ramp) and hold: the guarded close's
+        stop, from a speed a stepper stops at without losing steps."""
+        for i in motors:
+            m = self.motors[i]
+            m.vel, m.mode, m.target_vel = 0.0, "velocity", 0.0
+
     def estop(self) -> None:
         """Immediate stop (no ramp), then open both pairs."""
         for m in self.motors:

@@ -25,6 +25,11 @@ Commands are acknowledged: ``send`` writes the frame and waits for the ACK,
 retransmitting the same sequence number on a lost frame (the device answers a
 repeat without executing it twice); a NAK or silence is a
 :class:`FingerCommandError`.
+
+The handshake settles the protocol version (``docs/protocol.md``, section 3):
+version 2 where the device speaks it (the guarded close, the device's force
+limit, set from ``force_limit_n`` in the session set-up), else version 1.
+:attr:`SerialFinger.protocol` is the session's version.
 """
 from __future__ import annotations
 
@@ -38,11 +43,13 @@ import serial.tools.list_ports
 
 from teapluck.drivers import protocol as P
 from teapluck.drivers.finger import (
-    Command, EmergencyStop, EventSink, Finger, FingerCommandError, FingerConnectError, Home,
-    MoveTo, SetCalibration, SetRate, Stop, SyncPull, Tare, Velocity,
+    ClearFault, Command, EmergencyStop, EventSink, Finger, FingerCommandError, FingerConnectError,
+    GuardedClose, Home, MoveTo, SetCalibration, SetForceLimit, SetRate, Stop, SyncPull, Tare, Velocity,
 )
 from teapluck.runtime.clock import Clock
-from teapluck.runtime.events import MOTORS, DeviceFault, ForceSample, LinkLost, MotorState, MotorStatus
+from teapluck.runtime.events import (
+    MOTORS, DeviceFault, ForceSample, GuardDone, LinkLost, MotorState, MotorStatus,
+)
 
 DIALOUT_HINT = ("add your user to the dialout group: `sudo usermod -aG dialout $USER`, "
                 "then log out and in again")
@@ -76,6 +83,12 @@ def command_to_message(cmd: Command) -> P.Message:
         return P.SetCalibration(float(cmd.counts_per_newton), float(cmd.zero_counts))
     if isinstance(cmd, SetRate):
         return P.SetRate(int(cmd.force_hz), int(cmd.status_hz))
+    if isinstance(cmd, GuardedClose):
+        return P.GuardedCloseMsg(mask(cmd.motors), float(cmd.speed), float(cmd.force_n))
+    if isinstance(cmd, SetForceLimit):
+        return P.SetForceLimit(float(cmd.limit_n))
+    if isinstance(cmd, ClearFault):
+        return P.ClearFaultMsg()
     raise FingerCommandError(f"command {cmd.name!r} has no wire message")
 
 
@@ -94,8 +107,13 @@ class SerialFinger(Finger):
     def __init__(self, url: str, clock: Clock, *, baudrate: int = 921600, force_rate_hz: int = 1000,
                  status_rate_hz: int = 100, handshake_timeout_s: float = 1.0,
                  write_timeout_s: float = 0.1, ack_timeout_s: float = 0.05, retries: int = 5,
-                 heartbeat_s: float = 0.025) -> None:
+                 heartbeat_s: float = 0.025, force_limit_n: float | None = None,
+                 max_protocol: int = P.PROTOCOL_VERSION) -> None:
         super().__init__()
+        if max_protocol not in P.PROTOCOL_VERSIONS:
+            raise ValueError(f"max_protocol {max_protocol}: this host speaks {P.PROTOCOL_VERSIONS}")
+        self.force_limit_n, self.max_protocol = force_limit_n, max_protocol
+        self.protocol = 0  # the session's protocol version, once connected
         self.url, self.clock, self.baudrate = url, clock, baudrate
         self.force_rate_hz, self.status_rate_hz = force_rate_hz, status_rate_hz
         self.handshake_timeout_s, self.write_timeout_s = handshake_timeout_s, write_timeout_s
@@ -147,7 +165,20 @@ class SerialFinger(Finger):
             self.close()
             raise FingerConnectError(f"{self.url}: the device refused the sample rate "
                                      f"{self.force_rate_hz} Hz: {e}") from e
+        try:
+            self._set_force_limit()
+        except FingerCommandError as e:
+            self.close()
+            raise FingerConnectError(f"{self.url}: the device refused the force limit "
+                                     f"{self.force_limit_n} N: {e}") from e
         self.info.update(force_rate_hz=self.force_rate_hz, status_rate_hz=self.status_rate_hz)
+
+    def _set_force_limit(self) -> None:
+        """Version 2 session set-up: the device's hard force limit."""
+        if self.protocol >= 2:
+            if self.force_limit_n is not None:
+                self.send(SetForceLimit(self.force_limit_n))
+            self.info["force_limit_n"] = self.force_limit_n or P.DEFAULT_FORCE_LIMIT_N
 
     def _open(self) -> serial.SerialBase:
         try:
@@ -183,7 +214,8 @@ class SerialFinger(Finger):
         port = self._port
         assert port is not None
         deadline = time.monotonic() + self.handshake_timeout_s
-        hello = self._frame(P.Hello(P.PROTOCOL_VERSION))
+        asked = self.max_protocol
+        hello = self._frame(P.Hello(asked))
         next_hello = 0.0
         got_bytes = 0
         while time.monotonic() < deadline:
@@ -199,7 +231,13 @@ class SerialFinger(Finger):
             self._c["bytes_in"] += len(data)
             for pkt in self._dec.feed(data):
                 if isinstance(pkt.msg, P.HelloReply):
-                    return self._accept(pkt.msg)
+                    r = pkt.msg
+                    if r.protocol < asked and r.protocol in P.PROTOCOL_VERSIONS:
+                        # an older device, which started no session: ask again in its version
+                        asked = r.protocol
+                        hello, next_hello = self._frame(P.Hello(asked)), 0.0
+                        continue
+                    return self._accept(r, asked)
         if got_bytes == 0:
             raise FingerConnectError(
                 f"no answer from {self.url} within {self.handshake_timeout_s:g} s: is the finger "
@@ -209,11 +247,12 @@ class SerialFinger(Finger):
             f"wrong baud rate ({self.baudrate}); frames decoded {self._dec.frames}, "
             f"CRC errors {self._dec.crc_errors}")
 
-    def _accept(self, r: P.HelloReply) -> None:
-        if r.protocol != P.PROTOCOL_VERSION:
+    def _accept(self, r: P.HelloReply, asked: int) -> None:
+        if r.protocol != asked:
             raise FingerConnectError(
                 f"{self.url}: the device speaks protocol version {r.protocol}, this host speaks "
-                f"{P.PROTOCOL_VERSION}: update the firmware or teapluck so they match")
+                f"{', '.join(map(str, P.PROTOCOL_VERSIONS))}: update the firmware or teapluck so they match")
+        self.protocol = r.protocol
         fw = f"{r.fw_major}.{r.fw_minor}.{r.fw_patch}"
         self.max_speed = float(r.max_speed)
         self.info.update(firmware=r.name, firmware_version=fw, protocol=r.protocol, port=self.url,
@@ -225,7 +264,11 @@ class SerialFinger(Finger):
         speed = getattr(cmd, "speed", 0.0)
         if abs(speed) > self.max_speed + 1e-9:
             raise FingerCommandError(f"{cmd.name}: speed {speed} steps/s exceeds {self.max_speed:g}")
-        reply = self._exchange(command_to_message(cmd), "ack", self.retries, cmd.name)
+        msg = command_to_message(cmd)
+        if msg.VERSION > self.protocol:
+            raise FingerCommandError(f"{cmd.name}: needs protocol version {msg.VERSION}; "
+                                     f"the session runs version {self.protocol}")
+        reply = self._exchange(msg, "ack", self.retries, cmd.name)
         if isinstance(reply, P.Nak):
             self._c["naks"] += 1
             why = P.ERRORS.get(reply.error, f"error {reply.error}")
@@ -248,17 +291,18 @@ class SerialFinger(Finger):
             try:
                 deadline = time.monotonic() + timeout_s
                 while not w.event.is_set() and time.monotonic() < deadline:
-                    self._write(self._frame(P.Hello(P.PROTOCOL_VERSION)))
+                    self._write(self._frame(P.Hello(self.protocol)))
                     w.event.wait(min(0.2, max(0.0, deadline - time.monotonic())))
             finally:
                 self._waiters.pop(("hello", 0), None)
         if not isinstance(w.reply, P.HelloReply):
             raise FingerCommandError(f"rehandshake: no HELLO reply within {timeout_s:g} s")
         try:
-            self._accept(w.reply)
+            self._accept(w.reply, self.protocol)
         except FingerConnectError as e:
             raise FingerCommandError(str(e)) from e
         self.send(SetRate(self.force_rate_hz, self.status_rate_hz))
+        self._set_force_limit()
 
     def ping(self, timeout_s: float = 1.0) -> float:
         """Round trip host -> device -> host, seconds (PING/PONG)."""
@@ -422,6 +466,10 @@ class SerialFinger(Finger):
             self._c["faults"] += 1
             self._last_t_ns = max(self._last_t_ns, now)
             sink(DeviceFault(self._last_t_ns, P.FAULTS.get(msg.code, f"fault_{msg.code}"), msg.message))
+        elif isinstance(msg, P.GuardDone):
+            self._last_t_ns = max(self._last_t_ns, now)
+            sink(GuardDone(self._last_t_ns, dev_us, P.GUARD_REASONS.get(msg.reason, f"reason_{msg.reason}"),
+                           int(msg.raw), round(msg.newtons, 6)))
 
     def _wake(self, key: tuple[str, int], msg: P.Message) -> None:
         w = self._waiters.get(key)

@@ -22,14 +22,16 @@ import numpy as np
 
 from teapluck.drivers.camera import Frame, SyntheticCamera
 from teapluck.drivers.finger import (
-    Command, EmergencyStop, Finger, FingerCommandError, Home, MoveTo, Stop, SyncPull, Tare, Velocity,
+    ClearFault, Command, EmergencyStop, Finger, FingerCommandError, GuardedClose, Home, MoveTo,
+    SetForceLimit, Stop, SyncPull, Tare, Velocity,
 )
+from teapluck.drivers.guard import DEFAULT_LIMIT_N, DeviceGuard, GuardEnd, GuardError, Overforce
 from teapluck.drivers.physics import FingerParams, FingerPhysics, Stem, StemDistribution
 from teapluck.drivers.positioner import Positioner
 from teapluck.drivers.scenes import Scene
 from teapluck.runtime.core import EventSource
 from teapluck.runtime.events import (
-    MOTORS, Detections, Event, ForceSample, MotorStatus, PositionerArrived,
+    MOTORS, Detections, DeviceFault, Event, ForceSample, GuardDone, MotorStatus, PositionerArrived,
 )
 
 NS_PER_S = 1_000_000_000
@@ -131,16 +133,33 @@ class SimFinger(Finger):
 
     Validates commands like the device would (refuses moves beyond soft limits
     and speeds beyond the motors' maximum), so the host path is the real one.
+
+    ``protocol`` 2 (the default, as the firmware teapluck ships) models the
+    device side of protocol version 2 with the emulator's own code
+    (:class:`~teapluck.drivers.guard.DeviceGuard`): the guarded close stops
+    in the ADC tick of the sample that reaches the force, the force limit
+    stops, opens and latches; their ``guard_done`` and ``device_fault``
+    events come out through :class:`SimSource` right after that sample.
+    ``protocol`` 1 is a version 1 device: the host stops the clamp.
     """
 
     def __init__(self, world: SimWorld, force_rate_hz: int = 1000, status_rate_hz: int = 100,
-                 command_latency_ns: int = 0) -> None:
+                 command_latency_ns: int = 0, protocol: int = 2,
+                 force_limit_n: float | None = None) -> None:
         super().__init__()
         self.world = world
         self.phys = world.physics
         self.sample_period_ns = NS_PER_S // force_rate_hz
         self.status_period_ns = NS_PER_S // status_rate_hz
-        self.info = {"firmware": "sim", "protocol": 1, "force_rate_hz": force_rate_hz}
+        if protocol not in (1, 2):
+            raise ValueError(f"protocol {protocol}: the simulated finger speaks 1 or 2")
+        self.protocol = protocol
+        self.info = {"firmware": "sim", "protocol": protocol, "force_rate_hz": force_rate_hz}
+        self.guard = DeviceGuard(world.physics, DEFAULT_LIMIT_N if protocol >= 2 else None)
+        if protocol >= 2 and force_limit_n is not None:  # the session set-up's SET_FORCE_LIMIT
+            self.guard.set_limit(force_limit_n)
+        self.emit: Callable[[Event], None] | None = None  # SimSource's inject: device events
+        self.refused = 0  # delayed commands the device refused (it would have sent a NAK)
         self.connected = False
         self.closed = False
         self.sent_count = 0  # commands taken (a counter: nothing grows with the run)
@@ -159,6 +178,8 @@ class SimFinger(Finger):
         speed = getattr(cmd, "speed", 0.0)
         if abs(speed) > vmax + 1e-9:
             raise FingerCommandError(f"{cmd.name}: speed {speed} steps/s exceeds {vmax}")
+        if self.protocol < 2 and isinstance(cmd, (GuardedClose, SetForceLimit, ClearFault)):
+            raise FingerCommandError(f"{cmd.name}: needs protocol version 2; the simulated finger speaks 1")
         self.sent_count += 1
         if self.command_latency_ns > 0:
             heapq.heappush(self.pending, (self.now_ns + self.command_latency_ns, self.sent_count, cmd))
@@ -166,13 +187,63 @@ class SimFinger(Finger):
             self.apply(cmd)
 
     def apply_due(self, t_ns: int) -> None:
-        """Carry out the delayed commands due at or before ``t_ns``."""
+        """Carry out the delayed commands due at or before ``t_ns`` (one the
+        device refuses is counted in :attr:`refused`: its NAK comes too late
+        for the sender)."""
         while self.pending and self.pending[0][0] <= t_ns:
-            self.apply(heapq.heappop(self.pending)[2])
+            try:
+                self.apply(heapq.heappop(self.pending)[2])
+            except FingerCommandError:
+                self.refused += 1
+
+    def on_sample(self, t_ns: int, raw: int, newtons: float) -> None:
+        """The device's ADC tick (protocol 2): the force limit and the guarded close."""
+        if self.protocol < 2:
+            return
+        for r in self.guard.tick(raw, newtons):
+            self._report(r, t_ns)
+
+    def _report(self, r: GuardEnd | Overforce | None, t_ns: int) -> None:
+        if r is None or self.emit is None:
+            return
+        if isinstance(r, Overforce):
+            self.emit(DeviceFault(t_ns, "overforce", r.message))
+        else:
+            self.emit(GuardDone(t_ns, t_ns // 1000, r.reason, r.raw, round(r.newtons, 6)))
+
+    def _cancel_guard(self, motors: tuple[str, ...] | None = None) -> None:
+        if self.guard.active:
+            idx = None if motors is None else tuple(MOTORS.index(m) for m in motors)
+            self._report(self.guard.cancel(idx), self.now_ns)
 
     def apply(self, cmd: Command) -> None:
         """Act on the physics (the device executing a received command)."""
         p = self.phys
+        if self.guard.latched and isinstance(cmd, (Velocity, MoveTo, SyncPull, Home, GuardedClose)):
+            raise FingerCommandError(f"{cmd.name} refused by the device: fault_latched")
+        if isinstance(cmd, GuardedClose):
+            try:
+                self._report(self.guard.start(tuple(MOTORS.index(m) for m in cmd.motors),
+                                              cmd.speed, cmd.force_n), self.now_ns)
+            except GuardError as e:
+                raise FingerCommandError(f"{cmd.name} refused by the device: {e.code}") from e
+            return
+        if isinstance(cmd, SetForceLimit):
+            try:
+                self.guard.set_limit(cmd.limit_n)
+            except GuardError as e:
+                raise FingerCommandError(f"{cmd.name} refused by the device: {e.code}") from e
+            return
+        if isinstance(cmd, ClearFault):
+            if not self.guard.clear():
+                raise FingerCommandError(f"{cmd.name} refused by the device: fault_latched")
+            return
+        if isinstance(cmd, (MoveTo, Velocity, SyncPull, Stop)):
+            moved = ((cmd.motor,) if isinstance(cmd, MoveTo) else ("a_switch", "a_pull")
+                     if isinstance(cmd, SyncPull) else cmd.motors)
+            self._cancel_guard(moved)
+        elif isinstance(cmd, (EmergencyStop, Home)):
+            self._cancel_guard()
         if isinstance(cmd, Velocity):
             for m in cmd.motors:
                 p.set_velocity(MOTORS.index(m), cmd.speed)
@@ -239,6 +310,7 @@ class SimSource(EventSource):
         self._n = 0
         self.interrupt: Event | None = None
         world.on_scene_change(camera.set_scene)
+        finger.emit = self.inject  # the device's own reports (protocol 2)
 
     def inject(self, ev: Event) -> None:
         self._n += 1
@@ -249,6 +321,7 @@ class SimSource(EventSource):
         f = self.finger
         while self.t_ns + dt <= t_ns:
             if f.pending:
+                f.now_ns = t_ns  # what a delayed command reports is stamped with the next event's time
                 f.apply_due(self.t_ns)
             self.world.physics.step(dt / NS_PER_S)
             self.t_ns += dt
@@ -289,7 +362,9 @@ class SimSource(EventSource):
         if which == 1:
             self.next_sample += self.finger.sample_period_ns
             raw = ph.read_raw()
-            return ForceSample(t, t // 1000, raw, round(ph.newtons(raw), 6))
+            newtons = ph.newtons(raw)
+            self.finger.on_sample(t, raw, newtons)
+            return ForceSample(t, t // 1000, raw, round(newtons, 6))
         if which == 2:
             self.next_status += self.finger.status_period_ns
             return MotorStatus(t, t // 1000, ph.motor_states())

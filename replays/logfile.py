@@ -727,6 +727,7 @@ INPUT_FIELDS: dict[str, dict[str, tuple[type, ...]]] = {  # by kind: an input ma
     "force": {**_INPUT, "device_us": _INT, "newtons": _NUM},
     "motors": {**_INPUT, "device_us": _INT, "motors": _LIST},
     "detections": {**_INPUT, "frame_t_ns": _INT, "targets": _LIST},
+    "guard_done": {**_INPUT, "reason": _STR, "newtons": _NUM},
 }
 REQUIRED_FIELDS: dict[str, dict[str, tuple[type, ...]]] = {
     **{t: _INPUT for t in (*INPUT_TOPICS.values(), DEFAULT_INPUT_TOPIC)},

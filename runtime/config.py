@@ -24,6 +24,21 @@ class ConfigError(ValueError):
     """A configuration value is missing, unknown or out of range."""
 
 
+CLAMP_STOPS = ("auto", "device", "host")
+
+
+def settle_clamp_stop(control: "ControlConfig", protocol: int) -> None:
+    """Resolve ``control.clamp_stop = "auto"`` for a finger speaking
+    ``protocol`` (device stop from version 2 on), before the run records its
+    configuration; a replay then rebuilds the same machine. ``"device"`` with
+    a version 1 finger is a :class:`ConfigError`."""
+    if control.clamp_stop == "auto":
+        control.clamp_stop = "device" if protocol >= 2 else "host"
+    elif control.clamp_stop == "device" and protocol < 2:
+        raise ConfigError(f"control.clamp_stop: 'device' needs a finger speaking protocol 2; "
+                          f"this one speaks {protocol} (use 'host' or 'auto')")
+
+
 @dataclass
 class ControlConfig:
     """The control law (paper, 2.2.3) and what a real rig adds to it."""
@@ -31,6 +46,10 @@ class ControlConfig:
     clamp_mode: str = "force"  # "force": stop at clamp_force_n (this paper); "stroke": close to
     # stroke_gap_mm whatever the force (the preset-stroke clamp of the authors' earlier design)
     stroke_gap_mm: float = 1.2
+    # who stops the clamp at clamp_force_n: "device" (protocol 2's guarded close, in the device's
+    # ADC tick), "host" (a STOP sent when the host sees the force), "auto" (device where the
+    # finger speaks protocol 2); a run records what "auto" became
+    clamp_stop: str = "auto"
     clamp_force_n: float = 4.0  # stop closing here; the paper's 3..4 N window
     contact_force_n: float = 0.3  # switch from fast travel to slow closing
     release_force_n: float = 0.1  # |F| at or below this is "0 N"
@@ -54,6 +73,9 @@ class ControlConfig:
         if self.clamp_mode not in ("force", "stroke"):
             raise ConfigError(f"control.clamp_mode: must be 'force' or 'stroke', got {self.clamp_mode!r}")
         _range("control.stroke_gap_mm", self.stroke_gap_mm, 0.0, self.gap_open_mm, "mm")
+        if self.clamp_stop not in CLAMP_STOPS:
+            raise ConfigError(f"control.clamp_stop: must be one of {', '.join(CLAMP_STOPS)}, "
+                              f"got {self.clamp_stop!r}")
         _range("control.clamp_force_n", self.clamp_force_n, 3.0, 4.0, "N (the paper's window)")
         _positive("control.contact_force_n", self.contact_force_n)
         if self.contact_force_n >= self.clamp_force_n:
@@ -245,8 +267,11 @@ class SimConfig:
     lighting: str = "normal"  # normal | strong | shade
     fault: str = "none"  # one of SIM_FAULTS
     fault_at_s: float = 0.0  # when the fault starts (device time)
+    protocol: int = 2  # the simulated finger's protocol version (1: the host stops the clamp)
 
     def check(self) -> None:
+        if self.protocol not in (1, 2):
+            raise ConfigError(f"sim.protocol: must be 1 or 2, got {self.protocol!r}")
         if self.fault not in SIM_FAULTS:
             raise ConfigError(f"sim.fault: must be one of {', '.join(SIM_FAULTS)}, got {self.fault!r}")
         if self.fault_at_s < 0:

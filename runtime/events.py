@@ -132,10 +132,24 @@ class DeviceFault(Event):
     kind: ClassVar[str] = "device_fault"
 
 
+@dataclass(frozen=True, slots=True)
+class GuardDone(Event):
+    """A guarded close ended on the device (protocol 2): ``reason`` is
+    ``reached`` (the force at the stop is ``newtons``, sampled at
+    ``device_us``), ``limit`` (jaws closed on nothing), ``stalled`` or
+    ``cancelled``."""
+
+    device_us: int
+    reason: str
+    raw: int
+    newtons: float
+    kind: ClassVar[str] = "guard_done"
+
+
 EVENT_TYPES: dict[str, type[Event]] = {
     cls.kind: cls
     for cls in (ForceSample, MotorStatus, Detections, Timeout, Start, StopRequest,
-                PositionerArrived, LinkLost, DeviceFault)
+                PositionerArrived, LinkLost, DeviceFault, GuardDone)
 }
 
 

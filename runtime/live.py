@@ -22,7 +22,7 @@ from teapluck.drivers.camera import Camera, CameraError
 from teapluck.drivers.finger import Finger, FingerError
 from teapluck.drivers.positioner import Positioner
 from teapluck.runtime.clock import Clock, MonotonicClock, ms
-from teapluck.runtime.config import Config
+from teapluck.runtime.config import Config, ConfigError, settle_clamp_stop
 from teapluck.runtime.core import Core, QueueSource
 from teapluck.runtime.events import PositionerArrived, Start, StopRequest
 from teapluck.runtime.machine import Plucker
@@ -179,9 +179,14 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
     if finger is None:
         from teapluck.drivers.serial_finger import SerialFinger
 
-        finger = SerialFinger(cfg.finger.port, clock, **cfg.finger.serial_options())
+        finger = SerialFinger(cfg.finger.port, clock, force_limit_n=cfg.control.overforce_n,
+                              **cfg.finger.serial_options())
     try:
         finger.connect(source.put)
+        try:  # protocol 2: the device stops the clamp; what "auto" became goes into the log
+            settle_clamp_stop(cfg.control, int(finger.info.get("protocol", 1)))
+        except ConfigError as e:
+            raise FingerError(str(e)) from e
         cal = cfg.calibration
         if cal.counts_per_newton > 0:  # the configuration's calibration wins over the device's
             from teapluck.drivers.finger import SetCalibration

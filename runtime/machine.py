@@ -39,13 +39,15 @@ from typing import Any
 
 from transitions.extensions import HierarchicalMachine
 
-from teapluck.drivers.finger import EmergencyStop, Home, MoveTo, Stop, SyncPull, Tare, Velocity
+from teapluck.drivers.finger import (
+    ClearFault, EmergencyStop, GuardedClose, Home, MoveTo, Stop, SyncPull, Tare, Velocity,
+)
 from teapluck.runtime.clock import s
 from teapluck.runtime.config import Config
 from teapluck.runtime.core import Core
 from teapluck.runtime.detectors import DropFromPeak, MotorFlag, MotorsAt, RisingThreshold, SettledBelow
 from teapluck.runtime.events import (
-    Detections, DeviceFault, Event, LinkLost, PositionerArrived, Start, StopRequest,
+    Detections, DeviceFault, Event, GuardDone, LinkLost, PositionerArrived, Start, StopRequest,
 )
 from teapluck.runtime.geometry import Homography
 from teapluck.vision.targets import Target
@@ -123,6 +125,10 @@ class Plucker:
         self._end_why = ""
         self._held = False
         self._sep: DropFromPeak | None = None
+        # protocol 2: the device stops the clamp (guarded close) and reports the force at the stop
+        self._device_stop = config.control.clamp_mode == "force" and config.control.clamp_stop == "device"
+        self._stop_force: float | None = None
+        self._device_latched = False  # the device latched an overforce fault: clear it before homing
         self.machine = build_machine(self)
         core.attach(self)
 
@@ -144,6 +150,13 @@ class Plucker:
         elif isinstance(ev, LinkLost):
             if self.state != "fault_link_lost":  # the driver and a failed write may both say so
                 self._fire("link_lost", f"link lost: {ev.reason}")
+        elif isinstance(ev, GuardDone):
+            self._on_guard_done(ev)
+        elif isinstance(ev, DeviceFault) and ev.code == "overforce":
+            # the device stopped and opened on its own force limit: the machine's overforce
+            # fault (ignored if the host's detector got there first)
+            self._device_latched = True
+            self._fire("overforce", f"device overforce: {ev.message}")
         elif isinstance(ev, DeviceFault):
             self._fire("device_fault", f"device fault {ev.code}: {ev.message}".rstrip(": "))
 
@@ -176,6 +189,15 @@ class Plucker:
             f = self.core.last_force
             reading = f" (force reads {f.newtons:.2f} N)" if f is not None else ""
             self._fire("timeout", f"{name} timed out{reading}")
+
+    def _on_guard_done(self, ev: GuardDone) -> None:
+        """The device's guarded close ended; ``reached`` is the clamp's stop
+        (the motors already hold). Its other ends are seen by the host's own
+        detectors (limit, stall) or were asked for (cancelled)."""
+        if ev.reason == "reached" and self._device_stop and self.state == "cycle_clamp":
+            self._held = True
+            self._stop_force = ev.newtons
+            self._fire("force_reached", f"device stopped the close at {ev.newtons:.3f} N")
 
     def _fire(self, trigger: str, why: str) -> None:
         self._why = why
@@ -314,6 +336,7 @@ class Plucker:
         the preset gap (stroke mode, the earlier design without feedback)."""
         c = self.cfg.control
         self._held = False
+        self._stop_force = None
         self._phase_timeout("clamp")
         near = self._steps(c.gap_open_mm - c.slow_gap_mm)
         arm = self.core.arm_detector
@@ -323,7 +346,8 @@ class Plucker:
         arm("closed", MotorFlag("stem_lost", ("a_switch", "b_switch"), "limit"))
         arm("stall", MotorFlag("stalled", ("a_switch", "b_switch"), "stalled"))
         if c.clamp_mode == "force":
-            arm("clamp", RisingThreshold("force_reached", c.clamp_force_n))
+            if not self._device_stop:
+                arm("clamp", RisingThreshold("force_reached", c.clamp_force_n))
             arm("overforce", RisingThreshold("overforce", c.overforce_n))
         for m in ("a_switch", "b_switch"):
             self.core.command(MoveTo(m, near, self._sps(c.fast_close_mm_s)))
@@ -332,6 +356,10 @@ class Plucker:
         c = self.cfg.control
         self.core.disarm_detector("contact")
         self.core.disarm_detector("near")
+        if self._device_stop:
+            self.core.command(GuardedClose(("a_switch", "b_switch"), self._sps(c.slow_close_mm_s),
+                                           c.clamp_force_n))
+            return
         if c.clamp_mode == "force":
             self.core.command(Velocity(("a_switch", "b_switch"), self._sps(c.slow_close_mm_s)))
             return
@@ -348,7 +376,9 @@ class Plucker:
 
     def on_exit_cycle_clamp(self, event: Any) -> None:
         self._hold()
-        if self._attempt is not None and self.core.last_force is not None:
+        if self._attempt is not None and self._stop_force is not None:
+            self._attempt["clamp_force_n"] = round(self._stop_force, 4)  # as the device stopped
+        elif self._attempt is not None and self.core.last_force is not None:
             self._attempt["clamp_force_n"] = round(self.core.last_force.newtons, 4)
         self._end_phase()
 
@@ -413,6 +443,9 @@ class Plucker:
         self._phase_timeout("reset")
         self.core.arm_detector("home", MotorsAt("homed", {"a_switch": 0, "a_pull": 0, "b_switch": 0}))
         self.core.arm_detector("stall", MotorFlag("stalled", ("a_switch", "a_pull", "b_switch"), "stalled"))
+        if self._device_latched:  # the device refuses to move until its overforce latch is cleared
+            self._device_latched = False
+            self.core.command(ClearFault())
         self.core.command(Home(self._sps(self.cfg.control.home_mm_s)))
 
     def on_exit_cycle_reset(self, event: Any) -> None:

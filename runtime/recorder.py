@@ -136,12 +136,12 @@ SCHEMAS: dict[str, bytes] = {
         "targets": {"type": "array", "items": _TARGET}}),
     "/core/input": _json_schema("teapluck.InputEvent", {
         **_COMMON, "kind": _STR, "name": _STR, "reason": _STR, "code": _STR,
-        "message": _STR, "x_mm": _NUM, "y_mm": _NUM}),
+        "message": _STR, "x_mm": _NUM, "y_mm": _NUM, "device_us": _INT, "raw": _INT, "newtons": _NUM}),
     "/machine/transition": _json_schema("teapluck.Transition", {
         **_COMMON, "trigger": _STR, "source": _STR, "dest": _STR, "why": _STR}),
     "/finger/command": _json_schema("teapluck.Command", {
         **_COMMON, "name": _STR, "motor": _STR, "motors": {"type": "array", "items": _STR},
-        "position": _INT, "speed": _NUM, "steps": _INT}),
+        "position": _INT, "speed": _NUM, "steps": _INT, "force_n": _NUM, "limit_n": _NUM}),
     "/core/detector": _json_schema("teapluck.DetectorFired", {
         **_COMMON, "detector": _STR, "trigger": _STR, "value": _NUM}),
     "/positioner/command": _json_schema("teapluck.PositionerMove", {

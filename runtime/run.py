@@ -17,7 +17,7 @@ import numpy as np
 
 from teapluck.drivers.camera import Frame
 from teapluck.runtime.clock import VirtualClock, ms
-from teapluck.runtime.config import Config
+from teapluck.runtime.config import Config, settle_clamp_stop
 from teapluck.runtime.core import Core, EventSource
 from teapluck.runtime.events import Detections, Start
 from teapluck.runtime.machine import Plucker
@@ -106,7 +106,9 @@ def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None
                           noise_counts=sim.force_noise_n * FingerParams.counts_per_newton)
     params, stems, tol = fault_params(sim.fault, sim.fault_at_s, params, StemDistribution())
     world = SimWorld(rng, scene, params, stems, grip_tolerance_mm=tol, new_bush_below=sim.new_bush_below)
-    finger = SimFinger(world, cfg.finger.force_rate_hz)
+    settle_clamp_stop(cfg.control, sim.protocol)
+    finger = SimFinger(world, cfg.finger.force_rate_hz, protocol=sim.protocol,
+                       force_limit_n=cfg.control.overforce_n)
     positioner = SimPositioner(world, cfg.positioner.speed_mm_s)
     camera = SyntheticCamera(scene, np.random.default_rng(rng.integers(2**63)))
     pipeline = FramePipeline(stage or VisionStage.from_config(cfg.vision), recorder,
@@ -141,6 +143,7 @@ def run_sim(cfg: Config, log_path: str | Path | None, *, realtime: bool = False,
     from teapluck.drivers.sim import PacedSource
 
     stage = VisionStage.from_config(cfg.vision)  # before the log starts: it may import and compile (numba)
+    settle_clamp_stop(cfg.control, cfg.sim.protocol)  # what "auto" becomes is part of the logged config
     recorder: Recorder = (McapRecorder(log_path, run_metadata(cfg, "sim", metadata), threaded=realtime,
                                        **cfg.run.recorder_options())
                           if log_path else NullRecorder())

@@ -27,7 +27,7 @@ import numpy as np
 
 from teapluck.drivers.physics import FingerParams, StemDistribution
 from teapluck.runtime.clock import ms
-from teapluck.runtime.config import Config
+from teapluck.runtime.config import Config, settle_clamp_stop
 from teapluck.runtime.core import Core
 from teapluck.runtime.events import Detections, Start
 from teapluck.runtime.machine import Plucker
@@ -62,6 +62,9 @@ class TrialParams:
     slow_close_mm_s: float = 2.0
     noise_n: float = 0.01  # force-sensor white noise, 1 sigma, N
     latency_ms: float = 0.0  # command latency host -> motors
+    # the simulated finger's protocol version: 1, the host stops the clamp (the study's
+    # figures in docs/study.md); 2, the device does (the guarded close)
+    protocol: int = 1
     overrides: tuple[tuple[str, Any], ...] = ()
     finger: tuple[tuple[str, Any], ...] = ()
 
@@ -81,10 +84,12 @@ class TrialParams:
                     "control": {"clamp_mode": self.clamp_mode, "stroke_gap_mm": self.stroke_gap_mm,
                                 "clamp_force_n": self.clamp_force_n,
                                 "slow_close_mm_s": self.slow_close_mm_s},
-                    "sim": {"force_noise_n": self.noise_n}}, "trial parameters")
+                    "sim": {"force_noise_n": self.noise_n, "protocol": self.protocol}}, "trial parameters")
         for key, value in self.overrides:
             cfg.set(key, value)
-        return cfg.check()
+        cfg.check()
+        settle_clamp_stop(cfg.control, cfg.sim.protocol)
+        return cfg
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -183,7 +188,8 @@ def build_trial(seed: int, params: TrialParams,
         fp = dataclasses.replace(fp, **dict(params.finger))
     world = SimWorld(rng, scene, fp, params.stems, mm_per_px=_MM_PER_PX)
     finger = SimFinger(world, cfg.finger.force_rate_hz,
-                       command_latency_ns=ms(params.latency_ms))
+                       command_latency_ns=ms(params.latency_ms), protocol=cfg.sim.protocol,
+                       force_limit_n=cfg.control.overforce_n)
     positioner = SimPositioner(world, cfg.positioner.speed_mm_s)
     positioner.pos = (px * _MM_PER_PX, py * _MM_PER_PX)
     camera = _TrialCamera(scene)

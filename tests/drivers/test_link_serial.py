@@ -33,7 +33,7 @@ def test_handshake_and_streams(sink) -> None:
     with Emulator(seed=1) as emu:
         with connect(emu, sink) as f:
             assert f.info["protocol"] == P.PROTOCOL_VERSION
-            assert f.info["firmware_version"] == "1.0.0" and f.info["firmware"] == "teapluck-emu"
+            assert f.info["firmware_version"] == "2.0.0" and f.info["firmware"] == "teapluck-emu"
             assert sink.wait_count(ForceSample, 200) and sink.wait_count(MotorStatus, 5)
             forces = sink.of(ForceSample)
             us = [e.device_us for e in forces]

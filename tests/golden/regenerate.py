@@ -47,6 +47,11 @@ def sim_basic(path: Path) -> None:
     _sim(path)
 
 
+def sim_v1(path: Path) -> None:
+    """Two plucks with a protocol-1 finger: the host stops the clamp."""
+    _sim(path, sim={"protocol": 1})
+
+
 def sim_png(path: Path) -> None:
     """Lossless frames (what-if is exact on these), another scene."""
     _sim(path, camera={"encoding": "png"}, sim={"seed": 2})
@@ -118,7 +123,7 @@ def emu_corrupt(path: Path) -> None:
 
 
 SOURCES: dict[str, Callable[[Path], None]] = {
-    f.__name__: f for f in (sim_basic, sim_png, sim_slip, sim_overforce, sim_link_lost,
+    f.__name__: f for f in (sim_basic, sim_v1, sim_png, sim_slip, sim_overforce, sim_link_lost,
                             sim_sensor_stale, sim_clamp_timeout, sim_stop, sim_device_fault,
                             emu_basic, emu_corrupt)
 }
