@@ -102,7 +102,8 @@ def _emulator(path: Path, faults: Any = None, plucks: int = 2) -> None:
     from teapluck.drivers.emulator import Emulator, LinkFaults
     from teapluck.runtime.live import run_live
 
-    cfg = _config(run={"plucks": plucks}, timeouts={"sensor_stale_ms": 500.0})
+    cfg = _config(run={"plucks": plucks}, timeouts={"sensor_stale_ms": 500.0},
+                  finger={"ack_timeout_ms": 250.0})  # a loaded machine answers late
     with Emulator(seed=11, faults=faults or LinkFaults()) as emu:
         cfg.finger.port = emu.port
         res, code = run_live(cfg, path, install_signals=False)

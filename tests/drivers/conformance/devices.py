@@ -47,6 +47,7 @@ class Device(ABC):
     def __init__(self) -> None:
         self.heartbeat = True
         self.seq = 0
+        self.last_seq = 0  # the seq of the last command() (the heartbeat numbers frames too)
         self.received: list[P.Packet] = []
 
     # -- host side -----------------------------------------------------------
@@ -61,7 +62,7 @@ class Device(ABC):
     def command(self, msg: P.Message, seq: int | None = None, within_s: float = 0.05) -> P.Message:
         """Send an acked message and wait for the ACK/NAK that names it."""
         mark = self.mark()
-        seq = self.send(msg, seq)
+        seq = self.last_seq = self.send(msg, seq)
         got = self.wait_for(lambda p: isinstance(p.msg, (P.Ack, P.Nak)) and p.msg.acked_seq == seq,
                             within_s, since=mark)
         assert got is not None, f"no ACK/NAK for {msg!r} (seq {seq})"
@@ -107,6 +108,7 @@ class InProcessDevice(Device):
         self.fw = emulator_from_args(_parser().parse_args(argv)).firmware
         self.dec = P.Decoder()
         self.t_us = 0
+        self._dseq = 0  # the device's frame counter (the emulator's pty loop keeps its own)
         self._next_hb = HEARTBEAT_US
 
     def write(self, data: bytes) -> None:
@@ -118,7 +120,8 @@ class InProcessDevice(Device):
         out = self.fw.outbox
         while out:  # through the codec, as a host would read them
             msg, t_us = out.popleft()
-            self.received += P.Decoder().feed(P.encode(msg, 0, t_us))
+            self.received += P.Decoder().feed(P.encode(msg, self._dseq, t_us))
+            self._dseq = (self._dseq + 1) & 0xFFFF
 
     def _step(self) -> None:
         self.t_us += 1000

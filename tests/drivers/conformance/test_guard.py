@@ -37,7 +37,7 @@ def test_guarded_close_stops_at_the_force_and_holds(device) -> None:
     assert isinstance(d.command(P.SetForceLimit(7.0)), P.Ack)
     at_near(d)
     mark = d.mark()
-    assert d.command(P.GuardedCloseMsg(0b101, 400.0, 4.0)) == P.Ack(d.seq, P.GuardedCloseMsg.TYPE)
+    assert d.command(P.GuardedCloseMsg(0b101, 400.0, 4.0)) == P.Ack(d.last_seq, P.GuardedCloseMsg.TYPE)
     done = guard_done(d, mark)
     g = done.msg
     assert P.GUARD_REASONS[g.reason] == "reached"
@@ -128,7 +128,7 @@ def test_v2_messages_in_a_v1_session(device) -> None:
     d = device("--no-stem")
     assert d.hello(1).protocol == 1
     for msg in (P.GuardedCloseMsg(0b101, 400.0, 4.0), P.SetForceLimit(7.0), P.ClearFaultMsg()):
-        assert d.command(msg) == P.Nak(d.seq, msg.TYPE, P.ERR["protocol_version"])
+        assert d.command(msg) == P.Nak(d.last_seq, msg.TYPE, P.ERR["protocol_version"])
 
 
 def test_force_limit_stops_opens_faults_and_latches(device) -> None:
@@ -153,7 +153,7 @@ def test_force_limit_stops_opens_faults_and_latches(device) -> None:
     for msg in (P.StopMsg(0b111), P.EStopMsg(), P.TareMsg(), P.SetRate(1000, 100)):
         assert isinstance(d.command(msg), P.Ack), msg
     assert len(d.since(mark, P.Fault)) == 1  # latched: reported once
-    assert d.command(P.ClearFaultMsg()) == P.Ack(d.seq, P.ClearFaultMsg.TYPE)
+    assert d.command(P.ClearFaultMsg()) == P.Ack(d.last_seq, P.ClearFaultMsg.TYPE)
     assert isinstance(d.command(P.HomeMsg(4000.0)), P.Ack)
 
 

@@ -91,24 +91,37 @@ def test_device_to_host_types_are_answered_unknown_type(device) -> None:
         assert got is not None and got.msg == P.Nak(seq, msg.TYPE, P.ERR["unknown_type"]), msg
 
 
+def samples(frames: list[P.Packet]) -> list[tuple[int, tuple[int, float]]]:
+    """(device time, sample) of every FORCE sample in ``frames``."""
+    return [(p.time_us + i * p.msg.period_us, s) for p in frames if isinstance(p.msg, P.Force)
+            for i, s in enumerate(p.msg.samples)]
+
+
 def test_hello_reply_and_streams_at_their_rates(device) -> None:
+    """FORCE at 1 kHz and STATUS at 100 Hz by the device's own clock (no
+    sample missing, none doubled), then 2 kHz in batches of two."""
     d = device("--no-stem", "--noise", "0")
     reply = d.hello(2)
     assert reply.protocol == 2 and reply.max_rate_hz >= 2000 and reply.max_speed > 0
     mark = d.mark()
     d.settle(0.2)
-    forces = d.since(mark, P.Force)
-    status = d.since(mark, P.Status)
-    n = sum(len(f.samples) for f in forces)
-    assert 150 <= n <= 260 and all(f.period_us == 1000 for f in forces)
-    assert 12 <= len(status) <= 30
-    assert all(s == (512, 0.0) for f in forces for s in f.samples)  # nothing clamped, no noise
-    assert d.command(P.SetRate(2000, 50)) == P.Ack(d.seq, P.SetRate.TYPE)
+    frames = d.received[mark:]
+    got = samples(frames)
+    ts = [t for t, _ in got]
+    assert len(ts) >= 50 and all(b - a == 1000 for a, b in zip(ts, ts[1:]))
+    assert all(s == (512, 0.0) for _, s in got)  # nothing clamped, no noise
+    st = [p.time_us for p in frames if isinstance(p.msg, P.Status)]
+    assert len(st) >= 5 and all(b - a == 10_000 for a, b in zip(st, st[1:]))
+    seqs = [p.seq for p in frames]
+    assert all((b - a) & 0xFFFF == 1 for a, b in zip(seqs, seqs[1:]))  # nothing lost on the way
+    assert d.command(P.SetRate(2000, 50)) == P.Ack(d.last_seq, P.SetRate.TYPE)
     d.settle(0.02)
     mark = d.mark()
     d.settle(0.1)
-    forces = d.since(mark, P.Force)
-    assert forces and all(f.period_us == 500 and len(f.samples) == 2 for f in forces)
+    forces = [p for p in d.received[mark:] if isinstance(p.msg, P.Force)]
+    assert forces and all(p.msg.period_us == 500 and len(p.msg.samples) == 2 for p in forces)
+    ts = [t for t, _ in samples(forces)]
+    assert all(b - a == 500 for a, b in zip(ts, ts[1:]))
 
 
 def test_naks(device) -> None:
@@ -162,7 +175,7 @@ def test_bad_crc_garbage_and_overlong_frames_are_dropped_then_resync(device) -> 
 
 def test_watchdog_stops_opens_reports_and_latches(device) -> None:
     d = session(device, "--stem-diameter", "1.5", "--noise", "0")
-    assert d.command(P.VelocityMsg(0b101, 1000.0)) == P.Ack(d.seq, P.VelocityMsg.TYPE)
+    assert d.command(P.VelocityMsg(0b101, 1000.0)) == P.Ack(d.last_seq, P.VelocityMsg.TYPE)
     d.settle(0.05)
     d.heartbeat = False
     mark = d.mark()
@@ -181,7 +194,7 @@ def test_watchdog_stops_opens_reports_and_latches(device) -> None:
     assert isinstance(d.command(P.StopMsg(0b111)), P.Ack)
     assert isinstance(d.command(P.ClearFaultMsg()), P.Nak)  # only HELLO clears a watchdog fault
     assert d.hello(2).protocol == 2
-    assert d.command(P.MoveToMsg(0, 100, 100.0)) == P.Ack(d.seq, P.MoveToMsg.TYPE)
+    assert d.command(P.MoveToMsg(0, 100, 100.0)) == P.Ack(d.last_seq, P.MoveToMsg.TYPE)
 
 
 def test_hello_with_an_unknown_version_starts_no_session(device) -> None:
@@ -198,7 +211,7 @@ def test_a_version_1_device_negotiates_down(device) -> None:
     nak = d.command(P.TareMsg())
     assert isinstance(nak, P.Nak) and P.ERRORS[nak.error] == "no_session"  # ... and starts no session
     assert d.hello(1).protocol == 1
-    assert d.command(P.TareMsg()) == P.Ack(d.seq, P.TareMsg.TYPE)
+    assert d.command(P.TareMsg()) == P.Ack(d.last_seq, P.TareMsg.TYPE)
     mark = d.mark()
     d.send(P.GuardedCloseMsg(0b101, 400.0, 4.0))  # a type it does not know: dropped
     d.settle(0.02)
