@@ -5,8 +5,12 @@
     teapluck-vision fit DATASET --out FILE [--kind linear|colour-region] [--boxes CSV]
                                 [--boxes-per-image 10] [--seed 0] [--json]
     teapluck-vision segment IMAGE --out MASK.png [--model FILE]
+    teapluck-vision predict IMAGES... --out DIR [--model FILE] [--overlays [DIR]]
 
-``fit --kind linear`` samples ten 10x10 tender boxes (inside label polygons)
+``eval`` prints the instance scores first (one-to-one IoU matching, picking
+points, mask AP50), then the paper's R_i/R_m. ``predict`` writes a 16-bit
+instance label PNG and a JSON of the targets per image (plain images, no
+labels needed). ``fit --kind linear`` samples ten 10x10 tender boxes (inside label polygons)
 and ten background boxes per image (or reads a boxes CSV ``image,x,y,kind``
 with kind tender|background, box top-left corner in pixels), fits each image
 on the paper's grid and writes the max-margin fit of all pixels (the Table 1
@@ -166,6 +170,25 @@ def cmd_eval(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_predict(a: argparse.Namespace) -> int:
+    from teapluck.vision.predict import predict
+
+    out = Path(a.out)
+    ov = None if a.overlays is None else (out if a.overlays == "" else Path(a.overlays))
+    res = predict(_stage(a), a.images, out, ov)
+    if not res.written:
+        first = f" (first: {res.warnings[0]})" if res.warnings else ""
+        raise CliError(f"{' '.join(a.images)}: no image to predict on{first}")
+    if a.json:
+        print(json.dumps({"out": str(out), "images": res.written, "n_targets": res.n_targets,
+                          "warnings": res.warnings, "n_warnings": len(res.warnings)}))
+    else:
+        print(f"{len(res.written)} images, {res.n_targets} targets -> {out}")
+        if res.warnings:
+            print(f"{len(res.warnings)} warnings (first: {res.warnings[0]})")
+    return 0
+
+
 def cmd_segment(a: argparse.Namespace) -> int:
     img = read_image(a.image)
     st = _stage(a)
@@ -177,7 +200,7 @@ def cmd_segment(a: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="teapluck-vision", description="Tender-leaf vision: fit, eval, segment")
+    p = argparse.ArgumentParser(prog="teapluck-vision", description="Tender-leaf vision: fit, eval, segment, predict")
     sub = p.add_subparsers(dest="cmd", required=True)
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--min-area", type=int, default=40)
@@ -196,7 +219,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="colour-region: also train on the tiles resized by these factors "
                         "(default 0.7,1,1.4; 1 fits on the tiles as taken only)")
     f.set_defaults(fn=cmd_fit)
-    e = sub.add_parser("eval", parents=[common], help="R_i, R_m and pixel scores on a labelled set")
+    e = sub.add_parser("eval", parents=[common],
+                       help="instance scores (IoU matching, picks, AP50), the paper's R_i/R_m, pixel scores")
     e.add_argument("dataset")
     e.add_argument("--model", help="fitted model file (default: the paper's rule)")
     e.add_argument("--overlays", help="write overlay images to this folder")
@@ -208,6 +232,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True)
     s.add_argument("--model")
     s.set_defaults(fn=cmd_segment)
+    pr = sub.add_parser("predict", parents=[common], help="instance label PNG + targets JSON per image")
+    pr.add_argument("images", nargs="+", help="image files or folders of images (no labels needed)")
+    pr.add_argument("--out", required=True, help="output folder: NAME.png (16-bit labels) and NAME.json")
+    pr.add_argument("--model", help="fitted model file (default: the paper's rule)")
+    pr.add_argument("--overlays", nargs="?", const="", default=None, metavar="DIR",
+                    help="also write overlay pictures (to DIR, or as NAME_overlay.jpg in --out)")
+    pr.set_defaults(fn=cmd_predict)
     return p
 
 
