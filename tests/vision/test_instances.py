@@ -142,3 +142,14 @@ def test_ap50_ranked_by_confidence_by_hand():
     tot2.add(ca)
     tot2.add(cc)
     assert tot2.summary()["mask_ap50"] < want
+
+
+def test_label_pixels_of_no_target_do_not_count():
+    """The paper rule's label image also numbers components below min_area;
+    they are no targets, so they identify no shoot (R_i counted them)."""
+    shoots = [square(10, 10, 10), square(50, 50, 10)]
+    an = analysis([shoots[0]])
+    an.labels[55, 55] = 99  # a speck that is no target, inside shoot 1
+    s = scores(an, shoots)
+    assert s["R_i"] == 0.5 and s["R_m"] == 0.0 and s["n_targets"] == 1
+    assert s["pixel_precision"] == 1.0 and s["inst_recall_50"] == 0.5
