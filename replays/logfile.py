@@ -41,6 +41,7 @@ try:  # ISA-L's CRC-32 (same polynomial as zlib's) runs ~20x faster: the
 except ImportError:  # pragma: no cover - a platform without isal wheels
     from zlib import crc32 as _crc32
 
+from teapluck.runtime.events import NONFINITE_TEXT
 from teapluck.runtime.recorder import (
     DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, INPUT_TOPICS, LOG_FORMAT_VERSION, METADATA_NAME,
 )
@@ -720,11 +721,13 @@ def _map(b: Any, off: int) -> dict[str, str]:
 
 
 _INT, _NUM, _STR, _LIST = (int,), (int, float), (str,), (list,)
-_TYPE_NAMES = {_INT: "an integer", _NUM: "a number", _STR: "a string", _LIST: "a list"}
+_FORCE = (int, float, str)  # a non-finite force is logged as "nan", "inf" or "-inf"
+_TYPE_NAMES = {_INT: "an integer", _NUM: "a number", _STR: "a string", _LIST: "a list",
+               _FORCE: 'a number or "nan"/"inf"/"-inf"'}
 _MISSING = object()
 _INPUT = {"kind": _STR, "t_ns": _INT}
 INPUT_FIELDS: dict[str, dict[str, tuple[type, ...]]] = {  # by kind: an input may come on any input channel
-    "force": {**_INPUT, "device_us": _INT, "newtons": _NUM},
+    "force": {**_INPUT, "device_us": _INT, "newtons": _FORCE},
     "motors": {**_INPUT, "device_us": _INT, "motors": _LIST},
     "detections": {**_INPUT, "frame_t_ns": _INT, "targets": _LIST},
 }
@@ -757,6 +760,8 @@ def check_fields(topic: str, obj: Any) -> None:
         if type(v) not in types:  # exact JSON types: a bool is not a number here
             if v is _MISSING:
                 raise ValueError(f"field {key!r} missing")
+            raise ValueError(f"field {key!r} is {json.dumps(v)[:40]}, not {_TYPE_NAMES[types]}")
+        if types is _FORCE and isinstance(v, str) and v not in NONFINITE_TEXT:
             raise ValueError(f"field {key!r} is {json.dumps(v)[:40]}, not {_TYPE_NAMES[types]}")
 
 

@@ -183,7 +183,7 @@ def what_if(path: str | Path, overrides: dict[str, dict[str, Any]],
         if m.topic == "/finger/force":  # the reader checked its fields (REQUIRED_FIELDS)
             if d["kind"] == "force":
                 for f in force:
-                    f.sample(d["t_ns"], d["newtons"])
+                    f.sample(d["t_ns"], float(d["newtons"]))  # "nan"/"inf" too
         elif m.topic == "/camera/image" and stages and rep.vision is not None:
             fmt, data, t_ns = d
             if fmt.lower() != "png":

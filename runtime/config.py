@@ -84,13 +84,17 @@ class TimeoutConfig:
     open_s: float = 2.0
     reset_s: float = 3.0
     sensor_stale_ms: float = 20.0
+    # a raw reading repeated to the count this long while the gauge matters is a stuck sensor
+    # (a live bridge amplifier's noise never repeats one value for 50 samples)
+    sensor_stuck_ms: float = 50.0
 
     def check(self) -> None:
         for f in dataclasses.fields(self):
             _positive(f"timeouts.{f.name}", getattr(self, f.name))
+        _range("timeouts.sensor_stuck_ms", self.sensor_stuck_ms, 5.0, 1000.0, "ms")
 
 
-FAULTS = ("overforce", "slip", "stem_lost", "link_lost", "sensor_stale", "timeout",
+FAULTS = ("overforce", "slip", "stem_lost", "link_lost", "sensor_stale", "sensor_stuck", "timeout",
           "motor_stall", "device")
 POLICIES = ("retry", "next", "halt")
 
@@ -105,12 +109,16 @@ class RecoveryConfig:
     """
 
     max_retries: int = 2
+    # faults in a row without the finger homing between them before the run halts
+    # (a device that never homes would otherwise loop reset -> timeout -> recover forever)
+    max_faults_unhomed: int = 3
     overforce: str = "next"
     slip: str = "retry"
     stem_lost: str = "retry"
     timeout: str = "retry"
     link_lost: str = "halt"
     sensor_stale: str = "halt"
+    sensor_stuck: str = "halt"
     motor_stall: str = "halt"
     device: str = "halt"
     verify_radius_px: float = 12.0  # a target this close to a plucked one means "still there"
@@ -118,11 +126,12 @@ class RecoveryConfig:
 
     def check(self) -> None:
         _range("recovery.max_retries", self.max_retries, 0, 100, "")
+        _range("recovery.max_faults_unhomed", self.max_faults_unhomed, 1, 20, "faults")
         for f in FAULTS:
             v = getattr(self, f)
             if v not in POLICIES:
                 raise ConfigError(f"recovery.{f}: must be one of {', '.join(POLICIES)}, got {v!r}")
-        for f in ("link_lost", "sensor_stale", "motor_stall", "device"):
+        for f in ("link_lost", "sensor_stale", "sensor_stuck", "motor_stall", "device"):
             if getattr(self, f) != "halt":
                 raise ConfigError(f"recovery.{f}: only 'halt' is safe: the finger's state is unknown")
         _positive("recovery.verify_radius_px", self.verify_radius_px)

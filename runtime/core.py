@@ -7,7 +7,9 @@ a time, in order, and
 1. records the event (every input is logged),
 2. keeps its deadlines: a timeout is an event like any other, stamped with the
    deadline's time -- there is no ``threading.Timer`` anywhere,
-3. feeds fast signals to the armed detectors, which raise machine triggers,
+3. feeds fast signals to the armed detectors, which raise machine triggers
+   (a force sample that is not a finite number goes to the machine instead:
+   it is a device fault, and no detector or deadline may take it as a reading),
 4. hands everything else to the plucking machine.
 
 While an event is dispatched, "now" is that event's timestamp, never the time
@@ -17,6 +19,7 @@ re-executes the same transitions and commands.
 """
 from __future__ import annotations
 
+import math
 import queue
 from abc import ABC, abstractmethod
 from typing import TYPE_CHECKING, Any, Callable
@@ -142,6 +145,9 @@ class Core:
             fn(ev)
         m = self._machine
         if isinstance(ev, ForceSample):
+            if not math.isfinite(ev.newtons):  # NaN/inf from the device: a device fault, never a reading
+                m.on_event(ev)
+                return
             self.last_force = ev
             if self.stale_after_ns is not None and "sensor_stale" in self.deadlines:
                 self.deadlines["sensor_stale"] = ev.t_ns + self.stale_after_ns

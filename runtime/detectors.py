@@ -149,3 +149,40 @@ class MotorFlag(Detector):
 
     def describe(self) -> dict:
         return {**super().describe(), "flag": self.flag}
+
+
+class FrozenRaw(Detector):
+    """Fires when the raw ADC reading has repeated the same count for at least
+    ``window_ns`` of sample time (and ``min_samples`` samples): a stuck sensor.
+
+    A live strain-gauge chain always carries a few counts of noise, so one raw
+    value held for tens of milliseconds means the ADC, the amplifier or the
+    firmware's sample path has frozen -- while the jaws close on a stem the
+    force would otherwise read constant and the clamp would push on blind.
+    """
+
+    def __init__(self, trigger: str, window_ns: int, min_samples: int = 10) -> None:
+        super().__init__(trigger)
+        self.window_ns, self.min_samples = window_ns, min_samples
+        self._raw: int | None = None
+        self._since = 0
+        self._n = 0
+
+    def update(self, ev: Event) -> bool:
+        raw = ev.raw  # type: ignore[attr-defined]
+        if raw != self._raw:
+            self._raw, self._since, self._n = raw, ev.t_ns, 1
+            return False
+        self._n += 1
+        if self._n >= self.min_samples and ev.t_ns - self._since >= self.window_ns:
+            self.value = float(raw)
+            return True
+        return False
+
+    @property
+    def samples(self) -> int:
+        """How many samples in a row have read the current raw value."""
+        return self._n
+
+    def describe(self) -> dict:
+        return {**super().describe(), "window_ns": self.window_ns, "min_samples": self.min_samples}

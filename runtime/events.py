@@ -10,6 +10,7 @@ read/write used by the recorder and the replay source.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -50,6 +51,20 @@ class ForceSample(Event):
     raw: int
     newtons: float
     kind: ClassVar[str] = "force"
+
+    def to_dict(self) -> dict[str, Any]:
+        """As :meth:`Event.to_dict`, with a non-finite ``newtons`` (a device
+        fault, logged as received) written as the string ``"nan"``, ``"inf"``
+        or ``"-inf"``: JSON has no such numbers."""
+        d = Event.to_dict(self)
+        f = self.newtons
+        if f != f or f in (math.inf, -math.inf):
+            d["newtons"] = NONFINITE_TEXT[0 if f != f else (1 if f > 0 else 2)]
+        return d
+
+
+NONFINITE_TEXT = ("nan", "inf", "-inf")
+"""How a logged force sample spells a non-finite ``newtons`` (docs/log-format.md)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -157,6 +172,10 @@ def event_from_dict(d: dict[str, Any]) -> Event:
                 v = tuple(Target.from_dict(t) for t in v)
             elif f.name == "motors":
                 v = tuple(MotorState(**m) for m in v)
+            elif f.name == "newtons" and isinstance(v, str):
+                if v not in NONFINITE_TEXT:
+                    raise ValueError(f"newtons must be a number or one of {NONFINITE_TEXT}, got {v!r}")
+                v = float(v)
             kw[f.name] = v
         return cls(**kw)
     except (KeyError, TypeError, ValueError) as e:

@@ -4,8 +4,8 @@ States (``transitions.extensions.HierarchicalMachine``; the README's diagram is
 drawn from :data:`STATES` and :data:`TRANSITIONS`)::
 
     idle -> cycle { detect -> approach -> clamp -> pull -> open -> reset } -> stopped
-            fault { overforce, slip, stem_lost, link_lost, sensor_stale, timeout,
-                    motor_stall, device }
+            fault { overforce, slip, stem_lost, link_lost, sensor_stale, sensor_stuck,
+                    timeout, motor_stall, device }
 
 The control law is the paper's (2.2.3): close both gripper pairs until the
 clamping force reaches 4 N (fast travel down to a slow-down gap, then slowly,
@@ -14,10 +14,13 @@ pair, pull the upper pair up with A-switch and A-pull at the same angular
 velocity until the shoot separates, open, wait until the force reads ~0 N,
 reset (home), detect the next target.
 
-Faults: every fault state first makes the finger safe (emergency stop: motors
-stop, grippers open), then follows its recovery policy
+Faults: every transition into a fault state first makes the finger safe
+(emergency stop: motors stop, grippers open) -- before any other command of
+that step, so the e-stop never waits behind the retries of a stop sent on
+leaving the phase -- then follows its recovery policy
 (:class:`~teapluck.runtime.config.RecoveryConfig`): ``retry`` the same target,
-move to the ``next`` one, or ``halt`` for the operator. A stop request
+move to the ``next`` one, or ``halt`` for the operator; a run whose faults
+repeat without the finger homing between them halts too. A stop request
 (Ctrl-C, SIGTERM, operator) is reachable from every state.
 
 Outcomes (Table 5 plus two): ``success`` and ``incomplete`` are told apart by
@@ -40,18 +43,21 @@ from typing import Any
 from transitions.extensions import HierarchicalMachine
 
 from teapluck.drivers.finger import EmergencyStop, Home, MoveTo, Stop, SyncPull, Tare, Velocity
-from teapluck.runtime.clock import s
+from teapluck.runtime.clock import ms, s
 from teapluck.runtime.config import Config
 from teapluck.runtime.core import Core
-from teapluck.runtime.detectors import DropFromPeak, MotorFlag, MotorsAt, RisingThreshold, SettledBelow
+from teapluck.runtime.detectors import (
+    DropFromPeak, FrozenRaw, MotorFlag, MotorsAt, RisingThreshold, SettledBelow,
+)
 from teapluck.runtime.events import (
-    Detections, DeviceFault, Event, LinkLost, PositionerArrived, Start, StopRequest,
+    Detections, DeviceFault, Event, ForceSample, LinkLost, PositionerArrived, Start, StopRequest,
 )
 from teapluck.runtime.geometry import Homography
 from teapluck.vision.targets import Target
 
 PHASES = ["detect", "approach", "clamp", "pull", "open", "reset"]
-FAULTS = ["overforce", "slip", "stem_lost", "link_lost", "sensor_stale", "timeout", "motor_stall", "device"]
+FAULTS = ["overforce", "slip", "stem_lost", "link_lost", "sensor_stale", "sensor_stuck", "timeout",
+          "motor_stall", "device"]
 STATES: list[Any] = ["idle", {"name": "cycle", "children": PHASES},
                      {"name": "fault", "children": FAULTS}, "stopped"]
 _ACTIVE = ["idle", "cycle", "fault"]
@@ -76,6 +82,7 @@ TRANSITIONS: list[dict[str, Any]] = [
     {"trigger": "stalled", "source": "cycle", "dest": "fault_motor_stall"},
     {"trigger": "link_lost", "source": _ACTIVE, "dest": "fault_link_lost"},
     {"trigger": "sensor_stale", "source": ["cycle", "fault"], "dest": "fault_sensor_stale"},
+    {"trigger": "sensor_stuck", "source": "cycle", "dest": "fault_sensor_stuck"},
     {"trigger": "device_fault", "source": _ACTIVE, "dest": "fault_device"},
     {"trigger": "recover", "source": "fault", "dest": "cycle_reset"},
     {"trigger": "stop", "source": _ACTIVE, "dest": "stopped"},
@@ -93,7 +100,7 @@ def build_machine(model: Any, initial: str = "idle") -> HierarchicalMachine:
     return HierarchicalMachine(
         model=model, states=STATES, transitions=TRANSITIONS, initial=initial,
         auto_transitions=False, queued=True, ignore_invalid_triggers=True,
-        send_event=True, before_state_change="_record_transition",
+        send_event=True, before_state_change=["_record_transition", "_safe_first"],
     )
 
 
@@ -123,6 +130,9 @@ class Plucker:
         self._end_why = ""
         self._held = False
         self._sep: DropFromPeak | None = None
+        self._stuck: FrozenRaw | None = None
+        self._estop_seq = -1  # the core step whose transition sent the e-stop
+        self._unhomed_faults = 0  # faults since the finger last homed
         self.machine = build_machine(self)
         core.attach(self)
 
@@ -146,14 +156,19 @@ class Plucker:
                 self._fire("link_lost", f"link lost: {ev.reason}")
         elif isinstance(ev, DeviceFault):
             self._fire("device_fault", f"device fault {ev.code}: {ev.message}".rstrip(": "))
+        elif isinstance(ev, ForceSample):  # the core hands over only non-finite samples
+            if self.state != "fault_device":
+                self._fire("device_fault", f"device sent a non-finite force: {ev.newtons} N "
+                                           f"(raw {ev.raw} counts)")
 
     def on_detector(self, name: str, trigger: str) -> None:
         f = self.core.last_force.newtons if self.core.last_force is not None else 0.0
         if trigger == "contact":  # touched before the slow-down gap: slow now
             trigger = "near"
-        elif trigger in ("force_reached", "overforce") and self.state == "cycle_clamp":
+        elif trigger == "force_reached" and self.state == "cycle_clamp":
             # The stop is the time-critical act of the control law: it leaves
             # before any of the machine's bookkeeping for the transition.
+            # (An overforce needs no stop: its fault sends the e-stop first.)
             self._hold()
         why = {
             "overforce": f"overforce: {f:.2f} N > {self.cfg.control.overforce_n} N",
@@ -161,6 +176,7 @@ class Plucker:
             "stem_lost": "stem lost: " + ("jaws closed on nothing" if self.state == "cycle_clamp"
                                           else "force fell to 0 N while pulling"),
             "slipped": "pull ran its full travel without separating",
+            "sensor_stuck": self._stuck_why(),
         }.get(trigger, f"{name} detector at {f:.3f} N")
         self._fire(trigger, why)
 
@@ -177,6 +193,13 @@ class Plucker:
             reading = f" (force reads {f.newtons:.2f} N)" if f is not None else ""
             self._fire("timeout", f"{name} timed out{reading}")
 
+    def _stuck_why(self) -> str:
+        d = self._stuck
+        if d is None:
+            return "force sensor stuck"
+        return (f"force sensor stuck: the raw reading stayed at {int(d.value)} counts for "
+                f"{d.samples} samples while the jaws moved")
+
     def _fire(self, trigger: str, why: str) -> None:
         self._why = why
         self.trigger(trigger)  # type: ignore[attr-defined]
@@ -187,6 +210,26 @@ class Plucker:
         self.core.record("transition", {"trigger": event.event.name, "source": t.source,
                                         "dest": t.dest or t.source, "internal": t.dest is None,
                                         "why": self._why})
+
+    def _safe_first(self, event: Any) -> None:
+        """Entering a fault from outside, or stopping mid-run: the e-stop is
+        the first command of the step, before any exit action of the state
+        left (a stop of the motors that may wait out its retries on a link
+        that has gone quiet)."""
+        t = event.transition
+        src, dest = t.source, t.dest
+        if dest is None or src.startswith("fault"):
+            return
+        if dest.startswith("fault") or (dest == "stopped" and event.event.name == "stop" and src != "idle"):
+            self._estop_seq = self.core.seq
+            self.core.command(EmergencyStop())  # motors stop, grippers open
+
+    def _estopped_now(self) -> bool:
+        return self._estop_seq == self.core.seq
+
+    def _arm_stuck_watch(self) -> None:
+        self._stuck = FrozenRaw("sensor_stuck", ms(self.cfg.timeouts.sensor_stuck_ms))
+        self.core.arm_detector("stuck", self._stuck)
 
     def _sps(self, mm_s: float) -> float:
         return round(mm_s * self.spm, 6)
@@ -235,6 +278,8 @@ class Plucker:
     def on_enter_cycle_detect(self, event: Any) -> None:
         if event.event.name == "homed" and self.cfg.control.tare_when_idle:
             self.core.command(Tare())  # home, open, nothing clamped: re-zero the gauge
+        if event.event.name == "homed":
+            self._unhomed_faults = 0  # back at a known state: recovery made progress
         self._detect_since = self.core.now_ns
         self._phase_timeout("detect")
         if self._verify is None and self._done():
@@ -322,6 +367,7 @@ class Plucker:
         arm("crush", DropFromPeak("crushed", 0.6, 1.0))
         arm("closed", MotorFlag("stem_lost", ("a_switch", "b_switch"), "limit"))
         arm("stall", MotorFlag("stalled", ("a_switch", "b_switch"), "stalled"))
+        self._arm_stuck_watch()
         if c.clamp_mode == "force":
             arm("clamp", RisingThreshold("force_reached", c.clamp_force_n))
             arm("overforce", RisingThreshold("overforce", c.overforce_n))
@@ -341,8 +387,9 @@ class Plucker:
             self.core.command(MoveTo(m, stroke, self._sps(c.slow_close_mm_s)))
 
     def _hold(self) -> None:
-        """Both pairs stop where they are; the lower pair stays put from here on."""
-        if not self._held:
+        """Both pairs stop where they are; the lower pair stays put from here on
+        (nothing to send when this step's e-stop already stopped them)."""
+        if not self._held and not self._estopped_now():
             self._held = True
             self.core.command(Stop(("a_switch", "b_switch")))
 
@@ -364,6 +411,7 @@ class Plucker:
         if c.clamp_mode == "force":
             arm("overforce", RisingThreshold("overforce", c.overforce_n))
         arm("stall", MotorFlag("stalled", ("a_switch", "a_pull"), "stalled"))
+        self._arm_stuck_watch()
         self.core.command(SyncPull(steps, self._sps(c.pull_mm_s)))
 
     def _watch_separation(self, event: Any) -> None:
@@ -376,7 +424,8 @@ class Plucker:
         self.core.arm_detector("separation", self._sep)
 
     def on_exit_cycle_pull(self, event: Any) -> None:
-        self.core.command(Stop(("a_switch", "a_pull")))
+        if not self._estopped_now():
+            self.core.command(Stop(("a_switch", "a_pull")))
         if self._attempt is not None:
             if self._sep is not None:
                 self._attempt["peak_force_n"] = round(max(self._sep.peak, 0.0), 4)
@@ -390,6 +439,7 @@ class Plucker:
         self._phase_timeout("open")
         self.core.arm_detector("release", SettledBelow("released", c.release_force_n, c.release_samples))
         self.core.arm_detector("stall", MotorFlag("stalled", ("a_switch", "b_switch"), "stalled"))
+        self._arm_stuck_watch()
         self.core.command(MoveTo("a_switch", self._motor("a_pull"), self._sps(c.open_mm_s)))
         self.core.command(MoveTo("b_switch", 0, self._sps(c.open_mm_s)))
 
@@ -420,8 +470,8 @@ class Plucker:
 
     # -- faults -------------------------------------------------------------
     def on_enter_fault(self, event: Any) -> None:
-        """Entering any fault from outside: safe action first."""
-        self.core.command(EmergencyStop())  # motors stop, grippers open
+        """Entering any fault from outside: the e-stop has gone out already,
+        first of the step (:meth:`_safe_first`)."""
 
     def _on_fault(self, event: Any) -> None:
         """Entering one fault sub-state: record, then recover or halt."""
@@ -441,6 +491,12 @@ class Plucker:
                 outcome, self._why = "clamp_broken", "force collapsed as the pull began: stem crushed"
             self._close_attempt(outcome, self._why)
         policy = getattr(self.cfg.recovery, kind)
+        self._unhomed_faults += 1
+        limit = self.cfg.recovery.max_faults_unhomed
+        if policy != "halt" and self._unhomed_faults >= limit:
+            self._halt(f"{self._why}; {self._unhomed_faults} faults in a row without the finger "
+                       f"homing (recovery.max_faults_unhomed = {limit}): recovery is not working")
+            return
         if policy == "halt":
             self._halt(self._why)
             return
@@ -464,9 +520,7 @@ class Plucker:
         self.core.finish(f"fault: {why}")
 
     def on_enter_stopped(self, event: Any) -> None:
-        trig, src = event.event.name, event.transition.source
-        if trig == "stop" and src not in ("idle",) and not src.startswith("fault"):
-            self.core.command(EmergencyStop())  # stopped mid-run: make safe
+        trig = event.event.name  # stopped mid-run: the e-stop went first (_safe_first)
         if trig == "no_target" and self._attempt is None:
             self._attempt = {"attempt": self.n_attempts + 1, "target": None, "detail": ""}
             self._close_attempt("no_target", self._why)

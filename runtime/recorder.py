@@ -126,7 +126,8 @@ _TARGET = {"type": "object", "properties": {
 
 SCHEMAS: dict[str, bytes] = {
     "/finger/force": _json_schema("teapluck.ForceSample", {
-        **_COMMON, "kind": _STR, "device_us": _INT, "raw": _INT, "newtons": _NUM}),
+        **_COMMON, "kind": _STR, "device_us": _INT, "raw": _INT,
+        "newtons": {"anyOf": [_NUM, {"enum": ["nan", "inf", "-inf"]}]}}),
     "/finger/motors": _json_schema("teapluck.MotorStatus", {
         **_COMMON, "kind": _STR, "device_us": _INT,
         "motors": {"type": "array", "items": _MOTOR},

@@ -6,7 +6,8 @@ Checks, in order, each a row of the pass/fail table:
    name and version.
 2. **force noise**: with the jaws open and nothing on the gauge, the spread
    (1 sigma) of the calibrated force over the window is below a floor, and the
-   sensor is alive (a stuck ADC repeats one value; a live one never does).
+   sensor is alive throughout (a stuck ADC repeats one value; a live one never
+   repeats one for ``stuck_ms``, so a sensor that sticks part-way fails too).
 3. **force drift**: the slope of a line through the window, times its length.
 4. **sample rate**: samples per second of *device* time against the rate set,
    and gaps in the device timestamps (lost frames); link counters.
@@ -59,6 +60,7 @@ class SelftestLimits:
     drift_max_n: float = 0.05  # over the window
     rate_tolerance: float = 0.02  # fraction of the set rate
     max_gap_samples: int = 0  # missing samples allowed (device timestamps)
+    stuck_ms: float = 50.0  # one raw value held this long is a stuck sensor (the runtime's default)
     move_mm: float = 1.0
     move_mm_s: float = 5.0
     position_tolerance_steps: int = 2
@@ -124,11 +126,14 @@ def _force_checks(link: Link, seconds: float, lim: SelftestLimits, rate_hz: int)
     noise = float(np.std(newt - (slope * t + icpt), ddof=1))
     drift = float(slope * span)
     distinct = len(np.unique(raw))
+    start, run = longest_repeat(raw)
     out: list[Check] = []
-    if distinct <= 1:
+    if run * 1000.0 / rate_hz >= lim.stuck_ms and run >= 10:
+        where = "all" if run == len(raw) else f"from {t[start]:.2f} s on, {run} of {len(raw)}"
         out.append(Check("force noise", False, f"{noise * 1000:.2f} mN",
-                         f"sensor stuck: all {len(raw)} samples read {int(raw[0])} counts (a live ADC "
-                         f"never repeats one value): check the bridge wiring and the amplifier"))
+                         f"sensor stuck: {where} samples read {int(raw[start])} counts (a live ADC "
+                         f"never holds one value for {lim.stuck_ms:g} ms): check the bridge wiring "
+                         f"and the amplifier"))
     else:
         ok = noise <= lim.noise_max_n
         out.append(Check("force noise", ok, f"{noise * 1000:.2f} mN (1 sigma)",
@@ -150,6 +155,17 @@ def _force_checks(link: Link, seconds: float, lim: SelftestLimits, rate_hz: int)
                      f"seq gaps {c.get('seq_gaps', 0)}, crc errors {c.get('crc_errors', 0)}, "
                      f"retransmits {c.get('retransmits', 0)}"))
     return out
+
+
+def longest_repeat(values: np.ndarray) -> tuple[int, int]:
+    """(start, length) of the longest run of one repeated value."""
+    if len(values) == 0:
+        return 0, 0
+    change = np.flatnonzero(np.diff(values) != 0) + 1
+    starts = np.concatenate(([0], change))
+    lengths = np.diff(np.concatenate((starts, [len(values)])))
+    i = int(np.argmax(lengths))
+    return int(starts[i]), int(lengths[i])
 
 
 def wait_position(sink: RigSink, motor: str, target: int, tol: int, timeout: float) -> bool:

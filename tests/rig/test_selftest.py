@@ -56,6 +56,15 @@ def test_stuck_sensor_fails():
     assert [c.name for c in res.checks if not c.ok] == ["force noise"]
 
 
+def test_sensor_that_sticks_after_the_start_fails():
+    """Alive for the first part of the window, then frozen at its last count:
+    some values differ, but one of them is held far longer than noise allows."""
+    with Emulator(FingerParams(stuck_sensor_at_s=0.5), seed=24) as emu:
+        res = selftest_port(emu.port, Config(), seconds=2.0, limits=LIM)
+    rows = _rows(res)
+    assert not rows["force noise"].ok and "sensor stuck" in rows["force noise"].detail
+
+
 def test_stalled_motor_fails_exit_1(tmp_path):
     out = io.StringIO()
     with Emulator(FingerParams(stalled_motor="a_pull"), seed=23) as emu:

@@ -19,7 +19,7 @@ CASES = {
     "link_lost": ("fault_link_lost", "link lost", True, "fault"),
     "sensor_stale": ("fault_sensor_stale", "force sensor stale", True, "fault"),
     "motor_stall": ("fault_motor_stall", "stall", True, "fault"),
-    "stuck_sensor": ("fault_motor_stall", "stall", True, "fault"),  # jaws push on until the motor stalls
+    "stuck_sensor": ("fault_sensor_stuck", "force sensor stuck", True, "fault"),
 }
 
 
@@ -41,6 +41,9 @@ def test_fault_path(tmp_path, fault):
     assert why in first["why"]
     cmds = [m.data for m in msgs if m.topic == "/finger/command"]
     assert any(c["name"] == "estop" and c["seq"] == first["seq"] for c in cmds), "no safe action"
+    # ... and it is the first command of that step: no STOP of the phase left goes before it
+    step = [c["name"] for c in cmds if c["seq"] == first["seq"]]
+    assert step[0] == "estop" and "stop" not in step, step
     assert res.attempts[0]["outcome"] == outcome
     if halts:
         assert res.faulted and why in res.exit_reason
