@@ -24,19 +24,27 @@ sink, the same command semantics. Threads:
 Commands are acknowledged: ``send`` writes the frame and waits for the ACK,
 retransmitting the same sequence number on a lost frame (the device answers a
 repeat without executing it twice); a NAK or silence is a
-:class:`FingerCommandError`.
+:class:`FingerCommandError`. Commands go one at a time, except ESTOP: it is
+written at once, never queued behind another command's retries.
+
+One host per finger: the port is locked for the session
+(:mod:`.port_lock`); a second host gets "port in use by PID N".
 """
 from __future__ import annotations
 
+import contextlib
 import errno
 import math
 import threading
 import time
+from dataclasses import dataclass, field
+from urllib.parse import urlsplit
 
 import serial
 import serial.tools.list_ports
 
 from teapluck.drivers import protocol as P
+from teapluck.drivers.port_lock import PortInUse, PortLock
 from teapluck.drivers.finger import (
     Command, EmergencyStop, EventSink, Finger, FingerCommandError, FingerConnectError, Home,
     MoveTo, SetCalibration, SetRate, Stop, SyncPull, Tare, Velocity,
@@ -79,6 +87,43 @@ def command_to_message(cmd: Command) -> P.Message:
     raise FingerCommandError(f"command {cmd.name!r} has no wire message")
 
 
+RESTART_BACK_US = 100_000
+"""A device clock that goes back by more than this (and is no 32-bit wrap)
+means the device restarted."""
+
+
+@dataclass
+class _Decoder(P.Decoder):
+    """The codec's decoder, remembering the type byte of each malformed frame
+    (a HELLO_REPLY the host cannot read is a protocol mismatch, not a baud rate)."""
+
+    malformed_types: dict[int, int] = field(default_factory=dict)
+
+    def _parse(self, chunk: bytes) -> P.Packet | None:
+        before = self.malformed
+        pkt = super()._parse(chunk)
+        if pkt is None and self.malformed != before:
+            body = P.cobs_decode(chunk)
+            if body:
+                self.malformed_types[body[0]] = self.malformed_types.get(body[0], 0) + 1
+        return pkt
+
+
+def check_url(url: str) -> None:
+    """A clear error for a network URL whose TCP port cannot exist (pyserial's
+    own message for it names neither the port nor the range)."""
+    if "://" not in url or url.startswith(("loop://", "spy://", "alt://", "hwgrep://")):
+        return
+    try:
+        parts = urlsplit(url)
+        port = parts.port
+    except ValueError:
+        port = -1
+    if parts.scheme in ("socket", "rfc2217") and (port is None or not 1 <= port <= 65535):
+        raise FingerConnectError(f"{url}: the TCP port must be a number within 1..65535 "
+                                 f"(expected {parts.scheme}://HOST:PORT)")
+
+
 class _Waiter:
     __slots__ = ("event", "reply", "t_ns")
 
@@ -104,7 +149,8 @@ class SerialFinger(Finger):
         self.max_speed = math.inf
         self._port: serial.SerialBase | None = None
         self._sink: EventSink | None = None
-        self._dec = P.Decoder()
+        self._dec = _Decoder()
+        self._lock = PortLock(url)
         self._wlock = threading.Lock()  # one writer at a time; guards _seq
         self._cmd_lock = threading.Lock()  # one acknowledged exchange at a time
         self._seq = 0
@@ -130,12 +176,22 @@ class SerialFinger(Finger):
         if self._port is not None:
             raise FingerConnectError("already connected")
         self._sink = sink
-        self._port = self._open()
+        check_url(self.url)
         try:
+            self._lock.acquire()
+        except PortInUse as e:
+            raise FingerConnectError(str(e)) from e
+        except OSError as e:
+            raise FingerConnectError(f"{self.url}: cannot take the port's lock {self._lock.path}: "
+                                     f"{e.strerror}") from e
+        try:
+            self._port = self._open()
             self._handshake()
         except BaseException:
-            self._port.close()
+            if self._port is not None:
+                self._port.close()
             self._port = None
+            self._lock.release()
             raise
         for fn, name in ((self._read_loop, "finger-reader"), (self._heartbeat_loop, "finger-heartbeat")):
             t = threading.Thread(target=fn, name=name, daemon=True)
@@ -153,6 +209,8 @@ class SerialFinger(Finger):
         try:
             port = serial.serial_for_url(self.url, baudrate=self.baudrate, timeout=0.02,
                                          write_timeout=self.write_timeout_s, do_not_open=True)
+            if "://" not in self.url:
+                port.exclusive = True  # a flock on the device itself, against other programs
             port.open()
         except serial.SerialException as e:
             raise self._open_error(e) from e
@@ -174,7 +232,7 @@ class SerialFinger(Finger):
             return FingerConnectError(f"no such port {self.url}{listing} (teapluck-run --list-ports)")
         if code == errno.EACCES or "Permission denied" in text:
             return FingerConnectError(f"permission denied opening {self.url}: {DIALOUT_HINT}")
-        if code == errno.EBUSY or "busy" in text.lower():
+        if code == errno.EBUSY or "busy" in text.lower() or "exclusively lock" in text:
             return FingerConnectError(f"{self.url} is busy: another program (a serial monitor, "
                                       f"ModemManager) has it open")
         return FingerConnectError(f"cannot open {self.url}: {e}")
@@ -200,6 +258,12 @@ class SerialFinger(Finger):
             for pkt in self._dec.feed(data):
                 if isinstance(pkt.msg, P.HelloReply):
                     return self._accept(pkt.msg)
+        bad_hello = self._dec.malformed_types.get(P.HelloReply.TYPE, 0)
+        if bad_hello:
+            raise FingerConnectError(
+                f"{self.url} answered HELLO with a HELLO_REPLY this host cannot read ({bad_hello} "
+                f"malformed, payload too short or too long): the device speaks another protocol "
+                f"version than {P.PROTOCOL_VERSION} or its firmware is faulty; update one of them")
         if got_bytes == 0:
             raise FingerConnectError(
                 f"no answer from {self.url} within {self.handshake_timeout_s:g} s: is the finger "
@@ -214,6 +278,12 @@ class SerialFinger(Finger):
             raise FingerConnectError(
                 f"{self.url}: the device speaks protocol version {r.protocol}, this host speaks "
                 f"{P.PROTOCOL_VERSION}: update the firmware or teapluck so they match")
+        for what, v, lo, hi in (("max_speed", r.max_speed, 1, 10_000_000), ("adc_bits", r.adc_bits, 1, 32),
+                                ("max_rate_hz", r.max_rate_hz, 10, 65535)):
+            if not lo <= v <= hi:
+                raise FingerConnectError(
+                    f"{self.url}: the device reports {what} {v} at the handshake (must be within "
+                    f"{lo}..{hi}): its firmware is misconfigured; this host will not drive it")
         fw = f"{r.fw_major}.{r.fw_minor}.{r.fw_patch}"
         self.max_speed = float(r.max_speed)
         self.info.update(firmware=r.name, firmware_version=fw, protocol=r.protocol, port=self.url,
@@ -225,10 +295,13 @@ class SerialFinger(Finger):
         speed = getattr(cmd, "speed", 0.0)
         if abs(speed) > self.max_speed + 1e-9:
             raise FingerCommandError(f"{cmd.name}: speed {speed} steps/s exceeds {self.max_speed:g}")
-        reply = self._exchange(command_to_message(cmd), "ack", self.retries, cmd.name)
+        urgent = isinstance(cmd, EmergencyStop)
+        reply = self._exchange(command_to_message(cmd), "ack", self.retries, cmd.name, urgent=urgent)
         if isinstance(reply, P.Nak):
             self._c["naks"] += 1
             why = P.ERRORS.get(reply.error, f"error {reply.error}")
+            if why == "no_session":  # a device that lost its session mid-run was reset
+                self._link_lost("device restarted (it answered no_session)")
             raise FingerCommandError(f"{cmd.name} refused by the device: {why}")
 
     def rehandshake(self, timeout_s: float = 1.0) -> None:
@@ -267,12 +340,15 @@ class SerialFinger(Finger):
         return time.perf_counter() - t0
 
     def _exchange(self, msg: P.Message, kind: str, retries: int, what: str,
-                  timeout_s: float | None = None, closing: bool = False) -> P.Message:
+                  timeout_s: float | None = None, closing: bool = False, urgent: bool = False) -> P.Message:
+        """One acknowledged exchange. ``urgent`` (ESTOP) does not wait for the
+        exchange in progress: its frame is written at once, between the other
+        command's retransmissions."""
         if self._port is None or (self._closed and not closing):
             raise FingerCommandError(f"{what}: the finger is not connected")
         if self._lost is not None:
             raise FingerCommandError(f"{what}: link lost ({self._lost})")
-        with self._cmd_lock:
+        with contextlib.nullcontext() if urgent else self._cmd_lock:
             with self._wlock:
                 seq = self._seq = (self._seq + 1) & 0xFFFF
                 frame = P.encode(msg if kind == "ack" else P.Ping(seq), seq, self._host_us())
@@ -385,6 +461,8 @@ class SerialFinger(Finger):
             self._reader_heartbeat()
 
     def _handle(self, pkt: P.Packet) -> None:
+        if self._restarted(pkt):
+            return
         if self._rx_seq is not None:
             missed = (pkt.seq - self._rx_seq - 1) & 0xFFFF
             if missed:
@@ -429,6 +507,18 @@ class SerialFinger(Finger):
             w.reply = msg
             w.event.set()
 
+    def _restarted(self, pkt: P.Packet) -> bool:
+        """A device clock that jumps back (not a 32-bit wrap) is a device that
+        was reset under a running session: say so, once, as a lost link --
+        not as millions of missed frames."""
+        last = self._us_last
+        if last is None or pkt.time_us >= last - RESTART_BACK_US or pkt.time_us < last - (1 << 31):
+            return False
+        self._link_lost(f"device restarted (its clock went back from {last / 1e6:.3f} s "
+                        f"to {pkt.time_us / 1e6:.3f} s)")
+        self._rx_seq, self._us_last = None, None  # its counters start again too
+        return True
+
     def _unwrap(self, t_us: int) -> int:
         """Device µs is 32 bits (wraps after 71.6 min): make it monotonic."""
         if self._us_last is not None and t_us < self._us_last - (1 << 31):
@@ -460,7 +550,7 @@ class SerialFinger(Finger):
         if self._port is not None and self._lost is None and self._threads:
             try:
                 self._closing = True
-                self._exchange(P.EStopMsg(), "ack", 2, "estop", closing=True)
+                self._exchange(P.EStopMsg(), "ack", 2, "estop", closing=True, urgent=True)
             except FingerCommandError:
                 pass  # the link is gone: the device's watchdog makes it safe
         self._closing = True
@@ -473,6 +563,7 @@ class SerialFinger(Finger):
                 self._port.close()
             except Exception:  # closing a dead port must not mask the original problem
                 pass
+        self._lock.release()
 
     def counters(self) -> dict[str, int]:
         d = self._dec
