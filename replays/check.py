@@ -369,15 +369,49 @@ def load_config(meta: dict[str, Any], path: Path, overrides: dict[str, Any] | No
     return cfg, notes
 
 
-def check_log(path: str | Path, config_overrides: dict[str, Any] | None = None) -> CheckResult:
+class ModelChanged(LogError):
+    """The log's vision model is not the one this installation would rebuild."""
+
+
+def check_model(meta: dict[str, Any], cfg: Config, path: Path) -> None:
+    """Refuse (:class:`ModelChanged`, one line naming both) a log whose
+    recorded vision model differs from the one its configuration builds here.
+    A log that records none (older versions) is not refused."""
+    from teapluck.vision.stage import identity_of
+
+    logged = meta.get("vision_model")
+    if not isinstance(logged, dict) or "sha256" not in logged:
+        return
+    try:
+        here = identity_of(cfg.vision)
+    except Exception as e:  # a model file that is gone or unreadable here
+        raise ModelChanged(f"{path}: the log ran vision model {_model(logged)}, which cannot be rebuilt here "
+                           f"({e}); check anyway with --allow-model-change") from e
+    if here["sha256"] != logged["sha256"]:
+        raise ModelChanged(f"{path}: the log ran vision model {_model(logged)}, this teapluck would rebuild "
+                           f"{_model(here)}; compare them with --what-if, or check anyway with "
+                           f"--allow-model-change")
+
+
+def _model(ident: dict[str, Any]) -> str:
+    return f"{ident.get('name', '?')} ({ident.get('kind', '?')}, sha256 {str(ident.get('sha256', '?'))[:12]})"
+
+
+def check_log(path: str | Path, config_overrides: dict[str, Any] | None = None, *,
+              allow_model_change: bool = False) -> CheckResult:
     """Replay ``path`` and compare. Raises :class:`LogError` for a file that is
-    not a teapluck log at all (or whose configuration cannot be rebuilt)."""
+    not a teapluck log at all (or whose configuration cannot be rebuilt), and
+    :class:`ModelChanged` when the log's vision model is not the one this
+    installation builds from its configuration, unless ``allow_model_change``
+    (the machine replays from the logged detections either way)."""
     from teapluck.runtime.clock import ms
 
     reader = LogReader(path)
     meta = reader.read_metadata()
     meta_problems = list(reader.problems)
     cfg, notes = load_config(meta, Path(path), config_overrides, lenient=reader.newer_version)
+    if not allow_model_change:
+        check_model(meta, cfg, Path(path))
     cmp = _Comparer()
     source = LogSource(reader.messages(), cmp, strict_deadlines=meta.get("mode") == "sim")
     core = Core(source, ReplayFinger(), ReplayPositioner(), cmp,
@@ -404,13 +438,13 @@ def check_log(path: str | Path, config_overrides: dict[str, Any] | None = None) 
                        problems, reason, attempts)
 
 
-def check_many(paths: list[Path]) -> Iterator[CheckResult]:
+def check_many(paths: list[Path], allow_model_change: bool = False) -> Iterator[CheckResult]:
     """:func:`check_log` over many logs; a log that cannot be read at all (or
-    whose replay raises) is an ``ERROR`` row, not an exception, so one bad
-    file does not hide the rest."""
+    whose replay raises, or whose vision model changed) is an ``ERROR`` row,
+    not an exception, so one bad file does not hide the rest."""
     for p in paths:
         try:
-            yield check_log(p)
+            yield check_log(p, allow_model_change=allow_model_change)
         except LogError as e:
             yield CheckResult(Path(p), False, error=str(e))
         except Exception as e:  # the replay itself broke: report it, go on with the next log

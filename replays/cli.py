@@ -58,6 +58,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-fps", type=float, metavar="N",
                    help="viewing/--save: put at most N frames per second of log time in the recording "
                         "(the log keeps them all; default: every frame)")
+    p.add_argument("--allow-model-change", action="store_true",
+                   help="--check: replay a log even when its vision model (name and SHA-256 in the log) is "
+                        "not the one this teapluck builds from its configuration (refused by default; "
+                        "--what-if vision.model=... compares two models on the logged frames)")
     p.add_argument("--json", action="store_true", help="with --summary/--what-if: JSON on stdout")
     p.add_argument("--quiet", action="store_true", help="print only problems")
     p.add_argument("--progress", choices=("auto", "always", "never"), default="auto",
@@ -119,6 +123,9 @@ def main(argv: list[str] | None = None) -> int:
     if not args.footer and not args.save:
         print("teapluck-replay: --no-footer goes with --save", file=sys.stderr)
         return EXIT_USAGE
+    if args.allow_model_change and not args.check:
+        print("teapluck-replay: --allow-model-change goes with --check", file=sys.stderr)
+        return EXIT_USAGE
     if args.json and not (args.summary or args.what_if):
         print("teapluck-replay: --json goes with --summary or --what-if", file=sys.stderr)
         return EXIT_USAGE
@@ -174,7 +181,7 @@ def _check(args: argparse.Namespace, logs: list[Path]) -> int:
     from teapluck.replays.check import check_many, summary_table
 
     results = []
-    for r in check_many(logs):
+    for r in check_many(logs, allow_model_change=args.allow_model_change):
         results.append(r)
         if r.error:
             print(f"teapluck-replay: {r.error}", file=sys.stderr)

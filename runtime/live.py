@@ -197,7 +197,7 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
     old_handlers: dict[int, Any] = {}
     try:
         meta = run_metadata(cfg, "live", {"firmware": finger.info, "epoch_ns": clock.epoch_ns,
-                                          "calibration": cfg.to_dict()["calibration"]})
+                                          "calibration": cfg.to_dict()["calibration"]}, stage)
         if log is not None:
             try:
                 recorder = McapRecorder(log, meta, threaded=True, **cfg.run.recorder_options())

@@ -79,10 +79,14 @@ def looking(machine: Any) -> Callable[[], bool]:
     return lambda: machine.state in ("idle", "cycle_detect")
 
 
-def run_metadata(cfg: Config, mode: str, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+def run_metadata(cfg: Config, mode: str, extra: dict[str, Any] | None = None,
+                 stage: VisionStage | None = None) -> dict[str, Any]:
+    """The log's metadata record; with ``stage``, the vision model it runs
+    (``vision_model``: kind, name, SHA-256) too."""
+    model = {"vision_model": stage.identity} if stage is not None else {}
     return {"config": cfg.to_dict(), "seed": cfg.sim.seed, "mode": mode,
             "software_version": software_version(), "python": platform.python_version(),
-            **(extra or {})}
+            **model, **(extra or {})}
 
 
 def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None,
@@ -141,7 +145,7 @@ def run_sim(cfg: Config, log_path: str | Path | None, *, realtime: bool = False,
     from teapluck.drivers.sim import PacedSource
 
     stage = VisionStage.from_config(cfg.vision)  # before the log starts: it may import and compile (numba)
-    recorder: Recorder = (McapRecorder(log_path, run_metadata(cfg, "sim", metadata), threaded=realtime,
+    recorder: Recorder = (McapRecorder(log_path, run_metadata(cfg, "sim", metadata, stage), threaded=realtime,
                                        **cfg.run.recorder_options())
                           if log_path else NullRecorder())
     if recorder_wrap is not None:
