@@ -220,15 +220,19 @@ class SimPositioner(Positioner):
 class SimSource(EventSource):
     """Event source of a simulated run, in virtual time.
 
-    ``on_frame(frame) -> Detections`` is the vision pipeline (it also records
-    the frame); the source calls it at the camera's rate.
+    ``on_frame(frame) -> Detections | None`` takes each frame at the camera's
+    rate (it records it) and may return its detections at once. ``vision``,
+    if given, models vision taking time: ``vision.due()`` is when the frame it
+    analyses has its result (None: idle), ``vision.complete(t)`` returns that
+    Detections event at that time.
     """
 
     def __init__(self, world: SimWorld, finger: SimFinger, positioner: SimPositioner,
                  camera: SyntheticCamera, fps: float,
-                 on_frame: Callable[[Frame], Detections], clock=None) -> None:
+                 on_frame: Callable[[Frame], Detections | None], clock=None, vision=None) -> None:
         self.world, self.finger, self.positioner, self.camera = world, finger, positioner, camera
         self.on_frame = on_frame
+        self.vision = vision
         self.clock = clock
         self.frame_period_ns = int(round(NS_PER_S / fps))
         self.t_ns = 0  # physics time
@@ -259,13 +263,16 @@ class SimSource(EventSource):
             ev, self.interrupt = self.interrupt, None
             return ev
         # The earliest of the streams; on a tie the lower number goes first
-        # (injected -1, positioner 0, force 1, status 2, frame 3). Written out
-        # rather than min() over a list: this runs for every event.
+        # (injected -1, positioner 0, force 1, status 2, frame 3, vision 4).
+        # Written out rather than min() over a list: this runs for every event.
         t, which = self.next_sample, 1
         if self.next_status < t:
             t, which = self.next_status, 2
         if self.next_frame < t:
             t, which = self.next_frame, 3
+        due = self.vision.due() if self.vision is not None else None
+        if due is not None and due < t:
+            t, which = due, 4
         pending = self.positioner.pending
         if pending is not None and pending[0] <= t:
             t, which = pending[0], 0
@@ -293,9 +300,12 @@ class SimSource(EventSource):
         if which == 2:
             self.next_status += self.finger.status_period_ns
             return MotorStatus(t, t // 1000, ph.motor_states())
+        if which == 4:
+            return self.vision.complete(t)
         self.next_frame += self.frame_period_ns
         ev = self.on_frame(self.camera.read(t))
-        # no detections for this frame (the vision stage was not wanted): go on
+        # no detections for this frame now (vision not wanted, or busy, or its
+        # result comes later): go on
         return ev if ev is not None else self.next_event(until_ns)
 
     def _set_clock(self, t: int) -> None:

@@ -245,12 +245,14 @@ class SimConfig:
     lighting: str = "normal"  # normal | strong | shade
     fault: str = "none"  # one of SIM_FAULTS
     fault_at_s: float = 0.0  # when the fault starts (device time)
+    vision_latency_ms: float = 0.0  # a frame's detections come this long after it (the model's cost)
 
     def check(self) -> None:
         if self.fault not in SIM_FAULTS:
             raise ConfigError(f"sim.fault: must be one of {', '.join(SIM_FAULTS)}, got {self.fault!r}")
         if self.fault_at_s < 0:
             raise ConfigError("sim.fault_at_s: must be >= 0")
+        _range("sim.vision_latency_ms", self.vision_latency_ms, 0.0, 5000.0, "ms")
         _range("sim.shoots", self.shoots, 1, 500, "")
         if self.force_noise_n < 0:
             raise ConfigError("sim.force_noise_n: must be >= 0")

@@ -1,9 +1,10 @@
 """A live run: the real finger over its serial link, a camera, a positioner.
 
 Threads: the finger's reader and heartbeat (in the driver), the camera (grab
--> record the frame -> vision -> detections event), the positioner, the
-recorder's writer, and **one** core thread that dispatches everything from
-one queue. The main thread only waits, prints status, and turns SIGINT and
+-> record every frame -> offer it to vision), vision (the latest frame ->
+detections event, :class:`~teapluck.runtime.vision_worker.VisionWorker`), the
+positioner, the recorder's writer, and **one** core thread that dispatches
+everything from one queue. The main thread only waits, prints status, and turns SIGINT and
 SIGTERM into a stop event, so the stop command leaves as soon as the core
 takes it -- well within 100 ms of the signal.
 """
@@ -28,6 +29,7 @@ from teapluck.runtime.events import PositionerArrived, Start, StopRequest
 from teapluck.runtime.machine import Plucker
 from teapluck.runtime.recorder import McapRecorder, NullRecorder, Recorder
 from teapluck.runtime.run import FramePipeline, RunResult, looking, run_metadata
+from teapluck.runtime.vision_worker import VisionWorker
 from teapluck.vision.stage import VisionStage
 
 SIGNALS = {signal.SIGINT: 130, signal.SIGTERM: 143}
@@ -38,10 +40,11 @@ class LiveError(Exception):
 
 
 class CameraThread:
-    """Grabs frames, records them, runs vision, queues detections."""
+    """Grabs frames, records each and offers it to vision: it never waits on
+    vision, so frames are recorded at the camera's rate."""
 
-    def __init__(self, camera: Camera, pipeline: FramePipeline, source: QueueSource) -> None:
-        self.camera, self.pipeline, self.source = camera, pipeline, source
+    def __init__(self, camera: Camera, pipeline: FramePipeline) -> None:
+        self.camera, self.pipeline = camera, pipeline
         self._stop = threading.Event()
         self.frames = 0
         self.error: str | None = None
@@ -60,9 +63,7 @@ class CameraThread:
                 return
             if frame is None:
                 continue
-            det = self.pipeline(frame)
-            if det is not None:
-                self.source.put(det)
+            self.pipeline(frame)
             self.frames += 1
 
     def close(self) -> None:
@@ -158,7 +159,8 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
              on_status: Callable[..., None] | None = None,
              status_period_s: float = 0.25, install_signals: bool = True,
              clock: MonotonicClock | None = None, stop_event: threading.Event | None = None,
-             recorder_wrap: Callable[[Recorder], Recorder] | None = None) -> tuple[RunResult, int]:
+             recorder_wrap: Callable[[Recorder], Recorder] | None = None,
+             stage: VisionStage | None = None) -> tuple[RunResult, int]:
     """Run on real hardware (or the emulator) until done, a fault, or a stop.
 
     Returns the result and the exit status (0 done, 1 fault, 130/143 signal).
@@ -167,11 +169,13 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
     ``finger`` defaults to :class:`~teapluck.drivers.serial_finger.SerialFinger`
     on ``cfg.finger.port``. Raises :class:`LiveError` when it cannot start;
     whatever happens after the start, the finger is left safe and the log is
-    finished.
+    finished. ``stage``: the vision stage, if the caller built it (default:
+    from ``cfg.vision``).
     """
     clock = clock or MonotonicClock()
     source = QueueSource(clock)
-    stage = VisionStage.from_config(cfg.vision)  # before the finger streams: it may import and compile (numba)
+    # before the finger streams: building a stage may import and compile (numba)
+    stage = stage or VisionStage.from_config(cfg.vision)
     if camera is None and cfg.camera.kind == "synthetic":
         # a synthetic scene does not see what the real finger plucks: the
         # camera cannot verify outcomes (recorded in the log's config)
@@ -192,6 +196,7 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
         raise LiveError(str(e)) from e
     recorder: Recorder = NullRecorder()
     cam_thread: CameraThread | None = None
+    worker: VisionWorker | None = None
     positioner: Positioner | None = None
     got: list[int] = []
     old_handlers: dict[int, Any] = {}
@@ -217,9 +222,9 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
             positioner = TravelPositioner(source, clock, cfg.positioner.speed_mm_s)
         core = Core(source, finger, positioner, recorder, stale_after_ns=ms(cfg.timeouts.sensor_stale_ms))
         machine = Plucker(core, cfg)
-        pipeline = FramePipeline(stage, recorder, cfg.camera.encoding, cfg.camera.jpeg_quality,
-                                 looking(machine))
-        cam_thread = CameraThread(camera, pipeline, source).start()
+        pipeline = FramePipeline(stage, recorder, cfg.camera.encoding, cfg.camera.jpeg_quality)
+        worker = pipeline.vision = VisionWorker(pipeline.analyse, source.put, clock, looking(machine)).start()
+        cam_thread = CameraThread(camera, pipeline).start()
 
         if install_signals and threading.current_thread() is threading.main_thread():
             def on_signal(signum: int, frame: Any) -> None:
@@ -255,7 +260,8 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
             if on_status is not None:
                 on_status(core, machine, camera)
         summary = {**machine.summary(), "exit_reason": core.exit_reason, "t_ns": core.now_ns,
-                   "counters": finger.counters(), "dropped_frames": getattr(camera, "dropped", 0)}
+                   "counters": finger.counters(), "dropped_frames": getattr(camera, "dropped", 0),
+                   "vision": worker.stats()}
         recorder.summary(summary)
         result = RunResult(core.exit_reason, machine.attempts, summary, log, finger.counters())
         if errors:
@@ -269,6 +275,8 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
         finger.close()  # motors stop, grippers open
         if cam_thread is not None:
             cam_thread.close()
+        if worker is not None:
+            worker.close()
         if positioner is not None:
             positioner.close()
         recorder.close()

@@ -19,10 +19,12 @@ from teapluck.drivers.camera import Frame
 from teapluck.runtime.clock import VirtualClock, ms
 from teapluck.runtime.config import Config
 from teapluck.runtime.core import Core, EventSource
-from teapluck.runtime.events import Detections, Start
+from teapluck.runtime.events import Start
 from teapluck.runtime.machine import Plucker
 from teapluck.runtime.recorder import McapRecorder, NullRecorder, Recorder
+from teapluck.runtime.vision_worker import SimVision
 from teapluck.vision.stage import VisionStage
+from teapluck.vision.targets import Target
 
 
 def software_version() -> str:
@@ -46,32 +48,38 @@ class RunResult:
 
 
 class FramePipeline:
-    """Frame -> (record the encoded frame) -> vision -> Detections event.
+    """Frame -> record the encoded frame -> offer it to vision.
 
-    Runs on whichever thread delivers frames (the camera's own in a live run),
-    so the core only ever sees detections. Every frame is recorded; the
-    vision stage runs only while ``wanted()`` says the machine is looking
-    (detecting a target, or checking a pluck): during the clamp and the pull
-    the camera thread then does nothing but encode, and leaves the CPU (and
-    the GIL) to the force path.
+    Runs on whichever thread delivers frames (the camera's own in a live run,
+    the simulation's in a simulated one). Every frame is recorded; vision
+    (a :class:`~teapluck.runtime.vision_worker.VisionWorker` or
+    :class:`~teapluck.runtime.vision_worker.SimVision`, calling
+    :meth:`analyse`) takes the latest frame when it is free and the machine
+    is looking (detecting a target, or checking a pluck), and its result
+    reaches the core as a Detections event: the core only ever sees
+    detections.
     """
 
     def __init__(self, stage: VisionStage, recorder: Recorder, encoding: str = "jpeg",
-                 jpeg_quality: int = 90, wanted: Callable[[], bool] | None = None) -> None:
+                 jpeg_quality: int = 90, vision: Any = None) -> None:
         self.stage, self.recorder = stage, recorder
         self.encoding, self.quality = encoding, jpeg_quality
-        self.wanted = wanted
+        self.vision = vision  # has offer(frame)
 
-    def __call__(self, frame: Frame) -> Detections | None:
+    def record(self, frame: Frame) -> None:
         ext = ".png" if self.encoding == "png" else ".jpg"
         params = [cv2.IMWRITE_JPEG_QUALITY, self.quality] if ext == ".jpg" else []
         ok, buf = cv2.imencode(ext, frame.image, params)
         if ok:
             self.recorder.frame(frame.index, frame.t_ns, buf.tobytes(), self.encoding)
-        if self.wanted is not None and not self.wanted():
-            return None
-        targets = self.stage(frame.image)
-        return Detections(frame.t_ns, frame.index, frame.t_ns, targets)
+
+    def analyse(self, frame: Frame) -> tuple[Target, ...]:
+        return self.stage(frame.image)
+
+    def __call__(self, frame: Frame) -> None:
+        self.record(frame)
+        if self.vision is not None:
+            self.vision.offer(frame)
 
 
 def looking(machine: Any) -> Callable[[], bool]:
@@ -115,7 +123,8 @@ def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None
     camera = SyntheticCamera(scene, np.random.default_rng(rng.integers(2**63)))
     pipeline = FramePipeline(stage or VisionStage.from_config(cfg.vision), recorder,
                              cam.encoding, cam.jpeg_quality)
-    source = SimSource(world, finger, positioner, camera, cam.fps, pipeline, clock)
+    vision = pipeline.vision = SimVision(pipeline.analyse, ms(sim.vision_latency_ms))
+    source = SimSource(world, finger, positioner, camera, cam.fps, pipeline, clock, vision)
     core_source: EventSource = source
     core_finger: Any = finger
     if sim.fault in LINK_FAULTS:
@@ -124,7 +133,7 @@ def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None
     core = Core(core_source, core_finger, positioner, recorder,
                 stale_after_ns=ms(cfg.timeouts.sensor_stale_ms))
     machine = Plucker(core, cfg)
-    pipeline.wanted = looking(machine)
+    vision.wanted = looking(machine)
     finger.connect(None)
     return core, machine, source, world
 
