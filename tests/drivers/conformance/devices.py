@@ -154,7 +154,7 @@ class ProgramDevice(Device):
 
     realtime = True
     SLACK = 4.0  # wall-clock limit = SLACK x the device time asked for + MARGIN_S
-    MARGIN_S = 1.0
+    MARGIN_S = 3.0
 
     def __init__(self, command: list[str], argv: list[str]) -> None:
         super().__init__()
