@@ -536,10 +536,10 @@ def main(argv: list[str] | None = None) -> int:
             pass
         os.symlink(port, args.link)
     stop = threading.Event()
-    # Both explicitly: a process started in the background by a shell inherits
+    # Explicitly: a process started in the background by a shell inherits
     # SIGINT as *ignored*, and Python then never raises KeyboardInterrupt.
-    for sg in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sg, lambda *_: stop.set())
+    for sg in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sg, lambda signum, frame: _on_stop_signal(stop, signum))
     emu.start()
     print(port, flush=True)
     try:
@@ -556,9 +556,31 @@ def main(argv: list[str] | None = None) -> int:
             except OSError:
                 pass
     fw = emu.firmware
-    print(f"stopped: {len(fw.history)} stems, watchdog trips {fw.watchdog_trips}, "
-          f"{emu.counters}", flush=True)
+    try:
+        print(f"stopped: {len(fw.history)} stems, watchdog trips {fw.watchdog_trips}, "
+              f"{emu.counters}", flush=True)
+    except OSError:  # nobody reads our output any more (a closed pipe): nothing to say it to
+        pass
     return 0
+
+
+SHUTDOWN_GRACE_S = 3.0
+
+
+def _on_stop_signal(stop: threading.Event, signum: int) -> None:
+    """A stop signal ends the process, always: the first one asks the loop to
+    stop and gives the shutdown ``SHUTDOWN_GRACE_S`` (after which the process
+    exits anyway: a blocked write to an unread pipe must not keep it alive);
+    a second one exits at once."""
+    if stop.is_set():
+        os._exit(128 + signum)
+    stop.set()
+
+    def exit_later() -> None:
+        if not threading.Event().wait(SHUTDOWN_GRACE_S):
+            os._exit(128 + signum)
+
+    threading.Thread(target=exit_later, name="shutdown-guard", daemon=True).start()
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -2,14 +2,16 @@
 
 A thin layer over :mod:`teapluck.runtime.run`: parse flags, build the
 configuration, run, print the outcome table. Exit status: 0 when the run
-completed, 1 when it ended in a fault, 2 for bad input, 130/143 when stopped
-by SIGINT/SIGTERM.
+completed, 1 when it ended in a fault, 2 for bad input, 130/143/129 when
+stopped by SIGINT/SIGTERM/SIGHUP (caught from the first line of :func:`main`:
+a signal during start-up stops the run before its first step).
 """
 from __future__ import annotations
 
 import argparse
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -17,7 +19,7 @@ from typing import Any
 from teapluck.runtime.config import ConfigError, load_config
 
 EXIT_OK, EXIT_FAULT, EXIT_USAGE = 0, 1, 2
-SIGNAL_EXIT = {signal.SIGINT: 130, signal.SIGTERM: 143}
+SIGNAL_EXIT = {signal.SIGINT: 130, signal.SIGTERM: 143, signal.SIGHUP: 129}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -43,7 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one setting, e.g. --set control.clamp_force_n=3.5 (repeatable)")
     p.add_argument("--print-config", action="store_true", help="print the effective configuration and exit")
-    p.add_argument("--quiet", action="store_true", help="print only errors (no status line, no table)")
+    p.add_argument("--quiet", action="store_true",
+                   help="no status line and no table; errors and why the run ended still go to stderr")
     p.add_argument("--status", action="store_true",
                    help="show the live status line even when stderr is not a terminal")
     p.add_argument("--view", action="store_true",
@@ -98,7 +101,26 @@ def format_table(attempts: list[dict[str, Any]], summary: dict[str, Any]) -> str
     return "\n".join(rows)
 
 
+def _catch_early_signals() -> tuple[list[int], dict[int, Any]]:
+    """Note stop signals from the very start, before the run's own handlers
+    are in place (imports, vision compile, connecting); the run honours them."""
+    early: list[int] = []
+    old: dict[int, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+        old = {s: signal.signal(s, lambda signum, frame: early.append(signum)) for s in SIGNAL_EXIT}
+    return early, old
+
+
 def main(argv: list[str] | None = None) -> int:
+    early, old = _catch_early_signals()
+    try:
+        return _main(argv, early)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _main(argv: list[str] | None, early: list[int]) -> int:
     args = build_parser().parse_args(argv)
     err = sys.stderr
     if args.list_ports:
@@ -117,8 +139,8 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     log = None if args.no_log else Path(args.log or time.strftime("teapluck-%Y%m%d-%H%M%S.mcap"))
     if args.port:
-        return _run_port(cfg, log, args)
-    return _run_sim(cfg, log, args)
+        return _run_port(cfg, log, args, early)
+    return _run_sim(cfg, log, args, early)
 
 
 class _Status:
@@ -155,7 +177,9 @@ def _viewer_wrap(args: argparse.Namespace):
 
 
 def _report(result: Any, log: Path | None, args: argparse.Namespace) -> None:
-    if args.quiet:
+    if args.quiet:  # no table; but a run that did not complete says why
+        if result.faulted or not result.exit_reason.startswith("completed"):
+            print(f"teapluck-run: ended: {result.exit_reason}", file=sys.stderr)
         return
     print(format_table(result.attempts, result.summary))
     print(f"\nended: {result.exit_reason}")
@@ -163,12 +187,12 @@ def _report(result: Any, log: Path | None, args: argparse.Namespace) -> None:
         print(f"log: {log}")
 
 
-def _run_sim(cfg, log: Path | None, args: argparse.Namespace) -> int:
+def _run_sim(cfg, log: Path | None, args: argparse.Namespace, early: list[int]) -> int:
     from teapluck.runtime.events import StopRequest
     from teapluck.runtime.recorder import RecorderError
     from teapluck.runtime.run import run_sim
 
-    got_signal: list[int] = []
+    got_signal: list[int] = early  # caught since main() began
     holder: dict[str, Any] = {}
 
     def on_signal(signum: int, frame: Any) -> None:
@@ -177,11 +201,16 @@ def _run_sim(cfg, log: Path | None, args: argparse.Namespace) -> int:
         if src is not None:
             src.interrupt = StopRequest(src.t_ns, signal.Signals(signum).name)
 
+    def on_source(src: Any) -> None:
+        holder["source"] = src
+        if got_signal:  # came while the run was being built: its first step is the stop
+            src.interrupt = StopRequest(src.t_ns, signal.Signals(got_signal[0]).name)
+
     status = _Status(args, cfg.run.plucks)
     old = {s: signal.signal(s, on_signal) for s in SIGNAL_EXIT}
     try:
         result = run_sim(cfg, log, realtime=args.realtime, recorder_wrap=_viewer_wrap(args),
-                         on_source=lambda s: holder.__setitem__("source", s), on_status=status)
+                         on_source=on_source, on_status=status)
     except RecorderError as e:
         print(f"teapluck-run: {e}", file=sys.stderr)
         return EXIT_USAGE
@@ -208,17 +237,24 @@ def _ask_operator(x_mm: float, y_mm: float, confirm: Any) -> None:
     threading.Thread(target=wait, name="operator", daemon=True).start()
 
 
-def _run_port(cfg, log: Path | None, args: argparse.Namespace) -> int:
+def _run_port(cfg, log: Path | None, args: argparse.Namespace, early: list[int]) -> int:
     from teapluck.runtime.live import LiveError, run_live
 
     status = _Status(args, cfg.run.plucks)
     try:
         result, code = run_live(cfg, log, positioner_ask=_ask_operator, on_status=status,
-                                recorder_wrap=_viewer_wrap(args))
+                                recorder_wrap=_viewer_wrap(args), pending_signals=tuple(early))
     except LiveError as e:
         status.done()
         print(f"teapluck-run: {e}", file=sys.stderr)
+        sig = e.signum or (early[0] if early else None)
+        if sig is not None:  # stopped while starting: the signal's status, not a usage error
+            return SIGNAL_EXIT.get(sig, EXIT_USAGE)
         return EXIT_USAGE
+    except KeyboardInterrupt:  # a SIGINT before any handler of ours was in place
+        status.done()
+        print("teapluck-run: interrupted during start-up; the finger was not driven", file=sys.stderr)
+        return SIGNAL_EXIT[signal.SIGINT]
     status.done()
     _report(result, log, args)
     c = result.counters

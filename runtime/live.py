@@ -3,9 +3,12 @@
 Threads: the finger's reader and heartbeat (in the driver), the camera (grab
 -> record the frame -> vision -> detections event), the positioner, the
 recorder's writer, and **one** core thread that dispatches everything from
-one queue. The main thread only waits, prints status, and turns SIGINT and
-SIGTERM into a stop event, so the stop command leaves as soon as the core
-takes it -- well within 100 ms of the signal.
+one queue. The main thread only waits, prints status, and turns SIGINT,
+SIGTERM and SIGHUP into a stop event, so the stop command leaves as soon as
+the core takes it -- well within 100 ms of the signal. The handlers are in
+place from the first line of :func:`run_live`: a signal during start-up
+(vision compile, handshake) is queued and stops the run before its first
+step, with the log finished and its summary written.
 """
 from __future__ import annotations
 
@@ -30,11 +33,14 @@ from teapluck.runtime.recorder import McapRecorder, NullRecorder, Recorder
 from teapluck.runtime.run import FramePipeline, RunResult, looking, run_metadata
 from teapluck.vision.stage import VisionStage
 
-SIGNALS = {signal.SIGINT: 130, signal.SIGTERM: 143}
+SIGNALS = {signal.SIGINT: 130, signal.SIGTERM: 143, signal.SIGHUP: 129}
 
 
 class LiveError(Exception):
-    """A live run could not start (port, camera, log)."""
+    """A live run could not start (port, camera, log). ``signum``: the stop
+    signal that came while it was starting, if one did."""
+
+    signum: int | None = None
 
 
 class CameraThread:
@@ -158,10 +164,13 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
              on_status: Callable[..., None] | None = None,
              status_period_s: float = 0.25, install_signals: bool = True,
              clock: MonotonicClock | None = None, stop_event: threading.Event | None = None,
-             recorder_wrap: Callable[[Recorder], Recorder] | None = None) -> tuple[RunResult, int]:
+             recorder_wrap: Callable[[Recorder], Recorder] | None = None,
+             pending_signals: tuple[int, ...] = ()) -> tuple[RunResult, int]:
     """Run on real hardware (or the emulator) until done, a fault, or a stop.
 
-    Returns the result and the exit status (0 done, 1 fault, 130/143 signal).
+    Returns the result and the exit status (0 done, 1 fault, 130/143/129
+    SIGINT/SIGTERM/SIGHUP). ``pending_signals``: signals the caller caught
+    before this was called; they stop the run as if they came now.
     ``on_status(core, machine, camera)`` is called from the main thread every
     ``status_period_s`` (display only).
     ``finger`` defaults to :class:`~teapluck.drivers.serial_finger.SerialFinger`
@@ -171,6 +180,35 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
     """
     clock = clock or MonotonicClock()
     source = QueueSource(clock)
+    got: list[int] = []
+    old_handlers: dict[int, Any] = {}
+
+    def on_signal(signum: int, frame: Any = None) -> None:
+        got.append(signum)
+        source.put(StopRequest(clock.now_ns(), signal.Signals(signum).name))
+
+    if install_signals and threading.current_thread() is threading.main_thread():
+        old_handlers = {sg: signal.signal(sg, on_signal) for sg in SIGNALS}
+    for sg in pending_signals:
+        on_signal(sg)
+    try:
+        return _run_live(cfg, log, clock, source, got, finger=finger, camera=camera,
+                         positioner_ask=positioner_ask, on_status=on_status,
+                         status_period_s=status_period_s, stop_event=stop_event,
+                         recorder_wrap=recorder_wrap)
+    except LiveError as e:
+        e.signum = got[0] if got else None
+        raise
+    finally:
+        for sg, h in old_handlers.items():
+            signal.signal(sg, h)
+
+
+def _run_live(cfg: Config, log: Path | None, clock: MonotonicClock, source: QueueSource, got: list[int], *,
+              finger: Finger | None, camera: Camera | None, positioner_ask: Callable | None,
+              on_status: Callable[..., None] | None, status_period_s: float,
+              stop_event: threading.Event | None,
+              recorder_wrap: Callable[[Recorder], Recorder] | None) -> tuple[RunResult, int]:
     stage = VisionStage.from_config(cfg.vision)  # before the finger streams: it may import and compile (numba)
     if camera is None and cfg.camera.kind == "synthetic":
         # a synthetic scene does not see what the real finger plucks: the
@@ -193,8 +231,6 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
     recorder: Recorder = NullRecorder()
     cam_thread: CameraThread | None = None
     positioner: Positioner | None = None
-    got: list[int] = []
-    old_handlers: dict[int, Any] = {}
     try:
         meta = run_metadata(cfg, "live", {"firmware": finger.info, "epoch_ns": clock.epoch_ns,
                                           "calibration": cfg.to_dict()["calibration"]})
@@ -220,13 +256,6 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
         pipeline = FramePipeline(stage, recorder, cfg.camera.encoding, cfg.camera.jpeg_quality,
                                  looking(machine))
         cam_thread = CameraThread(camera, pipeline, source).start()
-
-        if install_signals and threading.current_thread() is threading.main_thread():
-            def on_signal(signum: int, frame: Any) -> None:
-                got.append(signum)
-                source.put(StopRequest(clock.now_ns(), signal.Signals(signum).name))
-            old_handlers = {sg: signal.signal(sg, on_signal) for sg in SIGNALS}
-
         source.put(Start(clock.now_ns()))
         errors: list[BaseException] = []
         # Hand the GIL over every 0.1 ms instead of 5 ms, so a force sample
@@ -264,8 +293,6 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
         if "switch" in locals():
             sys.setswitchinterval(switch)
             gc.unfreeze()
-        for sg, h in old_handlers.items():
-            signal.signal(sg, h)
         finger.close()  # motors stop, grippers open
         if cam_thread is not None:
             cam_thread.close()

@@ -3,6 +3,8 @@ the firmware emulator, a camera thread, the positioner, the core thread and
 the threaded recorder -- the code that drives the real rig."""
 from __future__ import annotations
 
+import pytest
+
 from simhelpers import small_config
 from teapluck.drivers.emulator import Emulator, LinkFaults
 from teapluck.drivers.physics import FingerParams
@@ -66,10 +68,14 @@ def test_one_percent_corruption_still_completes(tmp_path):
     assert check_log(log).ok
 
 
-def test_stuck_sensor_over_emulator_ends_safe(tmp_path):
-    with Emulator(seed=6, params=FingerParams(stuck_sensor_at_s=0.0)) as emu:
-        log, res, code = _live(tmp_path, emu)
-    assert code == 1 and res.faulted
+@pytest.mark.parametrize("at_s", [0.0, 2.0])
+def test_stuck_sensor_over_emulator_ends_in_its_fault(tmp_path, at_s):
+    """teapluck-device-sim --stuck-sensor-at S: the raw reading freezes at its
+    last count; the run halts in fault_sensor_stuck (not 'completed' after
+    three 'jaws closed on nothing')."""
+    with Emulator(seed=6, params=FingerParams(stuck_sensor_at_s=at_s)) as emu:
+        log, res, code = _live(tmp_path, emu, plucks=5)
+    assert code == 1 and res.faulted and "force sensor stuck" in res.exit_reason, res.exit_reason
     trans = [m.data for m in LogReader(log).messages() if m.topic == "/machine/transition"]
-    assert trans[-1]["dest"].startswith("fault_")
+    assert trans[-1]["dest"] == "fault_sensor_stuck"
     assert check_log(log).ok
