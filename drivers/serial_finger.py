@@ -37,13 +37,12 @@ import errno
 import math
 import threading
 import time
-from dataclasses import dataclass, field
-from urllib.parse import urlsplit
 
 import serial
 import serial.tools.list_ports
 
 from teapluck.drivers import protocol as P
+from teapluck.drivers.link_guard import RESTART_BACK_US, TypedDecoder, check_hello_limits, check_url
 from teapluck.drivers.port_lock import PortInUse, PortLock
 from teapluck.drivers.finger import (
     Command, EmergencyStop, EventSink, Finger, FingerCommandError, FingerConnectError, Home,
@@ -87,43 +86,6 @@ def command_to_message(cmd: Command) -> P.Message:
     raise FingerCommandError(f"command {cmd.name!r} has no wire message")
 
 
-RESTART_BACK_US = 100_000
-"""A device clock that goes back by more than this (and is no 32-bit wrap)
-means the device restarted."""
-
-
-@dataclass
-class _Decoder(P.Decoder):
-    """The codec's decoder, remembering the type byte of each malformed frame
-    (a HELLO_REPLY the host cannot read is a protocol mismatch, not a baud rate)."""
-
-    malformed_types: dict[int, int] = field(default_factory=dict)
-
-    def _parse(self, chunk: bytes) -> P.Packet | None:
-        before = self.malformed
-        pkt = super()._parse(chunk)
-        if pkt is None and self.malformed != before:
-            body = P.cobs_decode(chunk)
-            if body:
-                self.malformed_types[body[0]] = self.malformed_types.get(body[0], 0) + 1
-        return pkt
-
-
-def check_url(url: str) -> None:
-    """A clear error for a network URL whose TCP port cannot exist (pyserial's
-    own message for it names neither the port nor the range)."""
-    if "://" not in url or url.startswith(("loop://", "spy://", "alt://", "hwgrep://")):
-        return
-    try:
-        parts = urlsplit(url)
-        port = parts.port
-    except ValueError:
-        port = -1
-    if parts.scheme in ("socket", "rfc2217") and (port is None or not 1 <= port <= 65535):
-        raise FingerConnectError(f"{url}: the TCP port must be a number within 1..65535 "
-                                 f"(expected {parts.scheme}://HOST:PORT)")
-
-
 class _Waiter:
     __slots__ = ("event", "reply", "t_ns")
 
@@ -149,7 +111,7 @@ class SerialFinger(Finger):
         self.max_speed = math.inf
         self._port: serial.SerialBase | None = None
         self._sink: EventSink | None = None
-        self._dec = _Decoder()
+        self._dec = TypedDecoder()
         self._lock = PortLock(url)
         self._wlock = threading.Lock()  # one writer at a time; guards _seq
         self._cmd_lock = threading.Lock()  # one acknowledged exchange at a time
@@ -278,12 +240,7 @@ class SerialFinger(Finger):
             raise FingerConnectError(
                 f"{self.url}: the device speaks protocol version {r.protocol}, this host speaks "
                 f"{P.PROTOCOL_VERSION}: update the firmware or teapluck so they match")
-        for what, v, lo, hi in (("max_speed", r.max_speed, 1, 10_000_000), ("adc_bits", r.adc_bits, 1, 32),
-                                ("max_rate_hz", r.max_rate_hz, 10, 65535)):
-            if not lo <= v <= hi:
-                raise FingerConnectError(
-                    f"{self.url}: the device reports {what} {v} at the handshake (must be within "
-                    f"{lo}..{hi}): its firmware is misconfigured; this host will not drive it")
+        check_hello_limits(self.url, r)
         fw = f"{r.fw_major}.{r.fw_minor}.{r.fw_patch}"
         self.max_speed = float(r.max_speed)
         self.info.update(firmware=r.name, firmware_version=fw, protocol=r.protocol, port=self.url,

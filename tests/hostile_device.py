@@ -312,7 +312,8 @@ class WriteLog:
     """Every frame the host writes, with its time: wraps the pyserial port a
     SerialFinger opened (a fake link in front of the real one)."""
 
-    frames: list[tuple[int, int]] = field(default_factory=list)  # (time.monotonic_ns(), type)
+    # (time.monotonic_ns(), the writing thread's time.thread_time_ns(), its ident, type)
+    frames: list[tuple[int, int, int, int]] = field(default_factory=list)
 
     def wrap_port(self, port: object) -> None:
         log = self
@@ -322,7 +323,8 @@ class WriteLog:
             for chunk in bytes(data).split(b"\x00"):
                 got = parse(chunk) if chunk else None
                 if got is not None:
-                    log.frames.append((time.monotonic_ns(), got[0]))
+                    log.frames.append((time.monotonic_ns(), time.thread_time_ns(), threading.get_ident(),
+                                       got[0]))
             return real_write(data)
 
         port.write = write  # type: ignore[attr-defined]

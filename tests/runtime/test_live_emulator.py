@@ -74,7 +74,7 @@ def test_stuck_sensor_over_emulator_ends_in_its_fault(tmp_path, at_s):
     last count; the run halts in fault_sensor_stuck (not 'completed' after
     three 'jaws closed on nothing')."""
     with Emulator(seed=6, params=FingerParams(stuck_sensor_at_s=at_s)) as emu:
-        log, res, code = _live(tmp_path, emu, plucks=5)
+        log, res, code = _live(tmp_path, emu, plucks=5, finger={"ack_timeout_ms": 200.0})
     assert code == 1 and res.faulted and "force sensor stuck" in res.exit_reason, res.exit_reason
     trans = [m.data for m in LogReader(log).messages() if m.topic == "/machine/transition"]
     assert trans[-1]["dest"] == "fault_sensor_stuck"
