@@ -9,6 +9,7 @@ function of (scene, seed).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import cv2
@@ -33,6 +34,7 @@ class Shoot:
     angle: float  # degrees from vertical
     pick: tuple[float, float]
     remnant: bool = False  # torn: only the lower leaf is left
+    reach_px: float = 0.0  # the finger also holds it this far from ``pick`` (0: the rig's grip tolerance)
 
 
 @dataclass
@@ -74,6 +76,15 @@ class Scene:
             elif remnant:
                 out.append(replace(s, remnant=True))
         return replace(self, shoots=out)
+
+    def grip(self, s: Shoot, x: float, y: float) -> tuple[float, float]:
+        """The finger placed at (x, y) px and shoot ``s``: (how far from its
+        stem, where along the stem it closes), px: its picking point."""
+        return math.hypot(s.pick[0] - x, s.pick[1] - y), y - s.pick[1]
+
+    def next_bush(self, rng: np.random.Generator, n: int) -> "Scene":
+        """The scene of a fresh bush: ``n`` new shoots, the same lighting and variety."""
+        return Scene.random(rng, self.width, self.height, n, self.lighting, self.variety_hue)
 
     def render(self) -> tuple[np.ndarray, np.ndarray]:
         """(BGR uint8 image, ground-truth mask of tender pixels)."""

@@ -70,19 +70,21 @@ class SimWorld:
         positioning made along the stem plus the stem's own."""
         self.settle()
         px, py = x_mm / self.mm_per_px, y_mm / self.mm_per_px
-        best, best_d = None, float("inf")
+        best, best_d, best_along = None, float("inf"), 0.0
         for s in self.scene.shoots:
             if s.remnant:
                 continue
-            d = math.hypot(s.pick[0] - px, s.pick[1] - py) * self.mm_per_px
+            # how far beyond its reach: a shoot reaches the rig's grip tolerance, or reach_px
+            off, along_px = self.scene.grip(s, px, py)
+            d = off * self.mm_per_px - max(self.grip_tolerance_mm, s.reach_px * self.mm_per_px)
             if d < best_d:
-                best, best_d = s, d
-        if best is None or best_d > self.grip_tolerance_mm:
+                best, best_d, best_along = s, d, along_px
+        if best is None or best_d > 0:
             self.shoot_at_finger = None
             self.physics.load_stem(None)
             return
         stem = self.stems[best.id]
-        along = (py - best.pick[1]) * self.mm_per_px  # image y ~ along the stem
+        along = best_along * self.mm_per_px  # where along the stem the jaws close
         stem = type(stem)(**{**stem.__dict__,
                              "placement_error_mm": stem.placement_error_mm + along})
         self.shoot_at_finger = best.id
@@ -111,9 +113,7 @@ class SimWorld:
 
     def _next_bush(self) -> None:
         """The positioner has moved on to a fresh bush: a new scene and stems."""
-        sc = self.scene
-        self.scene = Scene.random(self.rng, sc.width, sc.height, self._shoots_per_bush,
-                                  sc.lighting, sc.variety_hue)
+        self.scene = self.scene.next_bush(self.rng, self._shoots_per_bush)
         self.stems = {s.id: self._dist.draw(self.rng) for s in self.scene.shoots}
         self.visited.clear()
         self.bushes += 1

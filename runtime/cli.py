@@ -39,6 +39,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-log", action="store_true", help="do not write a log")
     p.add_argument("--realtime", action="store_true",
                    help="with --sim: pace the simulation to the wall clock")
+    p.add_argument("--scene", metavar="PATH",
+                   help="with --sim: show the simulated camera real labelled tiles instead of synthetic "
+                        "scenes (sim.scene): a folder (images/ + labels/ YOLO polygons, e.g. "
+                        "../shared/data/tea_shoot) or one tile. The world's shoots sit at the labelled "
+                        "outlines, a plucked shoot is filled in from its surroundings, the frames are the "
+                        "tiles' size, and the world moves to the next tile when few shoots are left")
     p.add_argument("--config", metavar="FILE", help="teapluck.toml with any settings")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one setting, e.g. --set control.clamp_force_n=3.5 (repeatable)")
@@ -70,6 +76,8 @@ def make_config(args: argparse.Namespace):
         cfg.sim.seed = args.seed
     if args.port:
         cfg.finger.port = args.port
+    if args.scene is not None:
+        cfg.sim.scene = args.scene
     for item in args.set:
         key, eq, val = item.partition("=")
         if not eq or "." not in key:
@@ -117,6 +125,9 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     log = None if args.no_log else Path(args.log or time.strftime("teapluck-%Y%m%d-%H%M%S.mcap"))
     if args.port:
+        if args.scene is not None:
+            print("teapluck-run: --scene goes with --sim (a real camera sees the real canopy)", file=err)
+            return EXIT_USAGE
         return _run_port(cfg, log, args)
     return _run_sim(cfg, log, args)
 
@@ -164,6 +175,7 @@ def _report(result: Any, log: Path | None, args: argparse.Namespace) -> None:
 
 
 def _run_sim(cfg, log: Path | None, args: argparse.Namespace) -> int:
+    from teapluck.drivers.tiles import SceneError
     from teapluck.runtime.events import StopRequest
     from teapluck.runtime.recorder import RecorderError
     from teapluck.runtime.run import run_sim
@@ -182,7 +194,7 @@ def _run_sim(cfg, log: Path | None, args: argparse.Namespace) -> int:
     try:
         result = run_sim(cfg, log, realtime=args.realtime, recorder_wrap=_viewer_wrap(args),
                          on_source=lambda s: holder.__setitem__("source", s), on_status=status)
-    except RecorderError as e:
+    except (RecorderError, SceneError) as e:
         print(f"teapluck-run: {e}", file=sys.stderr)
         return EXIT_USAGE
     finally:

@@ -246,6 +246,7 @@ class SimConfig:
     fault: str = "none"  # one of SIM_FAULTS
     fault_at_s: float = 0.0  # when the fault starts (device time)
     vision_latency_ms: float = 0.0  # a frame's detections come this long after it (the model's cost)
+    scene: str = ""  # labelled real tiles (a folder, or one tile) for the camera; "" = synthetic scenes
 
     def check(self) -> None:
         if self.fault not in SIM_FAULTS:

@@ -98,13 +98,14 @@ def run_metadata(cfg: Config, mode: str, extra: dict[str, Any] | None = None,
 
 
 def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None,
-              stage: VisionStage | None = None):
+              stage: VisionStage | None = None, tiles: Any = None):
     """The simulated rig wired to a core and a machine, with the configured
     fault injected (``sim.fault``). Returns (core, machine, source, world);
     the caller runs ``core.run()``. ``source`` is the simulation's own source
     (for interrupts); the core may see it through a fault wrapper.
     ``stage``: the vision stage, if the caller built it already (default:
-    from ``cfg.vision``)."""
+    from ``cfg.vision``). ``tiles``: the real tiles of ``sim.scene``, if the
+    caller loaded them (a :class:`~teapluck.drivers.tiles.TileSet`)."""
     from teapluck.drivers.camera import SyntheticCamera
     from teapluck.drivers.physics import FingerParams, StemDistribution
     from teapluck.drivers.scenes import Scene
@@ -113,7 +114,13 @@ def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None
 
     rng = np.random.default_rng(cfg.sim.seed)
     cam, sim = cfg.camera, cfg.sim
-    scene = Scene.random(rng, cam.width, cam.height, sim.shoots, sim.lighting)
+    if sim.scene:  # real labelled tiles, the first one chosen by the seed
+        from teapluck.drivers.tiles import TileSet
+
+        tiles = tiles or TileSet.load(sim.scene)
+        scene: Any = tiles.scene(int(rng.integers(len(tiles))))
+    else:
+        scene = Scene.random(rng, cam.width, cam.height, sim.shoots, sim.lighting)
     params = FingerParams(steps_per_mm=cfg.control.steps_per_mm,
                           noise_counts=sim.force_noise_n * FingerParams.counts_per_newton)
     params, stems, tol = fault_params(sim.fault, sim.fault_at_s, params, StemDistribution())
@@ -154,6 +161,12 @@ def run_sim(cfg: Config, log_path: str | Path | None, *, realtime: bool = False,
     from teapluck.drivers.sim import PacedSource
 
     stage = VisionStage.from_config(cfg.vision)  # before the log starts: it may import and compile (numba)
+    tiles = None
+    if cfg.sim.scene:  # before the log starts too: a bad scene is refused, and the frames' size logged
+        from teapluck.drivers.tiles import TileSet
+
+        tiles = TileSet.load(cfg.sim.scene)
+        cfg.camera.width, cfg.camera.height = tiles.size
     recorder: Recorder = (McapRecorder(log_path, run_metadata(cfg, "sim", metadata, stage), threaded=realtime,
                                        **cfg.run.recorder_options())
                           if log_path else NullRecorder())
@@ -161,7 +174,7 @@ def run_sim(cfg: Config, log_path: str | Path | None, *, realtime: bool = False,
         recorder = recorder_wrap(recorder)
     clock = VirtualClock()
     try:
-        core, machine, source, world = build_sim(cfg, recorder, clock, stage)
+        core, machine, source, world = build_sim(cfg, recorder, clock, stage, tiles)
         if realtime:
             core.source = PacedSource(core.source)
         if on_source is not None:
