@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from teapluck.runtime.config import ConfigError, load_config
+from teapluck.runtime.config import REAL_FRAMES_MODEL, ConfigError, load_config
 
 EXIT_OK, EXIT_FAULT, EXIT_USAGE = 0, 1, 2
 SIGNAL_EXIT = {signal.SIGINT: 130, signal.SIGTERM: 143}
@@ -49,6 +49,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one setting, e.g. --set control.clamp_force_n=3.5 (repeatable)")
     p.add_argument("--print-config", action="store_true", help="print the effective configuration and exit")
+    p.epilog = (f"vision: vision.model = \"auto\" (the default) runs {REAL_FRAMES_MODEL!r} on real frames "
+                "(--port with a camera, --sim --scene) and the paper rule ('linear') on the synthetic scenes "
+                "it was designed for; --set vision.model=linear (or 'file' with vision.model_file) chooses; "
+                "the log records the model run, its name and SHA-256")
     p.add_argument("--quiet", action="store_true", help="print only errors (no status line, no table)")
     p.add_argument("--status", action="store_true",
                    help="show the live status line even when stderr is not a terminal")

@@ -129,11 +129,16 @@ class RecoveryConfig:
         _range("recovery.forget_after", self.forget_after, 1, 1_000_000, "attempts")
 
 
+REAL_FRAMES_MODEL = "linear"
+"""What ``vision.model = "auto"`` runs on real frames (a camera, ``--scene``
+tiles): ``"default"``, the shipped learned model, once it ships."""
+
+
 @dataclass
 class VisionConfig:
     """Segmentation (Eq. 4 by default) and detection."""
 
-    model: str = "linear"
+    model: str = "auto"  # auto: the learned model on real frames, the paper rule on synthetic scenes
     x: float = 0.764
     y: float = 0.392
     z: float = -1.157
@@ -143,8 +148,8 @@ class VisionConfig:
     model_file: str = ""
 
     def check(self) -> None:
-        if self.model not in ("linear", "file"):
-            raise ConfigError(f"vision.model: must be 'linear' or 'file', got {self.model!r}")
+        if self.model not in ("auto", "linear", "file"):
+            raise ConfigError(f"vision.model: must be 'auto', 'linear' or 'file', got {self.model!r}")
         if self.model == "file" and not self.model_file:
             raise ConfigError("vision.model_file: required when vision.model = 'file'")
         if self.min_area < 1 or self.max_area < self.min_area:

@@ -28,7 +28,7 @@ from teapluck.runtime.core import Core, QueueSource
 from teapluck.runtime.events import PositionerArrived, Start, StopRequest
 from teapluck.runtime.machine import Plucker
 from teapluck.runtime.recorder import McapRecorder, NullRecorder, Recorder
-from teapluck.runtime.run import FramePipeline, RunResult, looking, run_metadata
+from teapluck.runtime.run import FramePipeline, RunResult, looking, resolve_vision_model, run_metadata
 from teapluck.runtime.vision_worker import VisionWorker
 from teapluck.vision.stage import VisionStage
 
@@ -175,6 +175,7 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
     clock = clock or MonotonicClock()
     source = QueueSource(clock)
     # before the finger streams: building a stage may import and compile (numba)
+    resolve_vision_model(cfg, real_frames=camera is not None or cfg.camera.kind != "synthetic")
     stage = stage or VisionStage.from_config(cfg.vision)
     if camera is None and cfg.camera.kind == "synthetic":
         # a synthetic scene does not see what the real finger plucks: the

@@ -17,7 +17,7 @@ import numpy as np
 
 from teapluck.drivers.camera import Frame
 from teapluck.runtime.clock import VirtualClock, ms
-from teapluck.runtime.config import Config
+from teapluck.runtime.config import REAL_FRAMES_MODEL, Config
 from teapluck.runtime.core import Core, EventSource
 from teapluck.runtime.events import Start
 from teapluck.runtime.machine import Plucker
@@ -87,6 +87,15 @@ def looking(machine: Any) -> Callable[[], bool]:
     return lambda: machine.state in ("idle", "cycle_detect")
 
 
+def resolve_vision_model(cfg: Config, real_frames: bool) -> None:
+    """Turn ``vision.model = "auto"`` into the model for these frames, before
+    anything is built or logged (the log records the result): the learned
+    model on real frames, the paper rule on the synthetic scenes it was
+    designed for (a learned model never saw those cartoons)."""
+    if cfg.vision.model == "auto":
+        cfg.vision.model = REAL_FRAMES_MODEL if real_frames else "linear"
+
+
 def run_metadata(cfg: Config, mode: str, extra: dict[str, Any] | None = None,
                  stage: VisionStage | None = None) -> dict[str, Any]:
     """The log's metadata record; with ``stage``, the vision model it runs
@@ -104,7 +113,7 @@ def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None
     the caller runs ``core.run()``. ``source`` is the simulation's own source
     (for interrupts); the core may see it through a fault wrapper.
     ``stage``: the vision stage, if the caller built it already (default:
-    from ``cfg.vision``). ``tiles``: the real tiles of ``sim.scene``, if the
+    from ``cfg.vision``, ``auto`` resolved for the scene). ``tiles``: the real tiles of ``sim.scene``, if the
     caller loaded them (a :class:`~teapluck.drivers.tiles.TileSet`)."""
     from teapluck.drivers.camera import SyntheticCamera
     from teapluck.drivers.physics import FingerParams, StemDistribution
@@ -128,7 +137,10 @@ def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None
     finger = SimFinger(world, cfg.finger.force_rate_hz)
     positioner = SimPositioner(world, cfg.positioner.speed_mm_s)
     camera = SyntheticCamera(scene, np.random.default_rng(rng.integers(2**63)))
-    pipeline = FramePipeline(stage or VisionStage.from_config(cfg.vision), recorder,
+    if stage is None:
+        resolve_vision_model(cfg, real_frames=bool(sim.scene))
+        stage = VisionStage.from_config(cfg.vision)
+    pipeline = FramePipeline(stage, recorder,
                              cam.encoding, cam.jpeg_quality)
     vision = pipeline.vision = SimVision(pipeline.analyse, ms(sim.vision_latency_ms))
     source = SimSource(world, finger, positioner, camera, cam.fps, pipeline, clock, vision)
@@ -160,6 +172,7 @@ def run_sim(cfg: Config, log_path: str | Path | None, *, realtime: bool = False,
 
     from teapluck.drivers.sim import PacedSource
 
+    resolve_vision_model(cfg, real_frames=bool(cfg.sim.scene))
     stage = VisionStage.from_config(cfg.vision)  # before the log starts: it may import and compile (numba)
     tiles = None
     if cfg.sim.scene:  # before the log starts too: a bad scene is refused, and the frames' size logged

@@ -209,3 +209,21 @@ def test_bad_scene_sources_are_one_line_errors(tmp_path, capsys):
     with pytest.raises(SceneError, match="no label file"):
         cv2.imwrite(str(tmp_path / "lone.png"), np.zeros((8, 8, 3), np.uint8))
         TileSet.load(tmp_path / "lone.png")
+
+
+def test_auto_vision_model_is_resolved_and_logged(tmp_path):
+    from teapluck.replays.logfile import LogReader
+    from teapluck.runtime.config import REAL_FRAMES_MODEL, Config
+    from teapluck.runtime.run import resolve_vision_model, run_sim
+
+    assert Config().vision.model == "auto"
+    cfg = small_config(run={"plucks": 1})
+    run_sim(cfg, tmp_path / "a.mcap")  # synthetic scenes: the paper rule they were designed for
+    meta = LogReader(tmp_path / "a.mcap").read_metadata()
+    assert meta["config"]["vision"]["model"] == "linear" and meta["vision_model"]["kind"] == "linear"
+    real = Config()
+    resolve_vision_model(real, real_frames=True)
+    assert real.vision.model == REAL_FRAMES_MODEL
+    chosen = small_config(vision={"model": "linear"})
+    resolve_vision_model(chosen, real_frames=True)
+    assert chosen.vision.model == "linear"  # a choice is kept
