@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from teapluck.runtime.config import ConfigError, load_config
+from teapluck.runtime.config import REAL_FRAMES_MODEL, ConfigError, load_config
 
 EXIT_OK, EXIT_FAULT, EXIT_USAGE = 0, 1, 2
 SIGNAL_EXIT = {signal.SIGINT: 130, signal.SIGTERM: 143, signal.SIGHUP: 129}
@@ -41,10 +41,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-log", action="store_true", help="do not write a log")
     p.add_argument("--realtime", action="store_true",
                    help="with --sim: pace the simulation to the wall clock")
+    p.add_argument("--scene", metavar="PATH",
+                   help="with --sim: show the simulated camera real labelled tiles instead of synthetic "
+                        "scenes (sim.scene): a folder (images/ + labels/ YOLO polygons, e.g. "
+                        "../shared/data/tea_shoot) or one tile. The world's shoots sit at the labelled "
+                        "outlines, a plucked shoot is filled in from its surroundings, the frames are the "
+                        "tiles' size, and the world moves to the next tile when few shoots are left")
     p.add_argument("--config", metavar="FILE", help="teapluck.toml with any settings")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one setting, e.g. --set control.clamp_force_n=3.5 (repeatable)")
     p.add_argument("--print-config", action="store_true", help="print the effective configuration and exit")
+    p.epilog = (f"vision: vision.model = \"auto\" (the default) runs {REAL_FRAMES_MODEL!r} on real frames "
+                "(--port with a camera, --sim --scene) and the paper rule ('linear') on the synthetic scenes "
+                "it was designed for; --set vision.model=linear (or 'file' with vision.model_file) chooses; "
+                "the log records the model run, its name and SHA-256")
     p.add_argument("--quiet", action="store_true",
                    help="no status line and no table; errors and why the run ended still go to stderr")
     p.add_argument("--status", action="store_true",
@@ -73,6 +83,8 @@ def make_config(args: argparse.Namespace):
         cfg.sim.seed = args.seed
     if args.port:
         cfg.finger.port = args.port
+    if args.scene is not None:
+        cfg.sim.scene = args.scene
     for item in args.set:
         key, eq, val = item.partition("=")
         if not eq or "." not in key:
@@ -139,6 +151,9 @@ def _main(argv: list[str] | None, early: list[int]) -> int:
         return EXIT_USAGE
     log = None if args.no_log else Path(args.log or time.strftime("teapluck-%Y%m%d-%H%M%S.mcap"))
     if args.port:
+        if args.scene is not None:
+            print("teapluck-run: --scene goes with --sim (a real camera sees the real canopy)", file=err)
+            return EXIT_USAGE
         return _run_port(cfg, log, args, early)
     return _run_sim(cfg, log, args, early)
 
@@ -188,6 +203,7 @@ def _report(result: Any, log: Path | None, args: argparse.Namespace) -> None:
 
 
 def _run_sim(cfg, log: Path | None, args: argparse.Namespace, early: list[int]) -> int:
+    from teapluck.drivers.tiles import SceneError
     from teapluck.runtime.events import StopRequest
     from teapluck.runtime.recorder import RecorderError
     from teapluck.runtime.run import run_sim
@@ -211,7 +227,7 @@ def _run_sim(cfg, log: Path | None, args: argparse.Namespace, early: list[int]) 
     try:
         result = run_sim(cfg, log, realtime=args.realtime, recorder_wrap=_viewer_wrap(args),
                          on_source=on_source, on_status=status)
-    except RecorderError as e:
+    except (RecorderError, SceneError) as e:
         print(f"teapluck-run: {e}", file=sys.stderr)
         return EXIT_USAGE
     finally:

@@ -17,7 +17,7 @@ import numpy as np
 
 from teapluck.drivers.camera import Frame
 from teapluck.runtime.clock import VirtualClock, ms
-from teapluck.runtime.config import Config, settle_clamp_stop
+from teapluck.runtime.config import REAL_FRAMES_MODEL, Config, settle_clamp_stop
 from teapluck.runtime.core import Core, EventSource
 from teapluck.runtime.events import Start
 from teapluck.runtime.machine import Plucker
@@ -87,6 +87,15 @@ def looking(machine: Any) -> Callable[[], bool]:
     return lambda: machine.state in ("idle", "cycle_detect")
 
 
+def resolve_vision_model(cfg: Config, real_frames: bool) -> None:
+    """Turn ``vision.model = "auto"`` into the model for these frames, before
+    anything is built or logged (the log records the result): the learned
+    model on real frames, the paper rule on the synthetic scenes it was
+    designed for (a learned model never saw those cartoons)."""
+    if cfg.vision.model == "auto":
+        cfg.vision.model = REAL_FRAMES_MODEL if real_frames else "linear"
+
+
 def run_metadata(cfg: Config, mode: str, extra: dict[str, Any] | None = None,
                  stage: VisionStage | None = None) -> dict[str, Any]:
     """The log's metadata record; with ``stage``, the vision model it runs
@@ -98,13 +107,14 @@ def run_metadata(cfg: Config, mode: str, extra: dict[str, Any] | None = None,
 
 
 def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None,
-              stage: VisionStage | None = None):
+              stage: VisionStage | None = None, tiles: Any = None):
     """The simulated rig wired to a core and a machine, with the configured
     fault injected (``sim.fault``). Returns (core, machine, source, world);
     the caller runs ``core.run()``. ``source`` is the simulation's own source
     (for interrupts); the core may see it through a fault wrapper.
     ``stage``: the vision stage, if the caller built it already (default:
-    from ``cfg.vision``)."""
+    from ``cfg.vision``, ``auto`` resolved for the scene). ``tiles``: the real tiles of ``sim.scene``, if the
+    caller loaded them (a :class:`~teapluck.drivers.tiles.TileSet`)."""
     from teapluck.drivers.camera import SyntheticCamera
     from teapluck.drivers.physics import FingerParams, StemDistribution
     from teapluck.drivers.scenes import Scene
@@ -113,7 +123,13 @@ def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None
 
     rng = np.random.default_rng(cfg.sim.seed)
     cam, sim = cfg.camera, cfg.sim
-    scene = Scene.random(rng, cam.width, cam.height, sim.shoots, sim.lighting)
+    if sim.scene:  # real labelled tiles, the first one chosen by the seed
+        from teapluck.drivers.tiles import TileSet
+
+        tiles = tiles or TileSet.load(sim.scene)
+        scene: Any = tiles.scene(int(rng.integers(len(tiles))))
+    else:
+        scene = Scene.random(rng, cam.width, cam.height, sim.shoots, sim.lighting)
     params = FingerParams(steps_per_mm=cfg.control.steps_per_mm,
                           noise_counts=sim.force_noise_n * FingerParams.counts_per_newton)
     params, stems, tol = fault_params(sim.fault, sim.fault_at_s, params, StemDistribution())
@@ -123,7 +139,10 @@ def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None
                        force_limit_n=cfg.control.overforce_n)
     positioner = SimPositioner(world, cfg.positioner.speed_mm_s)
     camera = SyntheticCamera(scene, np.random.default_rng(rng.integers(2**63)))
-    pipeline = FramePipeline(stage or VisionStage.from_config(cfg.vision), recorder,
+    if stage is None:
+        resolve_vision_model(cfg, real_frames=bool(sim.scene))
+        stage = VisionStage.from_config(cfg.vision)
+    pipeline = FramePipeline(stage, recorder,
                              cam.encoding, cam.jpeg_quality)
     vision = pipeline.vision = SimVision(pipeline.analyse, ms(sim.vision_latency_ms))
     source = SimSource(world, finger, positioner, camera, cam.fps, pipeline, clock, vision)
@@ -155,8 +174,15 @@ def run_sim(cfg: Config, log_path: str | Path | None, *, realtime: bool = False,
 
     from teapluck.drivers.sim import PacedSource
 
+    resolve_vision_model(cfg, real_frames=bool(cfg.sim.scene))
     stage = VisionStage.from_config(cfg.vision)  # before the log starts: it may import and compile (numba)
     settle_clamp_stop(cfg.control, cfg.sim.protocol)  # what "auto" becomes is part of the logged config
+    tiles = None
+    if cfg.sim.scene:  # before the log starts too: a bad scene is refused, and the frames' size logged
+        from teapluck.drivers.tiles import TileSet
+
+        tiles = TileSet.load(cfg.sim.scene)
+        cfg.camera.width, cfg.camera.height = tiles.size
     recorder: Recorder = (McapRecorder(log_path, run_metadata(cfg, "sim", metadata, stage), threaded=realtime,
                                        **cfg.run.recorder_options())
                           if log_path else NullRecorder())
@@ -164,7 +190,7 @@ def run_sim(cfg: Config, log_path: str | Path | None, *, realtime: bool = False,
         recorder = recorder_wrap(recorder)
     clock = VirtualClock()
     try:
-        core, machine, source, world = build_sim(cfg, recorder, clock, stage)
+        core, machine, source, world = build_sim(cfg, recorder, clock, stage, tiles)
         if realtime:
             core.source = PacedSource(core.source)
         if on_source is not None:
