@@ -21,7 +21,7 @@ per held-out camera and pooled over the held-out sets (AP50 ranks the pooled
 targets by confidence).
 
     python benchmarks/vision_accuracy.py [--kind paper,v7] [--camera CAM] [--fit-all]
-        [--results benchmarks/vision_accuracy.json] [--learned-dir DIR] [--learned-train CMD]
+        [--results benchmarks/vision_accuracy.json] [--save-models DIR] [--learned-dir DIR] [--learned-train CMD]
 """
 from __future__ import annotations
 
@@ -103,8 +103,14 @@ def make_stage(kind: str, fold: str, train: list[Item], a: argparse.Namespace) -
     if kind == "refit":
         return refit_linear(train)
     if kind == "v7":
+        from teapluck.vision.model import save_model
         from teapluck.vision.train import fit_colour_region
-        return VisionStage(fit_colour_region(train))
+        model = fit_colour_region(train)
+        if a.save_models:
+            Path(a.save_models).mkdir(parents=True, exist_ok=True)
+            save_model(model, Path(a.save_models) / f"v7-{'all' if fold == 'all' else 'heldout-' + fold}.npz",
+                       {"trained_on": sorted({i.group for i in train})})
+        return VisionStage(model)
     return learned_stage(fold, train, a)
 
 
@@ -152,7 +158,7 @@ def print_tables(res: dict, cams: list[str]) -> None:
                 pooled.add(folds[cam])
         if pooled.n_images:
             print(row("pooled", pooled))
-        if "all" in folds:
+        if "all" in folds and kind != "paper":  # the paper's rule is fitted on nothing
             print(row("fitted on all, same tiles", folds["all"]))
 
 
@@ -164,6 +170,8 @@ def main() -> None:
     ap.add_argument("--no-loco", action="store_true", help="skip the leave-one-camera-out folds")
     ap.add_argument("--results", default=str(Path(__file__).with_name("vision_accuracy.json")))
     ap.add_argument("--redo", action="store_true", help="recompute folds already in --results")
+    ap.add_argument("--tables", action="store_true", help="only print the tables of --results")
+    ap.add_argument("--save-models", help="write the fitted v7 models here (v7-heldout-CAM.npz, v7-all.npz)")
     ap.add_argument("--learned-dir")
     ap.add_argument("--learned-train")
     ap.add_argument("--seed", type=int, default=0)
@@ -172,14 +180,17 @@ def main() -> None:
     bad = [k for k in kinds if k not in KINDS]
     if bad:
         raise SystemExit(f"--kind: unknown {', '.join(bad)} (known: {', '.join(KINDS)})")
+    rpath = Path(a.results)
+    if a.tables:
+        print_tables(json.loads(rpath.read_text()), ["014", "153", "227", "NODE1", "PDS232054"])
+        return
     root = default_root()
     if root is None:
         print("tea_shoot data set not found (set TEAPLUCK_TEA_SHOOT)")
         return
     ds = load_dataset(root)
     cams = sorted(ds.groups())
-    folds = ([] if a.no_loco else (a.camera or cams)) + (["all"] if a.fit_all else [])
-    rpath = Path(a.results)
+    folds = (["all"] if a.fit_all else []) + ([] if a.no_loco else (a.camera or cams))
     res = json.loads(rpath.read_text()) if rpath.is_file() else {}
     for kind in kinds:
         for fold in folds:

@@ -153,3 +153,21 @@ def test_label_pixels_of_no_target_do_not_count():
     s = scores(an, shoots)
     assert s["R_i"] == 0.5 and s["R_m"] == 0.0 and s["n_targets"] == 1
     assert s["pixel_precision"] == 1.0 and s["inst_recall_50"] == 0.5
+
+
+def test_overlay_marks_matched_and_missed_shoots():
+    from teapluck.vision.evaluate import match_analysis
+    from teapluck.vision.overlay import GREEN, RED, draw_overlay, target_colour
+
+    img = np.full((H, W, 3), 90, np.uint8)
+
+    def has(pic, colour):
+        return bool((np.abs(pic.astype(int) - colour).max(axis=2) < 40).any())
+
+    an = analysis(SHOOTS)
+    pic = draw_overlay(img, an, SHOOTS, match_analysis(an, SHOOTS))
+    assert pic.shape == img.shape and has(pic, GREEN) and not has(pic, RED)
+    pic = draw_overlay(img, analysis([]), SHOOTS)
+    assert has(pic, RED) and not has(pic, GREEN)
+    assert len({target_colour(k) for k in range(12)}) == 12
+    assert draw_overlay(img, analysis(SHOOTS), []).shape == img.shape  # no labels: predict's overlays
