@@ -7,7 +7,8 @@ camera), for each model *kind*:
 * ``refit``: the paper's grid (Eq. 2) refitted on the four training cameras;
 * ``v7``: the colour-region model (:func:`teapluck.vision.train.fit_colour_region`);
 * ``learned``: a model file per fold, either found in ``--learned-dir``
-  (``heldout-CAM.onnx``, and ``all.onnx`` for ``--fit-all``) or made there by
+  (named by ``--learned-name``, default ``heldout-{fold}.onnx``, where fold
+  is the held-out camera or ``all`` for ``--fit-all``) or made there by
   ``--learned-train``, a command with ``{dataset}``, ``{out}`` and ``{seed}``
   filled in (``{dataset}`` is a folder of links to the fold's training tiles),
   e.g. ``--learned-train "teapluck-vision train {dataset} --out {out} --seed {seed}"``.
@@ -82,7 +83,7 @@ def fold_dataset(items: list[Item], where: Path) -> Path:
 def learned_stage(fold: str, train: list[Item], a: argparse.Namespace) -> VisionStage:
     if not a.learned_dir:
         raise SystemExit("kind 'learned' needs --learned-dir (and --learned-train to make missing models)")
-    out = Path(a.learned_dir) / ("all.onnx" if fold == "all" else f"heldout-{fold}.onnx")
+    out = Path(a.learned_dir) / a.learned_name.format(fold=fold)
     if not out.is_file():
         if not a.learned_train:
             raise SystemExit(f"{out}: no such model (give --learned-train to make it)")
@@ -174,6 +175,8 @@ def main() -> None:
     ap.add_argument("--save-models", help="write the fitted v7 models here (v7-heldout-CAM.npz, v7-all.npz)")
     ap.add_argument("--learned-dir")
     ap.add_argument("--learned-train")
+    ap.add_argument("--learned-name", default="heldout-{fold}.onnx",
+                    help="model file name in --learned-dir ({fold}: the held-out camera, or 'all')")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
     kinds = [k.strip() for k in a.kind.split(",") if k.strip()]
