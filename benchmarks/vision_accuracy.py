@@ -7,7 +7,8 @@ camera), for each model *kind*:
 * ``refit``: the paper's grid (Eq. 2) refitted on the four training cameras;
 * ``v7``: the colour-region model (:func:`teapluck.vision.train.fit_colour_region`);
 * ``learned``: a model file per fold, either found in ``--learned-dir``
-  (``heldout-CAM.onnx``, and ``all.onnx`` for ``--fit-all``) or made there by
+  (named by ``--learned-name``, default ``heldout-{fold}.onnx``, where fold
+  is the held-out camera or ``all`` for ``--fit-all``) or made there by
   ``--learned-train``, a command with ``{dataset}``, ``{out}`` and ``{seed}``
   filled in (``{dataset}`` is a folder of links to the fold's training tiles),
   e.g. ``--learned-train "teapluck-vision train {dataset} --out {out} --seed {seed}"``.
@@ -21,7 +22,7 @@ per held-out camera and pooled over the held-out sets (AP50 ranks the pooled
 targets by confidence).
 
     python benchmarks/vision_accuracy.py [--kind paper,v7] [--camera CAM] [--fit-all]
-        [--results benchmarks/vision_accuracy.json] [--learned-dir DIR] [--learned-train CMD]
+        [--results benchmarks/vision_accuracy.json] [--save-models DIR] [--learned-dir DIR] [--learned-train CMD]
 """
 from __future__ import annotations
 
@@ -82,7 +83,7 @@ def fold_dataset(items: list[Item], where: Path) -> Path:
 def learned_stage(fold: str, train: list[Item], a: argparse.Namespace) -> VisionStage:
     if not a.learned_dir:
         raise SystemExit("kind 'learned' needs --learned-dir (and --learned-train to make missing models)")
-    out = Path(a.learned_dir) / ("all.onnx" if fold == "all" else f"heldout-{fold}.onnx")
+    out = Path(a.learned_dir) / a.learned_name.format(fold=fold)
     if not out.is_file():
         if not a.learned_train:
             raise SystemExit(f"{out}: no such model (give --learned-train to make it)")
@@ -103,8 +104,14 @@ def make_stage(kind: str, fold: str, train: list[Item], a: argparse.Namespace) -
     if kind == "refit":
         return refit_linear(train)
     if kind == "v7":
+        from teapluck.vision.model import save_model
         from teapluck.vision.train import fit_colour_region
-        return VisionStage(fit_colour_region(train))
+        model = fit_colour_region(train)
+        if a.save_models:
+            Path(a.save_models).mkdir(parents=True, exist_ok=True)
+            save_model(model, Path(a.save_models) / f"v7-{'all' if fold == 'all' else 'heldout-' + fold}.npz",
+                       {"trained_on": sorted({i.group for i in train})})
+        return VisionStage(model)
     return learned_stage(fold, train, a)
 
 
@@ -152,7 +159,7 @@ def print_tables(res: dict, cams: list[str]) -> None:
                 pooled.add(folds[cam])
         if pooled.n_images:
             print(row("pooled", pooled))
-        if "all" in folds:
+        if "all" in folds and kind != "paper":  # the paper's rule is fitted on nothing
             print(row("fitted on all, same tiles", folds["all"]))
 
 
@@ -164,22 +171,29 @@ def main() -> None:
     ap.add_argument("--no-loco", action="store_true", help="skip the leave-one-camera-out folds")
     ap.add_argument("--results", default=str(Path(__file__).with_name("vision_accuracy.json")))
     ap.add_argument("--redo", action="store_true", help="recompute folds already in --results")
+    ap.add_argument("--tables", action="store_true", help="only print the tables of --results")
+    ap.add_argument("--save-models", help="write the fitted v7 models here (v7-heldout-CAM.npz, v7-all.npz)")
     ap.add_argument("--learned-dir")
     ap.add_argument("--learned-train")
+    ap.add_argument("--learned-name", default="heldout-{fold}.onnx",
+                    help="model file name in --learned-dir ({fold}: the held-out camera, or 'all')")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
     kinds = [k.strip() for k in a.kind.split(",") if k.strip()]
     bad = [k for k in kinds if k not in KINDS]
     if bad:
         raise SystemExit(f"--kind: unknown {', '.join(bad)} (known: {', '.join(KINDS)})")
+    rpath = Path(a.results)
+    if a.tables:
+        print_tables(json.loads(rpath.read_text()), ["014", "153", "227", "NODE1", "PDS232054"])
+        return
     root = default_root()
     if root is None:
         print("tea_shoot data set not found (set TEAPLUCK_TEA_SHOOT)")
         return
     ds = load_dataset(root)
     cams = sorted(ds.groups())
-    folds = ([] if a.no_loco else (a.camera or cams)) + (["all"] if a.fit_all else [])
-    rpath = Path(a.results)
+    folds = (["all"] if a.fit_all else []) + ([] if a.no_loco else (a.camera or cams))
     res = json.loads(rpath.read_text()) if rpath.is_file() else {}
     for kind in kinds:
         for fold in folds:
