@@ -36,7 +36,7 @@ from teapluck.runtime.machine import Plucker
 from teapluck.runtime.recorder import (
     DEFAULT_INPUT_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS, SUMMARY_TOPIC, IMAGE_TOPIC, Recorder,
 )
-from teapluck.replays.logfile import LogError, LogMessage, LogReader
+from teapluck.replays.logfile import LogError, LogMessage, open_log
 
 INPUT_TOPIC_SET = set(INPUT_TOPICS.values()) | {DEFAULT_INPUT_TOPIC}
 NOT_COMPARED = {"error"}  # host I/O, not the machine
@@ -374,8 +374,8 @@ def check_log(path: str | Path, config_overrides: dict[str, Any] | None = None) 
     not a teapluck log at all (or whose configuration cannot be rebuilt)."""
     from teapluck.runtime.clock import ms
 
-    reader = LogReader(path)
-    meta = reader.read_metadata()
+    reader = open_log(path)
+    meta = reader.metadata
     meta_problems = list(reader.problems)
     cfg, notes = load_config(meta, Path(path), config_overrides, lenient=reader.newer_version)
     cmp = _Comparer()

@@ -243,11 +243,11 @@ def _what_if(args: argparse.Namespace, logs: list[Path]) -> int:
 
 # -- viewing ------------------------------------------------------------------
 def _view(args: argparse.Namespace, logs: list[Path]) -> int:
-    from teapluck.replays.logfile import LogReader
+    from teapluck.replays.logfile import open_log
     from teapluck.replays import viewer
 
     for log in logs:  # fail on a non-log before starting any viewer
-        LogReader(log)
+        open_log(log)
     if args.save and not args.footer:
         viewer.quiet_footer_warning()  # before rerun is imported
     import rerun as rr

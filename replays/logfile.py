@@ -26,6 +26,7 @@ from __future__ import annotations
 import json
 import os
 import queue
+import stat
 import struct
 import threading
 from collections import Counter, OrderedDict
@@ -41,9 +42,8 @@ try:  # ISA-L's CRC-32 (same polynomial as zlib's) runs ~20x faster: the
 except ImportError:  # pragma: no cover - a platform without isal wheels
     from zlib import crc32 as _crc32
 
-from teapluck.runtime.recorder import (
-    DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, INPUT_TOPICS, LOG_FORMAT_VERSION, METADATA_NAME,
-)
+from teapluck.runtime.recorder import IMAGE_TOPIC, LOG_FORMAT_VERSION, METADATA_NAME
+from teapluck.runtime.schemas import CHANNEL_ENCODINGS, validate
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 1, 2, 3, 4, 5, 6
@@ -65,6 +65,25 @@ Progress = Callable[[int, int], None]
 
 class LogError(Exception):
     """The file is not a readable teapluck log at all."""
+
+
+def _file_kind(mode: int) -> str:
+    for test, name in ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a file"
+
+
+def open_log(path: str | Path) -> "LogReader":
+    """A reader of a teapluck log, its metadata read: :class:`LogError` for
+    a file that is not one (not MCAP, or an MCAP without teapluck's
+    metadata record -- another program's log)."""
+    r = LogReader(path)
+    r.read_metadata()
+    if not r.has_metadata:
+        raise LogError(f"{r.path}: not a teapluck log (no teapluck metadata)")
+    return r
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,6 +124,12 @@ class LogReader:
         if self.path.is_dir():
             raise LogError(f"{self.path}: is a directory, not a log")
         try:
+            mode = self.path.stat().st_mode
+        except OSError as e:
+            raise LogError(f"{self.path}: cannot read: {e.strerror}") from e
+        if not stat.S_ISREG(mode):  # a FIFO or a device would block the open or the reads, or never end
+            raise LogError(f"{self.path}: not a regular file ({_file_kind(mode)}); copy the log to a file first")
+        try:
             with open(self.path, "rb") as fh:
                 # asked before anything is read: the reads below (and the probes) bring pages in
                 self._uncached = _mostly_uncached(fh)
@@ -120,12 +145,15 @@ class LogReader:
         self.size = self.path.stat().st_size
         self.validate_crcs = validate_crcs
         self.metadata: dict[str, Any] = {}
+        self.has_metadata = False  # a ``teapluck`` metadata record was found (even a damaged one)
+        self.records = 0  # message records met in the last pass, whatever their topic
         self.format_version = 0
         self.problems: list[str] = []
         self.count = 0
         self.lost = 0  # messages known to be lost (from the message indexes of bad chunks)
         self.complete = False
         self._channels: dict[int, _Channel] = {}
+        self._skipped: dict[str, list[Any]] = {}
         self._raw: frozenset[str] | set[str] = frozenset()
         self._zstd: Any = None
 
@@ -158,7 +186,7 @@ class LogReader:
                 yield from self._inner(_split(unit[1], strict=True), topics)
             elif kind == "call":
                 unit[1]()
-        self._finish(progress)
+        self._finish(progress, whole=not stop_after_metadata)
 
     def batches(self, *, bulk: frozenset[str] | set[str] = frozenset(), progress: Progress | None = None,
                 prefetch: bool = True) -> Iterator[Batch]:
@@ -214,11 +242,27 @@ class LogReader:
 
     def _start(self) -> None:
         self.problems, self.count, self.lost, self.complete = [], 0, 0, False
+        self.records = 0
         self._channels = {}
         self._unknown: Counter[int] = Counter()
+        self._skipped: dict[str, list[Any]] = {}
         self._summary_tried = False
 
-    def _finish(self, progress: Progress | None) -> None:
+    def skip(self, topic: str, log_time: int | None, why: str) -> None:
+        """Count a message that could not be used: each topic is named once in
+        :attr:`problems`, with its first bad message and how many there were."""
+        got = self._skipped.get(topic)
+        if got is None:
+            at = "" if log_time is None else f" at t={log_time / 1e9:.6f} s"
+            got = self._skipped[topic] = [0, len(self.problems), f"bad message on {topic}{at} skipped: {why}"]
+            self.problems.append(got[2])
+        got[0] += 1
+        if got[0] > 1 and got[1] < len(self.problems):
+            self.problems[got[1]] = f"{got[2]} ({got[0]} bad messages on this topic in all)"
+
+    def _finish(self, progress: Progress | None, whole: bool = True) -> None:
+        if whole and not self.records and not self.lost and not self.problems:
+            self._problem("the log holds no messages (the run recorded nothing)")
         if self._unknown:
             n = sum(self._unknown.values())
             self._problem(f"{n} messages on channels whose definition was lost were skipped")
@@ -393,12 +437,13 @@ class LogReader:
         b = Batch([], {})
         other = None
         mv = memoryview(raw)
+        self.records += len(cids)  # those not bulk are counted again by _inner: only zero matters
         for cid in set(cids.tolist()):
             ch = self._known(cid)
             sel = cids == cid
             if ch is None:
                 self._unknown[cid] += int(sel.sum())
-            elif ch.topic in bulk:
+            elif ch.topic in bulk and ch.encoding == CHANNEL_ENCODINGS.get(ch.topic, ch.encoding):
                 s, e = (offs[sel] + 31).tolist(), ends[sel].tolist()
                 b.bulk.setdefault(ch.topic, []).extend([mv[i:j] for i, j in zip(s, e)])
                 self.count += len(s)
@@ -424,9 +469,10 @@ class LogReader:
                 continue
             if op == OP_MESSAGE and len(body) >= 22:
                 ch = self._channels.get(_U16.unpack_from(body, 0)[0])
-                if ch is not None and ch.topic in bulk:
+                if ch is not None and ch.topic in bulk and ch.encoding == CHANNEL_ENCODINGS.get(ch.topic, ch.encoding):
                     b.bulk.setdefault(ch.topic, []).append(bytes(body[22:]))
                     self.count += 1
+                    self.records += 1
                     continue
             rest.append((op, body))
         b.messages += self._inner(rest, None, copy=False)
@@ -437,6 +483,7 @@ class LogReader:
         chans = self._channels
         for op, body in recs:
             if op == OP_MESSAGE:
+                self.records += 1
                 try:
                     cid, _seq, log_time, _pub = _MSG.unpack_from(body, 0)
                 except struct.error:
@@ -457,7 +504,7 @@ class LogReader:
                 try:
                     data = _decode(ch, body[22:], copy)
                 except ValueError as e:
-                    self._problem(f"undecodable message on {ch.topic} at t={log_time} skipped: {e}")
+                    self.skip(ch.topic, log_time, str(e))
                     continue
                 self.count += 1
                 yield LogMessage(ch.topic, log_time, data)
@@ -501,6 +548,7 @@ class LogReader:
             name, off = _string(body, 0)
             if name != METADATA_NAME:
                 return
+            self.has_metadata = True
             meta = _map(body, off)
         except (struct.error, UnicodeDecodeError) as e:
             self._problem(f"the teapluck metadata record is damaged ({e}); configuration unknown")
@@ -512,6 +560,8 @@ class LogReader:
             except ValueError:
                 out[k] = v
         self.metadata = out
+        for why in _metadata_problems(out):
+            self._problem(f"metadata: {why}")
         try:
             self.format_version = int(out.get("log_format_version", 0) or 0)
         except (TypeError, ValueError):
@@ -719,57 +769,57 @@ def _map(b: Any, off: int) -> dict[str, str]:
     return out
 
 
-_INT, _NUM, _STR, _LIST = (int,), (int, float), (str,), (list,)
-_TYPE_NAMES = {_INT: "an integer", _NUM: "a number", _STR: "a string", _LIST: "a list"}
-_MISSING = object()
-_INPUT = {"kind": _STR, "t_ns": _INT}
-INPUT_FIELDS: dict[str, dict[str, tuple[type, ...]]] = {  # by kind: an input may come on any input channel
-    "force": {**_INPUT, "device_us": _INT, "newtons": _NUM},
-    "motors": {**_INPUT, "device_us": _INT, "motors": _LIST},
-    "detections": {**_INPUT, "frame_t_ns": _INT, "targets": _LIST},
-}
-REQUIRED_FIELDS: dict[str, dict[str, tuple[type, ...]]] = {
-    **{t: _INPUT for t in (*INPUT_TOPICS.values(), DEFAULT_INPUT_TOPIC)},
-    "/machine/transition": {"seq": _INT, "t_ns": _INT, "trigger": _STR, "source": _STR, "dest": _STR},
-    "/finger/command": {"seq": _INT, "t_ns": _INT, "name": _STR},
-    "/core/detector": {"seq": _INT, "t_ns": _INT, "detector": _STR},
-    "/positioner/command": {"seq": _INT, "t_ns": _INT},
-    "/machine/attempt": {"seq": _INT, "t_ns": _INT, "attempt": _INT, "outcome": _STR},
-    "/core/error": {"t_ns": _INT},
-}
-"""The fields every consumer of a topic relies on (``docs/log-format.md``;
-inputs: those of their kind, :data:`INPUT_FIELDS`): a JSON message without
-one of them, or with one of the wrong JSON type, is skipped and reported like
-undecodable bytes, so the tools never fail on a ``KeyError`` deep inside."""
+def _metadata_problems(meta: dict[str, Any]) -> list[str]:
+    """What is wrong with the shape of a ``teapluck`` metadata record (the
+    configuration's values are checked where a configuration is built)."""
+    out = []
+    cfg = meta.get("config")
+    if "config" not in meta:
+        out.append("no configuration (key 'config')")
+    elif not isinstance(cfg, dict):
+        out.append(f"the configuration is {type(cfg).__name__}, not a table")
+    else:
+        out += [f"configuration section [{k}] is {type(v).__name__}, not a table"
+                for k, v in cfg.items() if not isinstance(v, dict)]
+    if "mode" in meta and meta["mode"] not in ("sim", "live"):
+        out.append(f"mode is {str(meta['mode'])[:40]!r}, not 'sim' or 'live'")
+    return out
+
+
+def _refuse_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not JSON")  # the recorder never writes NaN or Infinity
+
+
+def loads(data: Any) -> Any:
+    """A JSON message body as Python values: ``ValueError`` for bytes that
+    are not JSON (including ``NaN``/``Infinity``, nesting too deep to read)."""
+    try:
+        return json.loads(bytes(data), parse_constant=_refuse_constant)
+    except RecursionError:
+        raise ValueError("bad JSON: nested too deeply") from None
+    except (ValueError, UnicodeDecodeError) as e:
+        raise ValueError(f"bad JSON: {e}") from None
 
 
 def check_fields(topic: str, obj: Any) -> None:
-    """``ValueError`` naming the field if ``obj`` lacks one :data:`REQUIRED_FIELDS` asks of ``topic``."""
-    need = REQUIRED_FIELDS.get(topic)
-    if need is None:
-        return
-    if not isinstance(obj, dict):
-        raise ValueError(f"not a JSON object but {type(obj).__name__}")
-    if need is _INPUT:
-        need = INPUT_FIELDS.get(obj.get("kind"), _INPUT)  # type: ignore[arg-type]
-    for key, types in need.items():
-        v = obj.get(key, _MISSING)
-        if type(v) not in types:  # exact JSON types: a bool is not a number here
-            if v is _MISSING:
-                raise ValueError(f"field {key!r} missing")
-            raise ValueError(f"field {key!r} is {json.dumps(v)[:40]}, not {_TYPE_NAMES[types]}")
+    """``ValueError`` naming the field if ``obj`` does not fit ``topic``'s
+    schema (:mod:`teapluck.runtime.schemas`); other topics pass."""
+    validate(topic, obj)
 
 
 def _decode(ch: _Channel, data: Any, copy: bool = True) -> Any:
+    want = CHANNEL_ENCODINGS.get(ch.topic)
+    if want is not None and ch.encoding != want:
+        raise ValueError(f"the channel's message encoding is {ch.encoding!r}, not {want!r}")
     if ch.encoding == "json":
-        try:
-            obj = json.loads(bytes(data))
-        except (ValueError, UnicodeDecodeError) as e:
-            raise ValueError(f"bad JSON: {e}") from e
-        check_fields(ch.topic, obj)
+        obj = loads(data)
+        validate(ch.topic, obj)
         return obj
     if ch.topic == IMAGE_TOPIC:
-        return decode_image(data, copy)
+        fmt, blob, t_ns = decode_image(data, copy)
+        if not len(blob) or not fmt:
+            raise ValueError("empty image (no data or no format)")
+        return (fmt, blob, t_ns)
     return bytes(data)
 
 

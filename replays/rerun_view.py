@@ -41,13 +41,13 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
 
 from teapluck.runtime.events import MOTORS
 from teapluck.runtime.recorder import DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS
-from teapluck.replays.logfile import LogReader, Progress, check_fields, decode_image
+from teapluck.replays.logfile import Progress, check_fields, decode_image, loads, open_log
 
 BATCH = 20_000  # samples per send_columns call: bounded memory for any log length
 IMAGE_BATCH = 32  # frames per send_columns call (~4 MB of 720p JPEG): interleaved A/B, 10-min log: 6.5 s vs 7.0-7.5 s for 16
@@ -276,9 +276,9 @@ class _Bulk:
     with the reader's field check (:func:`check_fields`): what is readable
     gives the same samples, the rest is skipped and reported."""
 
-    def __init__(self, rec: Any, kind: str, problems: list[str] | None = None) -> None:
+    def __init__(self, rec: Any, kind: str, skip: Callable[[str, int, str], None]) -> None:
         self.rec, self.kind = rec, kind
-        self.problems = problems if problems is not None else []  # messages skipped, for the caller
+        self.skip = skip  # skip(topic, log_time, why): a message that could not be used, counted by the reader
         self.parts: list[bytes] = []
         self.n = 0
         self.cols = ([_Columns(rec, "force/newtons", True)] if kind == "force"
@@ -315,34 +315,32 @@ class _Bulk:
         not JSON or lacks a field is skipped and counted in :attr:`problems`."""
         try:
             rows: list[Any] = _json_rows(text)
-        except (ValueError, UnicodeDecodeError):
+        except (ValueError, UnicodeDecodeError, RecursionError):
             rows = []
         if len(rows) != n:  # something is not JSON: decode line by line (the recorder writes one per line)
             rows = []
             for line in text.split(b"\n"):
                 try:
-                    rows.append(json.loads(line))
-                except (ValueError, UnicodeDecodeError) as e:
+                    rows.append(loads(line))
+                except ValueError as e:
                     rows.append(e)
         force = self.kind == "force"
-        t, dev, vals, bad, first = [], [], [], 0, ""
+        topic = INPUT_TOPICS[self.kind]
+        t, dev, vals = [], [], []
         for r in rows:
             try:
                 if isinstance(r, Exception):
                     raise r
-                check_fields(INPUT_TOPICS[self.kind], r)
+                check_fields(topic, r)
                 row = (int(r["t_ns"]), int(r["device_us"]),
                        (float(r["newtons"]),) if force else tuple(float(r["motors"][i]["position"]) for i in range(3)))
-            except (ValueError, UnicodeDecodeError, KeyError, IndexError, TypeError) as e:
-                bad += 1
-                first = first or f"{type(e).__name__}: {e}"
+            except (ValueError, UnicodeDecodeError) as e:
+                at = r.get("t_ns") if isinstance(r, dict) else None
+                self.skip(topic, at if type(at) is int else None, str(e))
                 continue
             t.append(row[0])
             dev.append(row[1])
             vals.append(row[2])
-        if bad:
-            self.problems.append(f"{bad} undecodable message(s) on {INPUT_TOPICS[self.kind]} skipped "
-                                 f"(first: {first})")
         cols = np.asarray(vals, np.float64).reshape(-1, 1 if force else 3)
         return np.asarray(t, np.int64), np.asarray(dev, np.int64), [cols[:, i] for i in range(cols.shape[1])]
 
@@ -363,9 +361,13 @@ def _arrow_rows(text: bytes, kind: str, n: int) -> tuple[np.ndarray, np.ndarray,
     import pyarrow as pa
     import pyarrow.json as pj
 
-    value = (("newtons", pa.float64()) if kind == "force" else
-             ("motors", pa.list_(pa.struct([("position", pa.int64())]))))
-    schema = pa.schema([("t_ns", pa.int64()), ("device_us", pa.int64()), value])
+    # every field of the message (docs/log-format.md), so that a value of another type or out of
+    # the 64-bit range sends the batch to the validating json path
+    value = ([("raw", pa.int64()), ("newtons", pa.float64())] if kind == "force" else
+             [("motors", pa.list_(pa.struct([("position", pa.int64()), ("moving", pa.bool_()),
+                                             ("stalled", pa.bool_()), ("limit", pa.bool_())])))])
+    schema = pa.schema([("kind", pa.string()), ("seq", pa.int64()), ("t_ns", pa.int64()),
+                        ("device_us", pa.int64()), *value])
     try:
         table = pj.read_json(pa.BufferReader(text),
                              read_options=pj.ReadOptions(use_threads=False, block_size=len(text) + 1),
@@ -378,8 +380,11 @@ def _arrow_rows(text: bytes, kind: str, n: int) -> tuple[np.ndarray, np.ndarray,
         return None
     t = table.column("t_ns").to_numpy()
     dev = table.column("device_us").to_numpy()
+    if not _all_equal(table.column("kind"), kind):
+        return None
     if kind == "force":
-        return t, dev, [table.column("newtons").to_numpy()]
+        v = table.column("newtons").to_numpy()
+        return (t, dev, [v]) if np.isfinite(v).all() else None
     motors = table.column("motors").combine_chunks()
     each = motors.flatten()
     pos = each.field("position")
@@ -387,6 +392,12 @@ def _arrow_rows(text: bytes, kind: str, n: int) -> tuple[np.ndarray, np.ndarray,
         return None
     p = pos.to_numpy().reshape(-1, 3).astype(np.float64)
     return t, dev, [p[:, i] for i in range(3)]
+
+
+def _all_equal(col: Any, value: str) -> bool:
+    import pyarrow.compute as pc
+
+    return bool(pc.all(pc.equal(col, value)).as_py())
 
 
 _SPACE = re.compile(r"\s*")
@@ -455,13 +466,13 @@ class _Detections:
         self.boxes: list[np.ndarray] = []  # (n, 4) per chunk
         self.picks: list[np.ndarray] = []  # (n, 2) per chunk
 
-    def extend(self, bodies: list[Any], problems: list[str]) -> list[tuple[int, int]]:
+    def extend(self, bodies: list[Any], skip: Callable[[str, int, str], None]) -> list[tuple[int, int]]:
         """Add a chunk's detections; ``(seq, frame_t_ns)`` of those with
         targets are returned (for the lazy masks)."""
         text = b"\n".join(bodies)
         got = self._fast(text, bodies)
         if got is None:
-            got = self._slow(bodies, problems)
+            got = self._slow(bodies, skip)
         ts, seqs, lengths, boxes, picks = got
         self.t += ts
         self.lengths += lengths
@@ -492,18 +503,19 @@ class _Detections:
         return list(map(int, ts)), list(map(int, seqs)), lengths, fb, fp
 
     @staticmethod
-    def _slow(bodies: list[Any], problems: list[str]
+    def _slow(bodies: list[Any], skip: Callable[[str, int, str], None]
               ) -> tuple[list[int], list[Any], list[int], np.ndarray, np.ndarray]:
         ts, seqs, lengths, boxes, picks = [], [], [], [], []
         for body in bodies:
             try:
-                d = json.loads(bytes(body))
+                d = loads(body)
+                check_fields(DETECTIONS_TOPIC, d)
                 t = int(d["frame_t_ns"])
                 targets = d.get("targets") or []
                 bs = [[float(v) for v in x["box"]] for x in targets]
                 ps = [[float(v) for v in x["picking_point"]] for x in targets]
-            except (ValueError, UnicodeDecodeError, KeyError, TypeError) as e:
-                problems.append(f"undecodable message on {DETECTIONS_TOPIC} skipped: {e!r}")
+            except ValueError as e:
+                skip(DETECTIONS_TOPIC, None, str(e))
                 continue
             ts.append(t)
             seqs.append(d.get("seq"))
@@ -555,14 +567,16 @@ class _Masks:
         if mode not in MASK_MODES:
             raise ValueError(f"masks: must be one of {', '.join(MASK_MODES)}, got {mode!r}")
         self.rec, self.mode = rec, mode
-        fps = float(cfg.get("camera", {}).get("fps", 10.0) or 10.0)
+        fps = _section(cfg, "camera").get("fps")
+        fps = float(fps) if type(fps) in (int, float) and 0.1 <= fps <= 1e4 else 10.0
         self.period_ns = int(1e9 / fps)
+        self.problems: list[str] = []
         self.frames: OrderedDict[int, tuple[str, bytes]] = OrderedDict()
         self.dets: OrderedDict[int, int] = OrderedDict()  # seq -> frame_t_ns of recent detections with targets
         self.done: set[int] = set()
         self.count = 0
         self._stage: Any = None
-        self._vision = cfg.get("vision", {})
+        self._vision = _section(cfg, "vision")
         self._queue: Any = None
         self._thread: Any = None
         self._error: BaseException | None = None
@@ -633,6 +647,21 @@ class _Masks:
         if self._error is not None:
             raise self._error
 
+    def _make_stage(self) -> Any:
+        """The logged configuration's vision stage; ``False`` (masks off, a
+        problem saying why) when the log's vision settings are unusable."""
+        from teapluck.runtime.config import Config, ConfigError, VisionConfig
+        from teapluck.vision.stage import VisionStage
+
+        known = VisionConfig().__dict__
+        try:
+            cfg = Config()
+            cfg.update({"vision": {k: v for k, v in self._vision.items() if k in known}})
+            return VisionStage.from_config(cfg.check().vision)
+        except (ConfigError, ValueError, TypeError, OSError) as e:
+            self.problems.append(f"no masks: the log's vision configuration is unusable ({e})")
+            return False
+
     def _mask(self, t_ns: int, fmt: str, data: bytes) -> None:
         import cv2
         import rerun as rr
@@ -641,12 +670,9 @@ class _Masks:
         if img is None:
             return
         if self._stage is None:
-            from teapluck.runtime.config import VisionConfig
-            from teapluck.vision.stage import VisionStage
-
-            known = VisionConfig().__dict__
-            self._stage = VisionStage.from_config(
-                VisionConfig(**{k: v for k, v in self._vision.items() if k in known}))
+            self._stage = self._make_stage()
+        if self._stage is False:
+            return
         mask = (self._stage.segment(img) > 0).astype(np.uint8)
         # set_time is per thread: this worker's clock, not the converter's
         rr.set_time("run_time", duration=np.timedelta64(t_ns, "ns"), recording=self.rec)
@@ -655,6 +681,12 @@ class _Masks:
             rr.set_time("run_time", duration=np.timedelta64(t_ns + self.period_ns, "ns"), recording=self.rec)
             rr.log("camera/image/mask", rr.Clear(recursive=False), recording=self.rec)
         self.count += 1
+
+
+def _section(cfg: dict[str, Any], name: str) -> dict[str, Any]:
+    """A configuration section of the log's metadata; ``{}`` where it is not a table."""
+    v = cfg.get(name)
+    return v if isinstance(v, dict) else {}
 
 
 def _t(rec: Any, t_ns: int) -> None:
@@ -765,10 +797,10 @@ def _log_to_rerun(path: str | Path, rec: Any, progress: Progress | None, masks: 
     import rerun as rr
 
     stats = ConvertStats()
-    reader = LogReader(path)
-    meta = reader.read_metadata()
+    reader = open_log(path)
+    meta = reader.metadata
     cfg = meta.get("config", {}) if isinstance(meta.get("config"), dict) else {}
-    ctl = cfg.get("control", {})
+    ctl = _section(cfg, "control")
     known_states = machine_states()
     rr.log("machine/state", state_configuration(known_states), static=True, recording=rec)
     rr.log("force/newtons", rr.SeriesLines(names="clamping force", colors=[0x1E88E5FF]),
@@ -788,7 +820,7 @@ def _log_to_rerun(path: str | Path, rec: Any, progress: Progress | None, masks: 
             thresholds[key] = float(ctl[key])
             rr.log(f"force/{key}", rr.SeriesLines(names=f"{name} {ctl[key]} N", colors=[colour]),
                    static=True, recording=rec)
-    force, motors = _Bulk(rec, "force", stats.problems), _Bulk(rec, "motors", stats.problems)
+    force, motors = _Bulk(rec, "force", reader.skip), _Bulk(rec, "motors", reader.skip)
     images, dets = _Images(rec, max_fps, footer), _Detections(rec)
     events, attempts = _TextRows(rec, "events"), _TextRows(rec, "attempts")
     lazy = _Masks(rec, cfg, masks)
@@ -808,14 +840,16 @@ def _log_to_rerun(path: str | Path, rec: Any, progress: Progress | None, masks: 
                     for body in bodies:
                         try:
                             fmt, data, t_ns = decode_image(body, copy=False)
+                            if not len(data) or not fmt:
+                                raise ValueError("empty image (no data or no format)")
                         except ValueError as e:
-                            stats.problems.append(f"undecodable message on {topic} skipped: {e}")
+                            reader.skip(topic, None, str(e))
                             continue
                         images.add(t_ns, data, fmt)
                         lazy.frame(t_ns, fmt, data)
                         stats.frames += 1
                 else:
-                    for seq, frame_t in dets.extend(bodies, stats.problems):
+                    for seq, frame_t in dets.extend(bodies, reader.skip):
                         lazy.detected(seq, frame_t)
             for m in batch.messages:
                 stats.messages += 1
@@ -870,7 +904,7 @@ def _log_to_rerun(path: str | Path, rec: Any, progress: Progress | None, masks: 
         rr.log("machine/state", state_configuration(known_states + extra), static=True, recording=rec)
     stats.states = seen_states
     stats.masks = lazy.count
-    stats.problems = list(reader.problems) + stats.problems
+    stats.problems = list(reader.problems) + stats.problems + lazy.problems
     return stats
 
 

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from teapluck.replays.check import load_config
-from teapluck.replays.logfile import LogError, LogReader, Progress
+from teapluck.replays.logfile import LogError, Progress, open_log
 from teapluck.runtime.config import Config, ConfigError
 
 # key -> (states in which its detector is armed, how it fires)
@@ -154,8 +154,8 @@ def what_if(path: str | Path, overrides: dict[str, dict[str, Any]],
 
     from teapluck.vision.stage import VisionStage
 
-    reader = LogReader(path)
-    meta = reader.read_metadata()
+    reader = open_log(path)
+    meta = reader.metadata
     base, notes = load_config(meta, Path(path), lenient=reader.newer_version)
     new = Config.from_dict(base.to_dict())
     try:

@@ -37,6 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, metavar="S", help="seed of the simulated world (sim.seed; default 1)")
     p.add_argument("--log", metavar="PATH", help="MCAP log to write (default teapluck-<date>-<time>.mcap)")
     p.add_argument("--no-log", action="store_true", help="do not write a log")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing --log file (without it an existing log is refused, exit 2)")
     p.add_argument("--realtime", action="store_true",
                    help="with --sim: pace the simulation to the wall clock")
     p.add_argument("--config", metavar="FILE", help="teapluck.toml with any settings")
@@ -165,7 +167,7 @@ def _report(result: Any, log: Path | None, args: argparse.Namespace) -> None:
 
 def _run_sim(cfg, log: Path | None, args: argparse.Namespace) -> int:
     from teapluck.runtime.events import StopRequest
-    from teapluck.runtime.recorder import RecorderError
+    from teapluck.runtime.recorder import LogWriteError, RecorderError
     from teapluck.runtime.run import run_sim
 
     got_signal: list[int] = []
@@ -181,7 +183,11 @@ def _run_sim(cfg, log: Path | None, args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, on_signal) for s in SIGNAL_EXIT}
     try:
         result = run_sim(cfg, log, realtime=args.realtime, recorder_wrap=_viewer_wrap(args),
-                         on_source=lambda s: holder.__setitem__("source", s), on_status=status)
+                         on_source=lambda s: holder.__setitem__("source", s), on_status=status,
+                         overwrite=args.overwrite)
+    except LogWriteError as e:  # the run was stopped safely when the log could not be written
+        print(f"teapluck-run: {e}", file=sys.stderr)
+        return EXIT_FAULT
     except RecorderError as e:
         print(f"teapluck-run: {e}", file=sys.stderr)
         return EXIT_USAGE
@@ -210,11 +216,16 @@ def _ask_operator(x_mm: float, y_mm: float, confirm: Any) -> None:
 
 def _run_port(cfg, log: Path | None, args: argparse.Namespace) -> int:
     from teapluck.runtime.live import LiveError, run_live
+    from teapluck.runtime.recorder import LogWriteError
 
     status = _Status(args, cfg.run.plucks)
     try:
         result, code = run_live(cfg, log, positioner_ask=_ask_operator, on_status=status,
-                                recorder_wrap=_viewer_wrap(args))
+                                recorder_wrap=_viewer_wrap(args), overwrite=args.overwrite)
+    except LogWriteError as e:  # the run was stopped safely when the log could not be written
+        status.done()
+        print(f"teapluck-run: {e}", file=sys.stderr)
+        return EXIT_FAULT
     except LiveError as e:
         status.done()
         print(f"teapluck-run: {e}", file=sys.stderr)

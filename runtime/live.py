@@ -158,7 +158,8 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
              on_status: Callable[..., None] | None = None,
              status_period_s: float = 0.25, install_signals: bool = True,
              clock: MonotonicClock | None = None, stop_event: threading.Event | None = None,
-             recorder_wrap: Callable[[Recorder], Recorder] | None = None) -> tuple[RunResult, int]:
+             recorder_wrap: Callable[[Recorder], Recorder] | None = None,
+             overwrite: bool = True) -> tuple[RunResult, int]:
     """Run on real hardware (or the emulator) until done, a fault, or a stop.
 
     Returns the result and the exit status (0 done, 1 fault, 130/143 signal).
@@ -200,7 +201,10 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
                                           "calibration": cfg.to_dict()["calibration"]})
         if log is not None:
             try:
-                recorder = McapRecorder(log, meta, threaded=True, **cfg.run.recorder_options())
+                # a log that cannot be written stops the run like an operator's stop: motors stop, jaws open
+                recorder = McapRecorder(log, meta, threaded=True, overwrite=overwrite,
+                                        on_error=lambda why: source.put(StopRequest(clock.now_ns(), why)),
+                                        **cfg.run.recorder_options())
             except Exception as e:
                 raise LiveError(str(e)) from e
         if recorder_wrap is not None:

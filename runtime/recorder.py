@@ -12,44 +12,69 @@ replay checks and tests.
 from __future__ import annotations
 
 import json
+import os
 import queue
+import stat
 import threading
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO, Callable
 
 from teapluck.runtime.events import Event
+from teapluck.runtime.schemas import CHANNEL_TITLES, channel_schema_bytes
 
 LOG_FORMAT_VERSION = 1
 """Bumped whenever a channel or field changes meaning (``docs/log-format.md``)."""
 
-INPUT_TOPICS = {
-    "force": "/finger/force",
-    "motors": "/finger/motors",
-    "detections": "/vision/detections",
-}
-DEFAULT_INPUT_TOPIC = "/core/input"
-OUTPUT_TOPICS = {
-    "transition": "/machine/transition",
-    "command": "/finger/command",
-    "detector": "/core/detector",
-    "positioner": "/positioner/command",
-    "attempt": "/machine/attempt",
-    "error": "/core/error",
-}
-IMAGE_TOPIC = "/camera/image"
-SUMMARY_TOPIC = "/run/summary"
-METADATA_NAME = "teapluck"
-
-
-def input_topic(kind: str) -> str:
-    return INPUT_TOPICS.get(kind, DEFAULT_INPUT_TOPIC)
+from teapluck.runtime.topics import (  # noqa: F401 - re-exported: the log's topic names
+    DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, INPUT_TOPICS, METADATA_NAME, OUTPUT_TOPICS, SUMMARY_TOPIC, input_topic,
+)
 
 
 class RecorderError(Exception):
     """The log could not be opened or written."""
+
+
+class LogWriteError(RecorderError):
+    """Writing the log failed during the run (a full disk, a device error):
+    what was written before stays readable."""
+
+
+def write_failure(e: OSError) -> str:
+    """``log write failed: no space left on device`` and the like."""
+    why = os.strerror(e.errno).lower() if e.errno else (e.strerror or str(e))
+    return f"log write failed: {why}"
+
+
+def open_log_file(p: Path, overwrite: bool) -> BinaryIO:
+    """Open ``p`` for a new log, exclusively: an existing log is refused
+    unless ``overwrite`` (then it is unlinked, so a run still writing it
+    keeps its own file and the two never interleave); the file is created
+    with ``O_EXCL``, so two runs started on one path at once cannot both
+    have it. Character devices (``/dev/null``) are written as they are."""
+    try:
+        st = os.stat(p)
+    except FileNotFoundError:
+        st = None
+    except OSError as e:
+        raise RecorderError(f"cannot write log {p}: {e.strerror}") from None
+    try:
+        if st is not None and stat.S_ISCHR(st.st_mode):
+            return open(p, "wb")
+        if st is not None and not stat.S_ISREG(st.st_mode):
+            raise RecorderError(f"cannot write log {p}: not a regular file")
+        if st is not None:
+            if not overwrite:
+                raise RecorderError(f"log {p} exists (another run's log?): choose another path, "
+                                    f"or --overwrite to replace it")
+            os.unlink(p)
+        return open(p, "xb")
+    except FileExistsError:
+        raise RecorderError(f"log {p} was just created by another run: choose another path") from None
+    except OSError as e:
+        raise RecorderError(f"cannot write log {p}: {e.strerror}") from None
 
 
 class Recorder(ABC):
@@ -107,55 +132,6 @@ class MemoryRecorder(Recorder):
         self.summaries.append(data)
 
 
-def _json_schema(title: str, props: dict[str, Any]) -> bytes:
-    return json.dumps({"$schema": "https://json-schema.org/draft/2020-12/schema",
-                       "title": title, "type": "object", "properties": props}).encode()
-
-
-_INT = {"type": "integer"}
-_NUM = {"type": "number"}
-_STR = {"type": "string"}
-_BOOL = {"type": "boolean"}
-_COMMON = {"seq": _INT, "t_ns": _INT}
-_MOTOR = {"type": "object", "properties": {"position": _INT, "moving": _BOOL,
-                                           "stalled": _BOOL, "limit": _BOOL}}
-_TARGET = {"type": "object", "properties": {
-    "box": {"type": "array", "items": _INT}, "area": _INT,
-    "centroid": {"type": "array", "items": _NUM},
-    "picking_point": {"type": "array", "items": _NUM}, "confidence": _NUM}}
-
-SCHEMAS: dict[str, bytes] = {
-    "/finger/force": _json_schema("teapluck.ForceSample", {
-        **_COMMON, "kind": _STR, "device_us": _INT, "raw": _INT, "newtons": _NUM}),
-    "/finger/motors": _json_schema("teapluck.MotorStatus", {
-        **_COMMON, "kind": _STR, "device_us": _INT,
-        "motors": {"type": "array", "items": _MOTOR},
-        "a_switch": _MOTOR, "a_pull": _MOTOR, "b_switch": _MOTOR}),
-    "/vision/detections": _json_schema("teapluck.Detections", {
-        **_COMMON, "kind": _STR, "frame_index": _INT, "frame_t_ns": _INT,
-        "targets": {"type": "array", "items": _TARGET}}),
-    "/core/input": _json_schema("teapluck.InputEvent", {
-        **_COMMON, "kind": _STR, "name": _STR, "reason": _STR, "code": _STR,
-        "message": _STR, "x_mm": _NUM, "y_mm": _NUM}),
-    "/machine/transition": _json_schema("teapluck.Transition", {
-        **_COMMON, "trigger": _STR, "source": _STR, "dest": _STR, "why": _STR}),
-    "/finger/command": _json_schema("teapluck.Command", {
-        **_COMMON, "name": _STR, "motor": _STR, "motors": {"type": "array", "items": _STR},
-        "position": _INT, "speed": _NUM, "steps": _INT}),
-    "/core/detector": _json_schema("teapluck.DetectorFired", {
-        **_COMMON, "detector": _STR, "trigger": _STR, "value": _NUM}),
-    "/positioner/command": _json_schema("teapluck.PositionerMove", {
-        **_COMMON, "x_mm": _NUM, "y_mm": _NUM}),
-    "/machine/attempt": _json_schema("teapluck.Attempt", {
-        **_COMMON, "attempt": _INT, "outcome": _STR, "target": _TARGET,
-        "peak_force_n": _NUM, "clamp_force_n": _NUM, "pull_mm": _NUM, "detail": _STR}),
-    "/core/error": _json_schema("teapluck.Error", {**_COMMON, "where": _STR, "error": _STR}),
-    "/run/summary": _json_schema("teapluck.RunSummary", {
-        "attempts": _INT, "counts": {"type": "object"}, "success_rate": _NUM,
-        "exit_reason": _STR}),
-}
-
-
 def _image_schema() -> tuple[str, bytes]:
     from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
     from mcap_protobuf.schema import build_file_descriptor_set
@@ -185,8 +161,13 @@ class McapRecorder(Recorder):
     def __init__(self, path: str | Path, metadata: dict[str, Any], *,
                  threaded: bool = True, flush_interval_s: float = 0.5,
                  chunk_size: int = 1 << 20, split_bytes: int | None = None,
-                 split_ns: int | None = None) -> None:
+                 split_ns: int | None = None, overwrite: bool = True,
+                 on_error: Callable[[str], None] | None = None) -> None:
         self.path = Path(path)
+        self._overwrite = overwrite
+        self.on_error = on_error  # called once, from the writing thread, when a write fails
+        self.failed: str | None = None  # why writing stopped (``log write failed: ...``)
+        self.dropped = 0  # messages not written after a write failed
         self.paths: list[Path] = []
         self._metadata = metadata
         self._chunk_size = chunk_size
@@ -220,17 +201,13 @@ class McapRecorder(Recorder):
 
         self._part += 1
         p = self.part_path(self.path, self._part)
-        try:
-            self._fh = open(p, "wb")
-        except OSError as e:
-            raise RecorderError(f"cannot write log {p}: {e.strerror}") from e
+        self._fh = open_log_file(p, self._overwrite)
         self.paths.append(p)
         self._w = Writer(self._fh, chunk_size=self._chunk_size, compression=CompressionType.ZSTD)
         self._w.start(profile="", library=f"teapluck log-format {LOG_FORMAT_VERSION}")
         self._channels: dict[str, int] = {}
-        for topic, schema in SCHEMAS.items():
-            sid = self._w.register_schema(name=json.loads(schema)["title"],
-                                          encoding="jsonschema", data=schema)
+        for topic, title in CHANNEL_TITLES.items():
+            sid = self._w.register_schema(name=title, encoding="jsonschema", data=channel_schema_bytes(topic))
             self._channels[topic] = self._w.register_channel(topic, "json", sid)
         name, data = _image_schema()
         sid = self._w.register_schema(name=name, encoding="protobuf", data=data)
@@ -277,9 +254,18 @@ class McapRecorder(Recorder):
             self._thread.join()
         with self._lock:
             try:
-                self._w.finish()
+                if self.failed is None:
+                    self._w.finish()
+            except OSError as e:
+                self._fail(write_failure(e))
             finally:
-                self._fh.close()
+                try:
+                    self._fh.close()
+                except OSError as e:  # the buffered tail could not be written either
+                    self._fail(write_failure(e))
+        if self.failed is not None:
+            raise LogWriteError(f"{self.failed} ({self.path}: the log holds what was written before; "
+                                f"{self.dropped} messages not written)")
         if self._error is not None:
             raise RecorderError(f"writing {self.path} failed: {self._error}") from self._error
 
@@ -307,7 +293,29 @@ class McapRecorder(Recorder):
             except Exception as e:  # keep draining; report at close
                 self._error = self._error or e
 
+
+    def _fail(self, why: str) -> None:
+        """The first write failure: stop writing, tell the run (``on_error``)."""
+        if self.failed is not None:
+            return
+        self.failed = why
+        if self.on_error is not None:
+            self.on_error(why)
+
     def _write(self, topic: str, t_ns: int, item: tuple) -> None:
+        if self.failed is not None:
+            self.dropped += 1
+            return
+        try:
+            self._write_one(topic, t_ns, item)
+        except OSError as e:
+            self.dropped += 1
+            self._fail(write_failure(e))
+        except RecorderError as e:  # the next part of a split log could not be opened
+            self.dropped += 1
+            self._fail(f"log write failed: {e}")
+
+    def _write_one(self, topic: str, t_ns: int, item: tuple) -> None:
         tag = item[0]
         if tag == "input":
             _, seq, ev = item
@@ -331,10 +339,13 @@ class McapRecorder(Recorder):
 
     def _maybe_flush(self, force: bool = False) -> None:
         now = time.monotonic()
-        if force or now - self._last_flush >= self._flush_interval:
-            with self._lock:
-                if not self._closed or self._thread is not None:
-                    self._w.flush()
+        if self.failed is None and (force or now - self._last_flush >= self._flush_interval):
+            try:
+                with self._lock:
+                    if not self._closed or self._thread is not None:
+                        self._w.flush()
+            except OSError as e:
+                self._fail(write_failure(e))
             self._last_flush = now
 
 

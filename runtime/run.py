@@ -19,7 +19,7 @@ from teapluck.drivers.camera import Frame
 from teapluck.runtime.clock import VirtualClock, ms
 from teapluck.runtime.config import Config
 from teapluck.runtime.core import Core, EventSource
-from teapluck.runtime.events import Detections, Start
+from teapluck.runtime.events import Detections, Start, StopRequest
 from teapluck.runtime.machine import Plucker
 from teapluck.runtime.recorder import McapRecorder, NullRecorder, Recorder
 from teapluck.vision.stage import VisionStage
@@ -127,7 +127,7 @@ def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None
 
 def run_sim(cfg: Config, log_path: str | Path | None, *, realtime: bool = False,
             on_source: Callable[[EventSource], None] | None = None,
-            metadata: dict[str, Any] | None = None,
+            metadata: dict[str, Any] | None = None, overwrite: bool = True,
             recorder_wrap: Callable[[Recorder], Recorder] | None = None,
             on_status: Callable[[Core, Plucker], None] | None = None,
             status_period_s: float = 0.25) -> RunResult:
@@ -142,13 +142,17 @@ def run_sim(cfg: Config, log_path: str | Path | None, *, realtime: bool = False,
 
     stage = VisionStage.from_config(cfg.vision)  # before the log starts: it may import and compile (numba)
     recorder: Recorder = (McapRecorder(log_path, run_metadata(cfg, "sim", metadata), threaded=realtime,
-                                       **cfg.run.recorder_options())
+                                       overwrite=overwrite, **cfg.run.recorder_options())
                           if log_path else NullRecorder())
+    mcap = recorder
     if recorder_wrap is not None:
         recorder = recorder_wrap(recorder)
     clock = VirtualClock()
     try:
         core, machine, source, world = build_sim(cfg, recorder, clock, stage)
+        if isinstance(mcap, McapRecorder):  # a log that cannot be written stops the run: motors stop, jaws open
+            # (from the writer thread with ``realtime``: the source's interrupt slot, as a signal's stop)
+            mcap.on_error = lambda why: setattr(source, "interrupt", StopRequest(max(core.now_ns, source.t_ns), why))
         if realtime:
             core.source = PacedSource(core.source)
         if on_source is not None:

@@ -214,13 +214,15 @@ def test_undecodable_force_and_motor_messages_are_skipped_and_reported(logs, tmp
     rewrite_log(logs / "sim_basic.mcap", bad, edit)
     assert replay_main(["--save", str(tmp_path / "b.rrd"), "--progress", "never", str(bad)]) == 1
     err = capsys.readouterr().err
-    assert "2 undecodable message(s) on /finger/force skipped (first: ValueError: field 'device_us' missing)" in err
-    assert "1 undecodable message(s) on /finger/motors skipped (first: IndexError" in err
+    assert ("bad message on /finger/force at t=0.050000 s skipped: field 'device_us' missing "
+            "(2 bad messages on this topic in all)") in err
+    assert "bad message on /finger/motors at t=0.060000 s skipped: field 'motors' has 2 items, not 3\n" in err
+    assert err.count("/finger/force") == 1, "a topic is named once"
     assert (tmp_path / "b.rrd").stat().st_size > 0
     assert replay_main(["--what-if", "control.clamp_force_n=3.5", str(bad)]) == 1
     err = capsys.readouterr().err  # message by message, from the reader
-    assert "undecodable message on /finger/force at t=50000000 skipped: field 'device_us' missing" in err
-    assert """at t=60000000 skipped: field 'newtons' is "x", not a number""" in err
+    assert ("bad message on /finger/force at t=0.050000 s skipped: field 'device_us' missing "
+            "(2 bad messages on this topic in all)") in err
 
 
 @pytest.mark.parametrize("topic,field", [("/machine/transition", "dest"), ("/machine/transition", "t_ns"),
@@ -247,4 +249,4 @@ def test_a_message_without_a_field_its_readers_need_is_skipped_and_named(logs, t
     for args in runs:
         assert replay_main([*args, str(bad)]) == 1, args
         err = capsys.readouterr().err
-        assert f"undecodable message on {topic} at t=" in err and f"field {field!r} missing" in err, args
+        assert f"bad message on {topic} at t=" in err and f"field {field!r} missing" in err, args

@@ -2,6 +2,7 @@
 folders of logs, unknown input kinds."""
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -75,8 +76,14 @@ def test_inputs_after_the_machine_finished(tmp_path, logs):
 
     first_force = _first(BASIC, "/finger/force", lambda d: d["t_ns"] > 300_000_000)
     stopped = tmp_path / "stop.mcap"
-    rewrite_log(BASIC, stopped, lambda t, o: {**StopRequest(o["t_ns"], "operator").to_dict(), "seq": o["seq"]}
-                if t == "/finger/force" and o == first_force else o)
+    from logmutate import mutate
+
+    def edit(topic, body):
+        if topic == "/finger/force" and json.loads(body) == first_force:  # now a stop, on its own channel
+            stop = {**StopRequest(first_force["t_ns"], "operator").to_dict(), "seq": first_force["seq"]}
+            return "/core/input", json.dumps(stop).encode()
+        return body
+    mutate(BASIC, stopped, edit)
     r = check_log(stopped)
     assert not r.ok and r.divergence.got is not None and r.divergence.got[1]["seq"] == first_force["seq"]
 

@@ -49,7 +49,7 @@ def test_bulk_decoder_matches_json(monkeypatch):
     monkeypatch.setattr(rerun_view._Columns, "send", lambda self, t, dev, v: sent.append((self.entity, t, dev, v)))
     rows = [{"kind": "force", "t_ns": i * 1_000_003 - 7, "device_us": 10 * i - 3, "raw": -i,
              "newtons": v, "seq": i} for i, v in enumerate([0.0, -0.0, 4.02, 3.999999, -1.5, 1e-06, 17, 2.675])]
-    force = _Bulk(_Rec(), "force")
+    force = _Bulk(_Rec(), "force", _no_skip)
     force.extend([json.dumps(r, separators=(",", ":")).encode() for r in rows])
     force.flush()
     (_, t, dev, v), = sent
@@ -58,10 +58,14 @@ def test_bulk_decoder_matches_json(monkeypatch):
     assert np.signbit(v[1]) and force.count == len(rows)
     # another field order: same values
     sent.clear()
-    odd = _Bulk(_Rec(), "force")
-    odd.extend([json.dumps({"newtons": 1.25, "device_us": 5, "t_ns": 9, "kind": "force"}).encode()])
+    odd = _Bulk(_Rec(), "force", _no_skip)
+    odd.extend([json.dumps({"newtons": 1.25, "device_us": 5, "raw": 0, "seq": 1, "t_ns": 9, "kind": "force"}).encode()])
     odd.flush()
     assert [(t.tolist(), dev.tolist(), v.tolist()) for _, t, dev, v in sent] == [([9], [5], [1.25])]
+
+
+def _no_skip(topic, t, why):
+    raise AssertionError(f"{topic}: {why}")
 
 
 def _ndjson(rows) -> bytes:
@@ -78,10 +82,11 @@ def test_arrow_bulk_reader_gives_jsons_values():
     t, dev, (v,) = _arrow_rows(_ndjson(rows), "force", len(rows))
     assert t.tolist() == [r["t_ns"] for r in rows] and dev.tolist() == [r["device_us"] for r in rows]
     assert v.tolist() == [float(r["newtons"]) for r in rows] and np.signbit(v[600 + 1])
-    # json writes NaN and Infinity (not JSON); Arrow reads them as json.loads does
-    odd = [{"t_ns": 1, "device_us": 2, "newtons": x} for x in (float("nan"), float("inf"), -float("inf"))]
-    _, _, (v,) = _arrow_rows(_ndjson(odd), "force", 3)
-    assert np.isnan(v[0]) and v[1:].tolist() == [float("inf"), -float("inf")]
+    # json writes NaN and Infinity (not JSON, never in a log): Arrow declines them, as the reader does
+    odd = [{"kind": "force", "t_ns": 1, "device_us": 2, "raw": 0, "seq": 1, "newtons": x}
+           for x in (float("nan"), float("inf"), -float("inf"))]
+    for row in odd:
+        assert _arrow_rows(_ndjson([row]), "force", 1) is None
     motors = [{"kind": "motors", "t_ns": i, "device_us": i, "seq": i,
                "motors": [{"position": 100 * i + k, "moving": True, "stalled": False, "limit": False} for k in range(3)]}
               for i in range(50)]
@@ -98,8 +103,9 @@ def test_arrow_bulk_reader_gives_jsons_values():
 ])
 def test_arrow_bulk_reader_declines_what_it_cannot_read_exactly(body):
     kind = "motors" if "motors" in body else "force"
-    good = {"t_ns": 0, "device_us": 0, **({"newtons": 1.0} if kind == "force" else
-                                          {"motors": [{"position": k} for k in range(3)]})}
+    good = {"kind": kind, "seq": 1, "t_ns": 0, "device_us": 0,
+            **({"raw": 0, "newtons": 1.0} if kind == "force" else
+               {"motors": [{"position": k, "moving": False} for k in range(3)]})}
     assert _arrow_rows(_ndjson([good, body, good]), kind, 3) is None
     assert _arrow_rows(_ndjson([good, good]), kind, 3) is None  # fewer rows than bodies
     pretty = _arrow_rows(json.dumps(good, indent=1).encode(), kind, 1)  # a body across lines: read right
@@ -112,14 +118,14 @@ def test_bulk_decoder_skips_and_reports_what_is_not_a_sample(monkeypatch):
 
     monkeypatch.setattr(rerun_view._Columns, "send", lambda self, t, dev, v: sent.append((t, dev, v)))
     problems: list[str] = []
-    force = _Bulk(_Rec(), "force", problems)
-    good = [{"kind": "force", "t_ns": i, "device_us": i, "raw": 0, "newtons": i / 4} for i in range(3)]
+    force = _Bulk(_Rec(), "force", lambda topic, t, why: problems.append(f"{topic} {t}: {why}"))
+    good = [{"kind": "force", "seq": i, "t_ns": i, "device_us": i, "raw": 0, "newtons": i / 4} for i in range(3)]
     force.extend([_ndjson(good[:1]), b"{not json", _ndjson(good[1:2]), b'{"t_ns": 5}', _ndjson(good[2:])])
     force.flush()
     (t, dev, v), = sent
     assert t.tolist() == [0, 1, 2] and v.tolist() == [0.0, 0.25, 0.5] and force.count == 3
-    assert problems == ["2 undecodable message(s) on /finger/force skipped (first: JSONDecodeError: "
-                        "Expecting property name enclosed in double quotes: line 1 column 2 (char 1))"]
+    assert problems == ["/finger/force None: bad JSON: Expecting property name enclosed in double quotes: "
+                        "line 1 column 2 (char 1)", "/finger/force 5: field 'kind' missing"]
 
 
 def test_prefetching_batches_match_the_plain_walk(chunky):
@@ -195,12 +201,14 @@ def test_detections_reader_matches_json():
              "targets": [target(j) for j in range(i % 3)], "seq": 100 + i} for i in range(7)]
     bodies = [json.dumps(r, separators=(",", ":")).encode() for r in rows]
     fast = _Detections._fast(b"\n".join(bodies), [memoryview(b) for b in bodies])
-    slow = _Detections._slow(bodies, [])
+    slow = _Detections._slow(bodies, _no_skip)
     assert fast is not None
     assert fast[:3] == slow[:3] and (fast[3] == slow[3]).all() and (fast[4] == slow[4]).all()
     assert fast[2] == [0, 1, 2, 0, 1, 2, 0] and fast[3].shape == (6, 4)
     # a body the patterns do not fit (no seq, spaces): json reads the chunk instead
-    odd = [json.dumps({"frame_t_ns": 3, "targets": [target(0)]}).encode()]
+    odd = [json.dumps({"kind": "detections", "seq": 1, "t_ns": 3, "frame_index": 0, "frame_t_ns": 3,
+                       "targets": [target(0)]}, separators=(", ", ": ")).encode()]
     assert _Detections._fast(b"\n".join(odd), odd) is None
     problems: list[str] = []
-    assert _Detections._slow(odd + [b"{broken"], problems)[:3] == ([3], [None], [1]) and len(problems) == 1
+    got = _Detections._slow(odd + [b"{broken"], lambda topic, t, why: problems.append(why))
+    assert got[:3] == ([3], [1], [1]) and len(problems) == 1

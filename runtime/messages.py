@@ -1,0 +1,102 @@
+"""The output messages of a run, as dataclasses: what each output channel
+of the log carries (``docs/log-format.md``).
+
+Inputs are the events of :mod:`teapluck.runtime.events` and commands the
+dataclasses of :mod:`teapluck.drivers.finger`; the outputs the machine and
+the core build as plain dicts are described here, so that every logged
+message has one dataclass the JSON schemas are generated from
+(:mod:`teapluck.runtime.schemas`). A field with a default may be absent from
+a message (an attempt that never found a target has no ``frame_index``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from teapluck.vision.targets import Target
+
+
+@dataclass(frozen=True, slots=True)
+class Transition:
+    """A state change of the machine (or an internal transition)."""
+
+    seq: int
+    t_ns: int
+    trigger: str
+    source: str
+    dest: str
+    internal: bool
+    why: str
+
+
+@dataclass(frozen=True, slots=True)
+class DetectorFired:
+    """A detector raised a machine trigger."""
+
+    seq: int
+    t_ns: int
+    detector: str
+    trigger: str
+    value: float
+
+
+@dataclass(frozen=True, slots=True)
+class PositionerMove:
+    """Where the positioner was sent (positioner mm)."""
+
+    seq: int
+    t_ns: int
+    x_mm: float
+    y_mm: float
+
+
+@dataclass(frozen=True, slots=True)
+class Attempt:
+    """One pluck attempt's outcome (Table 5)."""
+
+    seq: int
+    t_ns: int
+    attempt: int
+    outcome: str
+    target: Target | None
+    detail: str
+    frame_index: int = 0
+    clamp_force_n: float = 0.0
+    peak_force_n: float = 0.0
+    pull_mm: float = 0.0
+    retry: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class CoreError:
+    """Host I/O that failed (a command that could not be sent, ...)."""
+
+    seq: int
+    t_ns: int
+    where: str
+    error: str
+
+
+@dataclass(frozen=True, slots=True)
+class RunSummary:
+    """The end-of-run summary, written once."""
+
+    attempts: int
+    counts: dict[str, int]
+    success_rate: float
+    exit_reason: str
+    t_ns: int
+    true_outcomes: tuple[str, ...] = ()
+    true_counts: dict[str, int] = field(default_factory=dict)
+    counters: dict[str, int] = field(default_factory=dict)
+    dropped_frames: int = 0
+
+
+OUTPUT_MESSAGES: dict[str, type] = {
+    "transition": Transition,
+    "detector": DetectorFired,
+    "positioner": PositionerMove,
+    "attempt": Attempt,
+    "error": CoreError,
+}
+"""Output kind (a key of ``OUTPUT_TOPICS``) -> its message; commands are
+the finger's command dataclasses."""
