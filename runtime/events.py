@@ -51,6 +51,7 @@ class ForceSample(Event):
     raw: int
     newtons: float
     kind: ClassVar[str] = "force"
+    nonfinite: ClassVar[tuple[str, ...]] = ("newtons",)  # fields logged as text when not finite
 
     def to_dict(self) -> dict[str, Any]:
         """As :meth:`Event.to_dict`, with a non-finite ``newtons`` (a device

@@ -167,7 +167,7 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
              clock: MonotonicClock | None = None, stop_event: threading.Event | None = None,
              recorder_wrap: Callable[[Recorder], Recorder] | None = None,
              pending_signals: tuple[int, ...] = (),
-             stage: VisionStage | None = None) -> tuple[RunResult, int]:
+             stage: VisionStage | None = None, overwrite: bool = True) -> tuple[RunResult, int]:
     """Run on real hardware (or the emulator) until done, a fault, or a stop.
 
     Returns the result and the exit status (0 done, 1 fault, 130/143/129
@@ -198,7 +198,7 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
         return _run_live(cfg, log, clock, source, got, finger=finger, camera=camera,
                          positioner_ask=positioner_ask, on_status=on_status,
                          status_period_s=status_period_s, stop_event=stop_event,
-                         recorder_wrap=recorder_wrap, stage=stage)
+                         recorder_wrap=recorder_wrap, stage=stage, overwrite=overwrite)
     except LiveError as e:
         e.signum = got[0] if got else None
         raise
@@ -212,7 +212,7 @@ def _run_live(cfg: Config, log: Path | None, clock: MonotonicClock, source: Queu
               on_status: Callable[..., None] | None, status_period_s: float,
               stop_event: threading.Event | None,
               recorder_wrap: Callable[[Recorder], Recorder] | None,
-              stage: VisionStage | None) -> tuple[RunResult, int]:
+              stage: VisionStage | None, overwrite: bool) -> tuple[RunResult, int]:
     # before the finger streams: building a stage may import and compile (numba)
     resolve_vision_model(cfg, real_frames=camera is not None or cfg.camera.kind != "synthetic")
     stage = stage or VisionStage.from_config(cfg.vision)
@@ -248,7 +248,10 @@ def _run_live(cfg: Config, log: Path | None, clock: MonotonicClock, source: Queu
                                           "calibration": cfg.to_dict()["calibration"]}, stage)
         if log is not None:
             try:
-                recorder = McapRecorder(log, meta, threaded=True, **cfg.run.recorder_options())
+                # a log that cannot be written stops the run like an operator's stop: motors stop, jaws open
+                recorder = McapRecorder(log, meta, threaded=True, overwrite=overwrite,
+                                        on_error=lambda why: source.put(StopRequest(clock.now_ns(), why)),
+                                        **cfg.run.recorder_options())
             except Exception as e:
                 raise LiveError(str(e)) from e
         if recorder_wrap is not None:

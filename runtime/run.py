@@ -19,7 +19,7 @@ from teapluck.drivers.camera import Frame
 from teapluck.runtime.clock import VirtualClock, ms
 from teapluck.runtime.config import REAL_FRAMES_MODEL, Config, settle_clamp_stop
 from teapluck.runtime.core import Core, EventSource
-from teapluck.runtime.events import Start
+from teapluck.runtime.events import Start, StopRequest
 from teapluck.runtime.machine import Plucker
 from teapluck.runtime.recorder import McapRecorder, NullRecorder, Recorder
 from teapluck.runtime.vision_worker import SimVision
@@ -161,7 +161,7 @@ def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None
 
 def run_sim(cfg: Config, log_path: str | Path | None, *, realtime: bool = False,
             on_source: Callable[[EventSource], None] | None = None,
-            metadata: dict[str, Any] | None = None,
+            metadata: dict[str, Any] | None = None, overwrite: bool = True,
             recorder_wrap: Callable[[Recorder], Recorder] | None = None,
             on_status: Callable[[Core, Plucker], None] | None = None,
             status_period_s: float = 0.25) -> RunResult:
@@ -184,13 +184,17 @@ def run_sim(cfg: Config, log_path: str | Path | None, *, realtime: bool = False,
         tiles = TileSet.load(cfg.sim.scene)
         cfg.camera.width, cfg.camera.height = tiles.size
     recorder: Recorder = (McapRecorder(log_path, run_metadata(cfg, "sim", metadata, stage), threaded=realtime,
-                                       **cfg.run.recorder_options())
+                                       overwrite=overwrite, **cfg.run.recorder_options())
                           if log_path else NullRecorder())
+    mcap = recorder
     if recorder_wrap is not None:
         recorder = recorder_wrap(recorder)
     clock = VirtualClock()
     try:
         core, machine, source, world = build_sim(cfg, recorder, clock, stage, tiles)
+        if isinstance(mcap, McapRecorder):  # a log that cannot be written stops the run: motors stop, jaws open
+            # (from the writer thread with ``realtime``: the source's interrupt slot, as a signal's stop)
+            mcap.on_error = lambda why: setattr(source, "interrupt", StopRequest(max(core.now_ns, source.t_ns), why))
         if realtime:
             core.source = PacedSource(core.source)
         if on_source is not None:
