@@ -32,6 +32,7 @@ from teapluck.drivers.positioner import Positioner
 from teapluck.runtime.config import Config, ConfigError
 from teapluck.runtime.core import Core, EventSource, SourceExhausted
 from teapluck.runtime.events import Event, EventFormatError, Timeout, event_from_dict
+from teapluck.runtime.foxglove import VIEWER_TOPICS
 from teapluck.runtime.machine import Plucker
 from teapluck.runtime.recorder import (
     DEFAULT_INPUT_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS, SUMMARY_TOPIC, IMAGE_TOPIC, Recorder,
@@ -41,7 +42,7 @@ from teapluck.replays.logfile import LogError, LogMessage, LogReader
 INPUT_TOPIC_SET = set(INPUT_TOPICS.values()) | {DEFAULT_INPUT_TOPIC}
 NOT_COMPARED = {"error"}  # host I/O, not the machine
 COMPARED = {v: k for k, v in OUTPUT_TOPICS.items() if k not in NOT_COMPARED}
-KNOWN_TOPICS = INPUT_TOPIC_SET | set(OUTPUT_TOPICS.values()) | {IMAGE_TOPIC, SUMMARY_TOPIC}
+KNOWN_TOPICS = INPUT_TOPIC_SET | set(OUTPUT_TOPICS.values()) | {IMAGE_TOPIC, SUMMARY_TOPIC, *VIEWER_TOPICS}
 BEFORE, AFTER = 8, 6  # log entries shown around a divergence
 LOOKAHEAD = 20_000  # messages read past a divergence to find the log's next output
 
@@ -241,7 +242,7 @@ class LogSource(EventSource):
                     ev: Event | None = event_from_dict(d)
                 except EventFormatError as e:
                     ev = None
-                    self.problems.append(f"input seq {d.get('seq', '?')} at t={m.log_time} not replayed: {e}")
+                    self.problems.append(f"input seq {d.get('seq', '?')} at t={d.get('t_ns', '?')} not replayed: {e}")
                 if ev is not None:
                     self._check_deadlines(ev, until_ns)  # a missed deadline is the earliest difference
                 cmp.boundary(d.get("seq"))

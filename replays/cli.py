@@ -7,7 +7,8 @@ Exit status: 0 when everything asked for succeeded; 1 when ``--check`` found
 a divergence, or something in a log was lost or skipped (truncated, damaged
 chunk, newer format); 2 for bad input (not a log, missing file, bad option);
 130 when interrupted (Ctrl-C: a ``--save`` file is finished with what was
-converted until then).
+converted until then). ``--web`` serves until Ctrl-C or SIGTERM, then stops
+the server it started and exits 0.
 """
 from __future__ import annotations
 
@@ -43,9 +44,13 @@ def build_parser() -> argparse.ArgumentParser:
     view = p.add_mutually_exclusive_group()
     view.add_argument("--save", metavar="OUT.rrd", help="write a Rerun recording instead of spawning the viewer")
     view.add_argument("--web", action="store_true",
-                      help="serve the web viewer on 127.0.0.1 (only) and print its URL; Ctrl-C stops it")
+                      help="serve the web viewer on 127.0.0.1 (only) and print its URL; Ctrl-C or SIGTERM stops it")
     view.add_argument("--connect", metavar="URL",
                       help="send to a running viewer (rerun+http://HOST:PORT/proxy, HOST:PORT or PORT)")
+    p.add_argument("--web-port", type=int, metavar="PORT",
+                   help="--web: the web viewer's HTTP port on 127.0.0.1 (default: a free one)")
+    p.add_argument("--grpc-port", type=int, metavar="PORT",
+                   help="--web: the port of the gRPC proxy the web viewer reads from (default: a free one)")
     p.add_argument("--footer", action=argparse.BooleanOptionalAction, default=True,
                    help="--save: end the .rrd with Rerun's manifest of its chunks (default), which "
                         "`rerun rrd verify` and random access need. Rerun keeps the manifest in memory "
@@ -119,6 +124,15 @@ def main(argv: list[str] | None = None) -> int:
     if not args.footer and not args.save:
         print("teapluck-replay: --no-footer goes with --save", file=sys.stderr)
         return EXIT_USAGE
+    for name in ("web_port", "grpc_port"):
+        port = getattr(args, name)
+        if port is not None and not args.web:
+            print(f"teapluck-replay: --{name.replace('_', '-')} goes with --web", file=sys.stderr)
+            return EXIT_USAGE
+        if port is not None and not 1 <= port <= 65535:
+            print(f"teapluck-replay: --{name.replace('_', '-')} {port}: must be a port number 1..65535",
+                  file=sys.stderr)
+            return EXIT_USAGE
     if args.json and not (args.summary or args.what_if):
         print("teapluck-replay: --json goes with --summary or --what-if", file=sys.stderr)
         return EXIT_USAGE
@@ -248,14 +262,16 @@ def _view(args: argparse.Namespace, logs: list[Path]) -> int:
 
     for log in logs:  # fail on a non-log before starting any viewer
         LogReader(log)
+    first_meta = LogReader(logs[0]).read_metadata()
     if args.save and not args.footer:
         viewer.quiet_footer_warning()  # before rerun is imported
     import rerun as rr
 
+    from teapluck.replays.rerun_layout import force_axis_top, send_properties
     from teapluck.replays.rerun_view import FooterIndex, blueprint, log_to_rerun
 
-    rec = rr.RecordingStream("teapluck", recording_id=logs[0].stem)
-    bp = blueprint()
+    rec = rr.RecordingStream("teapluck", recording_id=logs[0].stem, send_properties=False)
+    bp = blueprint(force_axis_top(first_meta))
     footer = FooterIndex() if args.save and args.footer else None
     served = direct = None
     try:
@@ -266,7 +282,7 @@ def _view(args: argparse.Namespace, logs: list[Path]) -> int:
                 return EXIT_USAGE
             direct = viewer.save(rec, out, bp, write_footer=args.footer)
         elif args.web:
-            served = viewer.serve_web()
+            served = viewer.serve_web(grpc_port=args.grpc_port, web_port=args.web_port)
             viewer.connect(rec, served.grpc, bp)
             print(f"web viewer: {served.web_url}", flush=True)
         elif args.connect:
@@ -278,12 +294,15 @@ def _view(args: argparse.Namespace, logs: list[Path]) -> int:
         print(f"teapluck-replay: {e}", file=sys.stderr)
         return EXIT_USAGE
     status = EXIT_OK
+    stop_on_sigterm = viewer.sigterm_raises_interrupt() if served is not None and served.proc else None
     try:
+        send_properties(rec, logs[0], first_meta)
         for log in logs:
             bar = _bar(args, log)
             t0 = time.perf_counter()
             try:
-                st = log_to_rerun(log, rec, progress=bar, masks=args.masks, max_fps=args.max_fps, footer=footer)
+                st = log_to_rerun(log, rec, progress=bar, masks=args.masks, max_fps=args.max_fps, footer=footer,
+                                  properties=False)
             finally:
                 bar.close()
             _warn(log, st.problems)
@@ -301,6 +320,8 @@ def _view(args: argparse.Namespace, logs: list[Path]) -> int:
         rec.disconnect()
         if served is not None:
             served.stop()
+        if stop_on_sigterm is not None:
+            stop_on_sigterm()
         written = _finish_file(direct, args.save)
     if not written:
         return EXIT_DIVERGED

@@ -130,6 +130,13 @@ class LogReader:
         self._zstd: Any = None
 
     @property
+    def time_offset_ns(self) -> int:
+        """What the log adds to the core's clock for its log times and
+        protobuf timestamps (the run's wall-clock start; 0 in older logs)."""
+        v = self.metadata.get("time_offset_ns", 0)
+        return v if isinstance(v, int) and not isinstance(v, bool) else 0
+
+    @property
     def newer_version(self) -> bool:
         return self.format_version > LOG_FORMAT_VERSION
 
@@ -161,7 +168,7 @@ class LogReader:
         self._finish(progress)
 
     def batches(self, *, bulk: frozenset[str] | set[str] = frozenset(), progress: Progress | None = None,
-                prefetch: bool = True) -> Iterator[Batch]:
+                prefetch: bool = True, skip: frozenset[str] | set[str] = frozenset()) -> Iterator[Batch]:
         """The same messages as :meth:`messages` (same damage handling and
         :attr:`problems`), a chunk at a time, for bulk consumers: messages on
         ``bulk`` topics come undecoded in :attr:`Batch.bulk` (per topic, in
@@ -176,10 +183,11 @@ class LogReader:
         and file reads release the GIL, and the caller's own work (handing
         batches to Rerun) overlaps them. The reader's state (:attr:`problems`,
         :attr:`count`, channels) is only touched by that thread until the
-        iteration ends; ``progress`` is called on the caller's thread."""
+        iteration ends; ``progress`` is called on the caller's thread.
+        Messages on ``skip`` topics are counted but not handed out."""
         self._raw = frozenset()
         self._start()
-        items = self._batch_items(bulk)
+        items = self._batch_items(bulk, frozenset(skip))
         if prefetch:
             items = _prefetch(items, PREFETCH_UNITS)
         try:
@@ -194,15 +202,16 @@ class LogReader:
                 close()
         self._finish(progress)
 
-    def _batch_items(self, bulk: frozenset[str] | set[str]) -> Iterator[Batch | int]:
+    def _batch_items(self, bulk: frozenset[str] | set[str], skip: frozenset[str] = frozenset()
+                     ) -> Iterator[Batch | int]:
         """:meth:`batches`' work: batches, and the bytes read so far (ints,
         for the progress callback) now and then."""
         for unit in self._units(False, None):
             kind = unit[0]
             if kind == "chunk":
-                b = self._chunk_batch(unit[1], unit[2], unit[3], unit[4], bulk)
+                b = self._chunk_batch(unit[1], unit[2], unit[3], unit[4], bulk, skip)
             elif kind == "recs":
-                b = self._recs_batch(unit[1], bulk)
+                b = self._recs_batch(unit[1], bulk, skip)
             else:
                 if kind == "pos":
                     yield unit[1]
@@ -386,7 +395,8 @@ class LogReader:
             ch = self._channels.get(cid)
         return ch
 
-    def _chunk_batch(self, raw: bytes, cids: Any, offs: Any, ends: Any, bulk: frozenset[str] | set[str]) -> Batch:
+    def _chunk_batch(self, raw: bytes, cids: Any, offs: Any, ends: Any, bulk: frozenset[str] | set[str],
+                     skip: frozenset[str] = frozenset()) -> Batch:
         """A tiled chunk: bulk topics' bodies sliced out with the message
         index's offsets (no record walk; views, no copies); the rest decoded
         one by one."""
@@ -402,6 +412,8 @@ class LogReader:
                 s, e = (offs[sel] + 31).tolist(), ends[sel].tolist()
                 b.bulk.setdefault(ch.topic, []).extend([mv[i:j] for i, j in zip(s, e)])
                 self.count += len(s)
+            elif ch.topic in skip:
+                self.count += int(sel.sum())
             else:
                 continue
             other = sel if other is None else other | sel
@@ -411,9 +423,10 @@ class LogReader:
             b.messages = list(self._inner([(OP_MESSAGE, mv[o[i] + 9:e[i]]) for i in keep], None, copy=False))
         return b
 
-    def _recs_batch(self, recs: list[tuple[int, Any]], bulk: frozenset[str] | set[str]) -> Batch:
+    def _recs_batch(self, recs: list[tuple[int, Any]], bulk: frozenset[str] | set[str],
+                    skip: frozenset[str] = frozenset()) -> Batch:
         b = Batch([], {})
-        if not bulk:
+        if not bulk and not skip:
             b.messages = list(self._inner(recs, None, copy=False))
             return b
         rest: list[tuple[int, Any]] = []
@@ -426,6 +439,9 @@ class LogReader:
                 ch = self._channels.get(_U16.unpack_from(body, 0)[0])
                 if ch is not None and ch.topic in bulk:
                     b.bulk.setdefault(ch.topic, []).append(bytes(body[22:]))
+                    self.count += 1
+                    continue
+                if ch is not None and ch.topic in skip:
                     self.count += 1
                     continue
             rest.append((op, body))
@@ -457,7 +473,8 @@ class LogReader:
                 try:
                     data = _decode(ch, body[22:], copy)
                 except ValueError as e:
-                    self._problem(f"undecodable message on {ch.topic} at t={log_time} skipped: {e}")
+                    at = log_time - self.time_offset_ns  # the core's clock, as in the payloads
+                    self._problem(f"undecodable message on {ch.topic} at t={at} skipped: {e}")
                     continue
                 self.count += 1
                 yield LogMessage(ch.topic, log_time, data)

@@ -7,12 +7,18 @@ Entity layout (the contract the tests read back):
 * ``camera/image/targets`` -- detected target boxes; ``camera/image/picks``
   -- picking points (from ``/vision/detections``).
 * ``camera/image/mask`` -- the segmentation mask (``SegmentationImage``,
-  class 1 = tender leaf) of the logged configuration's vision stage. Decoding
-  and segmenting every 720p frame would cost more than the rest of the
-  conversion together, so by default (``masks="attempts"``) it is computed
-  lazily, only for the frames the machine chose a target from (the frames
-  that matter when looking at an attempt), and cleared one frame period
-  later; ``masks="all"`` does every frame (slow), ``"none"`` none.
+  class 1 = tender leaf, a light magenta fill; class 2 its outline, solid
+  magenta, so it shows on green foliage) of the logged configuration's
+  vision stage. Decoding and segmenting every 720p frame would cost more
+  than the rest of the conversion together, so by default
+  (``masks="attempts"``) it is computed lazily, only for the frames the
+  machine chose a target from (the frames that matter when looking at an
+  attempt), and shown until that attempt ends; ``masks="all"`` does every
+  frame (slow), ``"none"`` none.
+* ``camera/image/target``, ``attempts/table``, ``attempts/table5`` and the
+  ``attempt`` timeline: :mod:`teapluck.replays.rerun_attempts`.
+* Recording properties (``run``, ``config``) and the start time:
+  :mod:`teapluck.replays.rerun_layout`, which also holds the blueprint.
 * ``force/newtons`` -- the clamping force, in bulk with ``send_columns``;
   ``force/clamp_force_n`` and ``force/release_force_n`` -- the thresholds as
   flat lines; ``force/attempts`` -- one marker per attempt (at its peak
@@ -46,8 +52,13 @@ from typing import Any, Iterable, Iterator
 import numpy as np
 
 from teapluck.runtime.events import MOTORS
+from teapluck.runtime.foxglove import VIEWER_TOPICS
 from teapluck.runtime.recorder import DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS
 from teapluck.replays.logfile import LogReader, Progress, check_fields, decode_image
+from teapluck.replays.rerun_attempts import Attempts
+from teapluck.replays.rerun_layout import blueprint, send_properties
+
+__all__ = ["ConvertStats", "FooterIndex", "blueprint", "log_to_rerun", "machine_states", "state_colour"]
 
 BATCH = 20_000  # samples per send_columns call: bounded memory for any log length
 IMAGE_BATCH = 32  # frames per send_columns call (~4 MB of 720p JPEG): interleaved A/B, 10-min log: 6.5 s vs 7.0-7.5 s for 16
@@ -65,6 +76,8 @@ STATE_COLOURS = {
 OUTCOME_COLOURS = {"success": 0x43A047FF, "clamp_broken": 0xE53935FF, "slipping": 0xFB8C00FF,
                    "incomplete": 0xFDD835FF, "no_target": 0x9E9E9EFF, "fault": 0xB71C1CFF}
 MASK_MODES = ("attempts", "all", "none")
+MASK_FILL = (255, 0, 255, 70)  # magenta: contrasts with green foliage and with the cyan target
+MASK_OUTLINE = (255, 0, 255, 255)
 DETECTIONS_TOPIC = INPUT_TOPICS["detections"]
 
 
@@ -456,8 +469,9 @@ class _Detections:
         self.picks: list[np.ndarray] = []  # (n, 2) per chunk
 
     def extend(self, bodies: list[Any], problems: list[str]) -> list[tuple[int, int]]:
-        """Add a chunk's detections; ``(seq, frame_t_ns)`` of those with
-        targets are returned (for the lazy masks)."""
+        """Add a chunk's detections; ``(seq, frame_t_ns, boxes, picking
+        points)`` of those with targets are returned (for the lazy masks and
+        the chosen target)."""
         text = b"\n".join(bodies)
         got = self._fast(text, bodies)
         if got is None:
@@ -469,7 +483,12 @@ class _Detections:
         self.picks.append(picks)
         if len(self.t) >= 1024:
             self.flush()
-        return [(q, t) for q, t, n in zip(seqs, ts, lengths) if n and q is not None]
+        out, at = [], 0
+        for q, t, n in zip(seqs, ts, lengths):
+            if n and q is not None:
+                out.append((q, t, boxes[at:at + n], picks[at:at + n]))
+            at += n
+        return out
 
     @staticmethod
     def _fast(text: bytes, bodies: list[Any]) -> tuple[list[int], list[Any], list[int], np.ndarray, np.ndarray] | None:
@@ -555,8 +574,6 @@ class _Masks:
         if mode not in MASK_MODES:
             raise ValueError(f"masks: must be one of {', '.join(MASK_MODES)}, got {mode!r}")
         self.rec, self.mode = rec, mode
-        fps = float(cfg.get("camera", {}).get("fps", 10.0) or 10.0)
-        self.period_ns = int(1e9 / fps)
         self.frames: OrderedDict[int, tuple[str, bytes]] = OrderedDict()
         self.dets: OrderedDict[int, int] = OrderedDict()  # seq -> frame_t_ns of recent detections with targets
         self.done: set[int] = set()
@@ -648,12 +665,11 @@ class _Masks:
             self._stage = VisionStage.from_config(
                 VisionConfig(**{k: v for k, v in self._vision.items() if k in known}))
         mask = (self._stage.segment(img) > 0).astype(np.uint8)
+        # class 1 inside, 2 on the outline (a 1-pixel morphological gradient): visible on green leaves
+        mask[cv2.morphologyEx(mask, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0] = 2
         # set_time is per thread: this worker's clock, not the converter's
         rr.set_time("run_time", duration=np.timedelta64(t_ns, "ns"), recording=self.rec)
-        rr.log("camera/image/mask", rr.SegmentationImage(mask, opacity=0.45), recording=self.rec)
-        if self.mode == "attempts":
-            rr.set_time("run_time", duration=np.timedelta64(t_ns + self.period_ns, "ns"), recording=self.rec)
-            rr.log("camera/image/mask", rr.Clear(recursive=False), recording=self.rec)
+        rr.log("camera/image/mask", rr.SegmentationImage(mask, opacity=1.0), recording=self.rec)
         self.count += 1
 
 
@@ -669,18 +685,21 @@ def _fields(d: dict[str, Any], skip: tuple[str, ...] = ("seq", "t_ns", "kind")) 
 
 def log_to_rerun(path: str | Path, rec: Any, progress: Progress | None = None,
                  masks: str = "attempts", max_fps: float | None = None,
-                 footer: FooterIndex | None = None) -> ConvertStats:
+                 footer: FooterIndex | None = None, properties: bool = True) -> ConvertStats:
     """Stream one log into the recording stream ``rec`` (constant memory:
     bulk series are flushed every :data:`BATCH` samples). ``max_fps``: put
     at most that many frames per second of log time in the recording
     (``stats.frames`` still counts the log's; masks still use every frame).
     ``footer``: when ``rec`` saves to a file with Rerun's footer, that
     file's :class:`FooterIndex` (one per recording, shared by the logs
-    saved into it), so the sink's window allows for the index's growth."""
+    saved into it), so the sink's window allows for the index's growth.
+    ``properties``: send the log's metadata as the recording's properties
+    and start time (:func:`~teapluck.replays.rerun_layout.send_properties`;
+    with several logs in one recording, the caller sends the first's)."""
     if max_fps is not None and not max_fps > 0:
         raise ValueError(f"max_fps: must be > 0, got {max_fps!r}")
     with _interpreter_tuned(), _arrow_pool_for_conversion():
-        return _log_to_rerun(path, rec, progress, masks, max_fps, footer)
+        return _log_to_rerun(path, rec, progress, masks, max_fps, footer, properties)
 
 
 SWITCH_INTERVAL_S = 0.001  # GIL hand-over while converting (Python's default: 5 ms)
@@ -761,14 +780,17 @@ def _malloc_trim() -> Any:
 
 
 def _log_to_rerun(path: str | Path, rec: Any, progress: Progress | None, masks: str,
-                  max_fps: float | None, footer: FooterIndex | None) -> ConvertStats:
+                  max_fps: float | None, footer: FooterIndex | None, properties: bool = True) -> ConvertStats:
     import rerun as rr
 
     stats = ConvertStats()
     reader = LogReader(path)
     meta = reader.read_metadata()
+    offset = reader.time_offset_ns
     cfg = meta.get("config", {}) if isinstance(meta.get("config"), dict) else {}
     ctl = cfg.get("control", {})
+    if properties:
+        send_properties(rec, path, meta)
     known_states = machine_states()
     rr.log("machine/state", state_configuration(known_states), static=True, recording=rec)
     rr.log("force/newtons", rr.SeriesLines(names="clamping force", colors=[0x1E88E5FF]),
@@ -776,7 +798,8 @@ def _log_to_rerun(path: str | Path, rec: Any, progress: Progress | None, masks: 
     rr.log("force/attempts", rr.SeriesPoints(names="attempt (peak force)", markers="diamond",
                                              marker_sizes=6.0), static=True, recording=rec)
     rr.log("camera/image/mask", rr.AnnotationContext([(0, "background", (0, 0, 0, 0)),
-                                                      (1, "tender leaf", (0, 230, 118, 255))]),
+                                                      (1, "tender leaf", MASK_FILL),
+                                                      (2, "tender leaf (outline)", MASK_OUTLINE)]),
            static=True, recording=rec)
     rr.log("camera/image/targets", rr.Boxes2D.from_fields(colors=[0xFFEA00FF]), static=True, recording=rec)
     rr.log("camera/image/picks", rr.Points2D.from_fields(colors=[0xFF1744FF], radii=3.0), static=True,
@@ -792,6 +815,7 @@ def _log_to_rerun(path: str | Path, rec: Any, progress: Progress | None, masks: 
     images, dets = _Images(rec, max_fps, footer), _Detections(rec)
     events, attempts = _TextRows(rec, "events"), _TextRows(rec, "attempts")
     lazy = _Masks(rec, cfg, masks)
+    chosen = Attempts(rec, cfg)
     topics_out = {v: k for k, v in OUTPUT_TOPICS.items()}
     seen_states: list[str] = []
     bulk = {INPUT_TOPICS[b.kind]: b for b in (force, motors)}
@@ -799,7 +823,7 @@ def _log_to_rerun(path: str | Path, rec: Any, progress: Progress | None, masks: 
     try:
         # frames and detections come undecoded too: decoding them here rather than on the
         # reader's thread balances the two threads (the reader was the slower one)
-        for batch in reader.batches(bulk=bulk_topics, progress=progress):
+        for batch in reader.batches(bulk=bulk_topics, progress=progress, skip=frozenset(VIEWER_TOPICS)):
             for topic, bodies in batch.bulk.items():
                 stats.messages += len(bodies)
                 if topic in bulk:
@@ -811,12 +835,15 @@ def _log_to_rerun(path: str | Path, rec: Any, progress: Progress | None, masks: 
                         except ValueError as e:
                             stats.problems.append(f"undecodable message on {topic} skipped: {e}")
                             continue
+                        t_ns -= offset
                         images.add(t_ns, data, fmt)
                         lazy.frame(t_ns, fmt, data)
+                        chosen.frame(t_ns, fmt, data)
                         stats.frames += 1
                 else:
-                    for seq, frame_t in dets.extend(bodies, stats.problems):
+                    for seq, frame_t, boxes, picks in dets.extend(bodies, stats.problems):
                         lazy.detected(seq, frame_t)
+                        chosen.detections(seq, frame_t, boxes, picks)
             for m in batch.messages:
                 stats.messages += 1
                 d = m.data
@@ -844,9 +871,14 @@ def _log_to_rerun(path: str | Path, rec: Any, progress: Progress | None, masks: 
                         rr.log("force/attempts", rr.Scalars(float(peak)),
                                rr.SeriesPoints(colors=[OUTCOME_COLOURS.get(outcome, 0x212121FF)],
                                                names=f"attempt {d.get('attempt')}: {outcome}"), recording=rec)
+                        chosen.attempt(d)
+                        if masks == "attempts":  # the chosen frame's mask stays up for the attempt
+                            rr.log("camera/image/mask", rr.Clear(recursive=False), recording=rec)
                     elif kind == "error":
                         events.add(t, f"error in {d.get('where')}: {d.get('error')}", "ERROR")
                     else:
+                        if kind == "positioner":
+                            chosen.positioner(d)
                         events.add(t, f"{kind}: {_fields(d)}", "DEBUG")
                 elif topic == DEFAULT_INPUT_TOPIC:
                     events.add(d["t_ns"], f"input {d.get('kind')}: {_fields(d)}",
@@ -876,29 +908,3 @@ def _log_to_rerun(path: str | Path, rec: Any, progress: Progress | None, masks: 
 
 def _media(fmt: str) -> str:
     return {"jpeg": "image/jpeg", "jpg": "image/jpeg", "png": "image/png"}.get(fmt.lower(), f"image/{fmt}")
-
-
-def blueprint() -> Any:
-    """The default layout: the image with mask, boxes and picking points; the
-    state lane; force with its thresholds and attempt markers; the motors;
-    the event log and the attempts."""
-    import rerun.blueprint as rrb
-
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Vertical(
-                rrb.Spatial2DView(origin="camera/image", name="camera (mask, targets, picking points)"),
-                rrb.TextLogView(origin="events", name="events"),
-                row_shares=[3, 2],
-            ),
-            rrb.Vertical(
-                rrb.StateTimelineView(origin="machine", name="state"),
-                rrb.TimeSeriesView(origin="force", name="force (N)"),
-                rrb.TimeSeriesView(origin="motors", name="motor positions (steps)"),
-                rrb.TextLogView(origin="attempts", name="attempts"),
-                row_shares=[1, 3, 2, 1],
-            ),
-        ),
-        collapse_panels=True,
-    )
-

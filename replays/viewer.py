@@ -19,7 +19,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 from urllib.parse import quote
 
 HOST = "127.0.0.1"
@@ -138,7 +138,11 @@ def spawn_viewer(port: int = VIEWER_PORT) -> Served:
 
 
 def serve_web(grpc_port: int | None = None, web_port: int | None = None) -> Served:
-    """The web viewer and its gRPC proxy, both on 127.0.0.1."""
+    """The web viewer and its gRPC proxy, both on 127.0.0.1, on the given
+    ports (default: free ones); a port already in use is refused."""
+    for port, what in ((grpc_port, "--grpc-port"), (web_port, "--web-port")):
+        if port and port_open(port):
+            raise ViewerError(f"{what} {port}: something is already listening on {HOST}:{port}")
     g = grpc_port or free_port()
     w = web_port or free_port()
     proc = _start(["--serve-web", "--bind", HOST, "--port", str(g), "--web-viewer-port", str(w)],
@@ -146,8 +150,27 @@ def serve_web(grpc_port: int | None = None, web_port: int | None = None) -> Serv
     deadline = time.monotonic() + 10
     while not port_open(w) and time.monotonic() < deadline:
         time.sleep(0.05)
-    url = f"http://{HOST}:{w}/?url={quote(grpc_url(g), safe='')}"
+    url = f"http://{HOST}:{w}/?url={quote(grpc_url(g), safe=':/')}"  # as Rerun's SDK writes it: the viewer reads no %3A
     return Served(proc, grpc_url(g), url)
+
+
+def sigterm_raises_interrupt() -> Callable[[], None]:
+    """Until the returned function is called, SIGTERM raises
+    ``KeyboardInterrupt`` in the main thread as Ctrl-C does, so the code
+    that stops a ``rerun`` child on the way out runs for both (Python's
+    default SIGTERM ends the process at once and orphans the child). Only
+    from the main thread; elsewhere a no-op."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def raise_interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    before = signal.signal(signal.SIGTERM, raise_interrupt)
+    return lambda: signal.signal(signal.SIGTERM, before)
 
 
 def quiet_footer_warning() -> None:

@@ -186,6 +186,7 @@ def what_if(path: str | Path, overrides: dict[str, dict[str, Any]],
                     f.sample(d["t_ns"], d["newtons"])
         elif m.topic == "/camera/image" and stages and rep.vision is not None:
             fmt, data, t_ns = d
+            t_ns -= reader.time_offset_ns
             if fmt.lower() != "png":
                 rep.vision.exact = False
             img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)

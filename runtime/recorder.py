@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from teapluck.runtime.events import Event
+from teapluck.runtime.foxglove import ViewerChannels
 
 LOG_FORMAT_VERSION = 1
 """Bumped whenever a channel or field changes meaning (``docs/log-format.md``)."""
@@ -188,7 +189,8 @@ class McapRecorder(Recorder):
                  split_ns: int | None = None) -> None:
         self.path = Path(path)
         self.paths: list[Path] = []
-        self._metadata = metadata
+        self._metadata, self._offset = with_time_offset(metadata)
+        self._viewer = ViewerChannels(self._metadata, self._offset)
         self._chunk_size = chunk_size
         self._split_bytes, self._split_ns = split_bytes, split_ns
         self._part = -1
@@ -235,6 +237,7 @@ class McapRecorder(Recorder):
         name, data = _image_schema()
         sid = self._w.register_schema(name=name, encoding="protobuf", data=data)
         self._channels[IMAGE_TOPIC] = self._w.register_channel(IMAGE_TOPIC, "protobuf", sid)
+        self._channels.update(self._viewer.register(self._w))
         meta = {k: v if isinstance(v, str) else json.dumps(v, sort_keys=True)
                 for k, v in self._metadata.items()}
         meta["log_format_version"] = str(LOG_FORMAT_VERSION)
@@ -318,16 +321,21 @@ class McapRecorder(Recorder):
             data = _encode_json(item[1])
         else:
             _, index, ts, payload, fmt = item
-            data = _encode_image(index, ts, payload, fmt)
+            data = _encode_image(index, self._offset + ts, payload, fmt)
         if self._split_bytes is not None or self._split_ns is not None:
             self._maybe_split(t_ns)
+        self._add(topic, t_ns, data)
+        for v_topic, v_t_ns, v_data in self._viewer.derived(topic, item):
+            self._add(v_topic, v_t_ns, v_data)
+        self._maybe_flush()
+
+    def _add(self, topic: str, t_ns: int, data: bytes) -> None:
         n = self._seq.get(topic, 0)
         self._seq[topic] = n + 1
+        t = self._offset + t_ns
         with self._lock:
-            self._w.add_message(self._channels[topic], log_time=t_ns, data=data,
-                                publish_time=t_ns, sequence=n)
+            self._w.add_message(self._channels[topic], log_time=t, data=data, publish_time=t, sequence=n)
             self.messages += 1
-        self._maybe_flush()
 
     def _maybe_flush(self, force: bool = False) -> None:
         now = time.monotonic()
@@ -336,6 +344,20 @@ class McapRecorder(Recorder):
                 if not self._closed or self._thread is not None:
                     self._w.flush()
             self._last_flush = now
+
+
+def with_time_offset(metadata: dict[str, Any]) -> tuple[dict[str, Any], int]:
+    """The metadata with the run's wall-clock start: a live run's
+    ``epoch_ns`` (its clock's), else now. Log times and protobuf timestamps
+    are that start plus the core's clock, and ``time_offset_ns`` says so
+    (readers subtract it; absent in older logs: 0)."""
+    meta = dict(metadata)
+    epoch = meta.get("epoch_ns")
+    if not isinstance(epoch, int) or isinstance(epoch, bool) or epoch <= 0:
+        epoch = time.time_ns()
+        meta["epoch_ns"] = epoch
+    meta["time_offset_ns"] = epoch
+    return meta, epoch
 
 
 def _encode_image(index: int, t_ns: int, payload: bytes, fmt: str) -> bytes:

@@ -25,9 +25,10 @@ def _read(rrd: Path) -> tuple[Counter, list[str], list[str], list[int], dict[str
     conf_colours: list[int] = []
     scalars: dict[str, list] = {}
     for ch in rc.RrdReader(str(rrd)).stream():
-        rows[(ch.entity_path, ch.is_static)] += ch.num_rows
         rb = ch.to_record_batch()
         names = rb.schema.names
+        if ch.is_static or "run_time" in names:  # rows on the attempt timeline only: _attempt_rows
+            rows[(ch.entity_path, ch.is_static)] += ch.num_rows
         if ch.entity_path == "/machine/state" and not ch.is_static:
             col = next(n for n in names if n.endswith("StateChange:state"))
             import pyarrow as pa
@@ -60,7 +61,7 @@ def test_save_rrd_contents(tmp_path, logs):
     for m in ("a_switch", "a_pull", "b_switch"):
         assert rows[(f"/motors/{m}", False)] == n["/finger/motors"]
     assert rows[("/camera/image", False)] == n["/camera/image"]
-    assert rows[("/camera/image/targets", False)] == n["/vision/detections"]
+    assert rows[("/camera/image/targets", False)] >= n["/vision/detections"]  # + dimmed at each attempt
     assert rows[("/camera/image/picks", False)] == n["/vision/detections"]
     assert rows[("/attempts", False)] == len(attempts) == rows[("/force/attempts", False)]
     assert rows[("/events", False)] >= len(trans)
@@ -273,3 +274,35 @@ def test_spawn_without_display_is_a_clear_error(monkeypatch, capsys, logs):
     monkeypatch.setattr(viewer, "port_open", lambda port, host=viewer.HOST: False)
     assert replay_main([str(logs / "sim_stop.mcap")]) == 2
     assert "no display" in capsys.readouterr().err
+
+
+def test_web_fixed_ports_and_sigterm_stops_the_server(logs, tmp_path):
+    """--web-port/--grpc-port are the ports served; SIGTERM stops the
+    ``rerun --serve-web`` child with the command (it used to be orphaned,
+    still listening)."""
+    import signal
+    import sys
+    import time
+
+    g, w = viewer.free_port(), viewer.free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "teapluck.replays.cli", "--web", "--web-port", str(w),
+                             "--grpc-port", str(g), str(logs / "sim_stop.mcap")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        lines = []
+        for line in proc.stdout:  # until it serves
+            lines.append(line)
+            if line.startswith("serving on"):
+                break
+        assert any(f"http://127.0.0.1:{w}/" in x and str(g) in x for x in lines), lines
+        assert viewer.port_open(g) and viewer.port_open(w)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(20) == 0  # stopping the server is how --web ends
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    deadline = time.monotonic() + 10
+    while (viewer.port_open(g) or viewer.port_open(w)) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not viewer.port_open(g) and not viewer.port_open(w), "the rerun server outlived the command"
+    assert replay_main(["--web-port", "1", str(logs / "sim_stop.mcap")]) == 2  # only with --web

@@ -8,6 +8,7 @@ from pathlib import Path
 from simhelpers import rewrite_log, small_config
 from teapluck.replays.check import check_log
 from teapluck.replays.logfile import LogReader
+from teapluck.runtime.foxglove import VIEWER_TOPICS
 from teapluck.runtime.recorder import IMAGE_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS, SUMMARY_TOPIC
 from teapluck.runtime.run import run_sim
 
@@ -41,7 +42,7 @@ def test_every_documented_channel_has_messages(sim_log):
     counts: dict[str, int] = {}
     for m in LogReader(path).messages():
         counts[m.topic] = counts.get(m.topic, 0) + 1
-    expected = set(INPUT_TOPICS.values()) | set(OUTPUT_TOPICS.values()) | {IMAGE_TOPIC, SUMMARY_TOPIC,
+    expected = set(INPUT_TOPICS.values()) | set(OUTPUT_TOPICS.values()) | set(VIEWER_TOPICS) | {IMAGE_TOPIC, SUMMARY_TOPIC,
                                                                              "/core/input"}
     assert expected <= doc_topics, "log-format.md must document every channel"
     # /core/error only carries I/O errors, which a healthy run has none of
@@ -52,11 +53,13 @@ def test_every_documented_channel_has_messages(sim_log):
 def test_same_seed_same_payloads(tmp_path):
     cfg = small_config()
     a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
-    run_sim(cfg, a)
-    run_sim(small_config(), b)
+    epoch = {"epoch_ns": 1_765_000_000_123_456_789}  # pinned: the logs are then the same to the byte
+    run_sim(cfg, a, metadata=epoch)
+    run_sim(small_config(), b, metadata=epoch)
     ma = [(m.topic, m.log_time, m.data) for m in LogReader(a).messages()]
     mb = [(m.topic, m.log_time, m.data) for m in LogReader(b).messages()]
     assert len(ma) == len(mb) and ma == mb
+    assert ma[0][1] == epoch["epoch_ns"]  # log times are the run's start plus the core's clock
     other = small_config(sim={"seed": 2})
     c = tmp_path / "c.mcap"
     run_sim(other, c)
@@ -129,3 +132,26 @@ def test_split_log_parts_are_complete_and_continuous(tmp_path):
         assert ms[-1].log_time - ms[0].log_time <= 1.5e9 + 1e6 or p == parts[-1]
         seqs += [m.data["seq"] for m in ms if m.topic in INPUT_TOPICS.values() or m.topic == "/core/input"]
     assert seqs == list(range(1, len(seqs) + 1))  # the parts in order are the whole run
+
+
+def test_log_times_are_the_runs_wall_clock_start_plus_the_core_clock(tmp_path):
+    """Sim logs carry a real epoch: log times and protobuf timestamps are
+    the wall-clock start plus the virtual clock; payloads keep the virtual
+    offsets, so two runs differ in their log times only."""
+    import time
+
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    before = time.time_ns()
+    run_sim(small_config(), a)
+    run_sim(small_config(), b)
+    ra, rb = LogReader(a), LogReader(b)
+    ma, mb = list(ra.messages()), list(rb.messages())
+    off = ra.time_offset_ns
+    assert ra.metadata["epoch_ns"] == off >= before and rb.time_offset_ns > off
+    assert all(m.log_time - off == m.data["t_ns"] for m in ma if isinstance(m.data, dict) and "t_ns" in m.data)
+    img = next(m for m in ma if m.topic == IMAGE_TOPIC)
+    assert img.data[2] == img.log_time >= off  # the frame's timestamp: wall-clock time too
+    json_a = [(m.topic, m.log_time - off, m.data) for m in ma if isinstance(m.data, dict)]
+    json_b = [(m.topic, m.log_time - rb.time_offset_ns, m.data) for m in mb if isinstance(m.data, dict)]
+    assert json_a == json_b
+    assert check_log(a).ok and check_log(b).ok
