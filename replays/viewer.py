@@ -150,7 +150,7 @@ def serve_web(grpc_port: int | None = None, web_port: int | None = None) -> Serv
     deadline = time.monotonic() + 10
     while not port_open(w) and time.monotonic() < deadline:
         time.sleep(0.05)
-    url = f"http://{HOST}:{w}/?url={quote(grpc_url(g), safe=':/')}"  # as Rerun's SDK writes it: the viewer reads no %3A
+    url = f"http://{HOST}:{w}/?url={quote(grpc_url(g), safe='')}"
     return Served(proc, grpc_url(g), url)
 
 
