@@ -143,8 +143,8 @@ class VisionConfig:
     model_file: str = ""
 
     def check(self) -> None:
-        if self.model not in ("linear", "file"):
-            raise ConfigError(f"vision.model: must be 'linear' or 'file', got {self.model!r}")
+        if self.model not in ("linear", "file", "default"):
+            raise ConfigError(f"vision.model: must be 'linear', 'file' or 'default', got {self.model!r}")
         if self.model == "file" and not self.model_file:
             raise ConfigError("vision.model_file: required when vision.model = 'file'")
         if self.min_area < 1 or self.max_area < self.min_area:

@@ -232,6 +232,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True)
     s.add_argument("--model")
     s.set_defaults(fn=cmd_segment)
+    from teapluck.vision.learned.cli_train import add_parser as add_train
+    add_train(sub, common)
     pr = sub.add_parser("predict", parents=[common], help="instance label PNG + targets JSON per image")
     pr.add_argument("images", nargs="+", help="image files or folders of images (no labels needed)")
     pr.add_argument("--out", required=True, help="output folder: NAME.png (16-bit labels) and NAME.json")

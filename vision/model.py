@@ -26,7 +26,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import cv2
 import numpy as np
@@ -36,6 +36,9 @@ from teapluck.vision.detect import (Region, build_regions, clean_mask, component
 from teapluck.vision.regionfeat import FEATURES, TreeEnsemble, region_features
 from teapluck.vision.segment import LinearColorRule, check_frame
 from teapluck.vision.targets import Target
+
+if TYPE_CHECKING:
+    from teapluck.vision.learned.model import LearnedModel
 
 FORMAT = "teapluck-vision-model"
 BINS = 32
@@ -284,11 +287,15 @@ def save_model(model: LinearModel | ColourRegionModel, path: Path | str, extra: 
         np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
 
 
-def load_model(path: Path | str) -> LinearModel | ColourRegionModel:
-    """Read a model file, or :class:`ModelFileError` naming it and the problem."""
+def load_model(path: Path | str) -> "LinearModel | ColourRegionModel | LearnedModel":
+    """Read a model file, or :class:`ModelFileError` naming it and the problem.
+    An ``.onnx`` file is a learned shoot-instance model (:mod:`.learned.model`)."""
     path = Path(path)
     if not path.is_file():
         raise ModelFileError(f"{path}: no such model file")
+    if path.suffix.lower() == ".onnx":
+        from teapluck.vision.learned.model import LearnedModel
+        return LearnedModel.from_file(path)
     try:
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))

@@ -1,8 +1,9 @@
 """The configured vision stage: frame -> targets, a pure function.
 
 ``VisionStage.from_config`` builds the paper's rule from (x, y, z, t) when
-``model = "linear"`` and loads ``model_file`` (see :mod:`.model` for the
-format) when ``model = "file"``.
+``model = "linear"``, loads ``model_file`` (an ``.npz``, see :mod:`.model`,
+or a learned ``.onnx``, see :mod:`.learned.model`) when ``model = "file"``,
+and the learned model shipped with the package when ``model = "default"``.
 """
 from __future__ import annotations
 
@@ -42,7 +43,11 @@ class VisionStage:
     @classmethod
     def from_config(cls, vc: Any) -> "VisionStage":
         """From a :class:`teapluck.runtime.config.VisionConfig`."""
-        if getattr(vc, "model", "linear") == "file":
+        kind = getattr(vc, "model", "linear")
+        if kind == "default":
+            from teapluck.vision.learned.model import LearnedModel, default_path
+            return cls(LearnedModel.from_file(default_path(), name="default"), vc.min_area, vc.max_area)
+        if kind == "file":
             return cls(load_model(vc.model_file), vc.min_area, vc.max_area)
         return cls(LinearColorRule(vc.x, vc.y, vc.z, vc.t), vc.min_area, vc.max_area)
 
@@ -50,6 +55,10 @@ class VisionStage:
         return self.model.mask(bgr)
 
     def analyse(self, bgr: np.ndarray) -> Analysis:
+        own = getattr(self.model, "analyse", None)  # an instance model makes its own targets and labels
+        if own is not None:
+            m, lab, targets, labels = own(bgr, self.min_area, self.max_area)
+            return Analysis(m, lab, [], targets, labels)
         m, lab, regs, conf = self.model.detect(bgr, self.min_area, self.max_area, self.open_px)
         pairs = sorted(((to_target(r, c, pick=self.pick), r.label) for r, c in zip(regs, conf)),
                        key=lambda p: target_order(p[0]))

@@ -1,0 +1,102 @@
+"""Training samples for the instance network (numpy/OpenCV; no torch).
+
+Each tile is read once, with its shoots painted into one instance label image.
+A sample is a random square crop taken at a random zoom around the model's
+scale (cameras sit at very different distances), with a random flip/quarter
+turn and a colour jitter (per-channel gain = white balance, brightness,
+gamma, saturation), because the cameras' colour casts differ. Its targets,
+at half the crop's resolution, are the foreground and each shoot's distance
+to its own outline divided by that shoot's largest (see :mod:`.net`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from teapluck.vision.dataset import Item, instance_masks, read_image
+
+
+@dataclass
+class Tile:
+    name: str
+    group: str
+    bgr: np.ndarray
+    labels: np.ndarray  # int16 (int32 past 32,000 shoots) instance label image, 0 = background
+    shoots: list[np.ndarray]  # the shoot masks, kept for scoring only (``keep_shoots``)
+
+
+def load_tiles(items: list[Item], keep_shoots: bool = False) -> list[Tile]:
+    out = []
+    for it in items:
+        img = read_image(it.image_path)
+        shoots = instance_masks(it, img.shape[:2])
+        lab = np.zeros(img.shape[:2], np.int16 if len(shoots) < 32000 else np.int32)
+        for k, s in enumerate(shoots, 1):
+            lab[s > 0] = k
+        out.append(Tile(it.name, it.group, img, lab, shoots if keep_shoots else []))
+    return out
+
+
+def distance_targets(lab: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(foreground 0/1 float32, per-shoot normalised outline distance float32) of a label image."""
+    fg = (lab > 0).astype(np.float32)
+    dt = np.zeros(lab.shape, np.float32)
+    ids = np.unique(lab)
+    for k in ids[ids > 0]:
+        m = (lab == k).astype(np.uint8)
+        x, y, w, h = cv2.boundingRect(m)
+        crop = np.pad(m[y:y + h, x:x + w], 1)
+        d = cv2.distanceTransform(crop, cv2.DIST_L2, 3)[1:-1, 1:-1]
+        top = float(d.max())
+        if top > 0:
+            sub = dt[y:y + h, x:x + w]
+            sel = crop[1:-1, 1:-1] > 0
+            sub[sel] = d[sel] / top
+    return fg, dt
+
+
+@dataclass(frozen=True)
+class Augment:
+    zoom: tuple[float, float] = (0.55, 1.8)  # around the model's scale, log-uniform
+    gain: float = 0.2  # per-channel gain 1 +- gain
+    bright: float = 0.3
+    gamma: tuple[float, float] = (0.7, 1.4)
+    sat: tuple[float, float] = (0.6, 1.4)
+
+
+def colour_jitter(rgb: np.ndarray, rng: np.random.Generator, a: Augment) -> np.ndarray:
+    """rgb float32 0..1, H x W x 3 -> jittered copy."""
+    g = (1 + rng.uniform(-a.gain, a.gain, 3)) * (1 + rng.uniform(-a.bright, a.bright))
+    x = np.clip(rgb * g.astype(np.float32), 0, 1)
+    x = x ** np.float32(rng.uniform(*a.gamma))
+    grey = x.mean(axis=2, keepdims=True)
+    x = np.clip(grey + (x - grey) * np.float32(rng.uniform(*a.sat)), 0, 1)
+    return x
+
+
+def sample(tile: Tile, rng: np.random.Generator, scale: float, crop: int, aug: Augment | None
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(3 x crop x crop float32 RGB, foreground, distance) with the targets
+    at crop/2. Without ``aug``: the crop at the model's scale, no jitter."""
+    h, w = tile.labels.shape
+    z = scale * (float(np.exp(rng.uniform(np.log(aug.zoom[0]), np.log(aug.zoom[1])))) if aug else 1.0)
+    src = int(round(crop / z))
+    sw, sh = min(src, w), min(src, h)
+    x0, y0 = int(rng.integers(0, w - sw + 1)), int(rng.integers(0, h - sh + 1))
+    dw, dh = min(crop, int(round(sw * z))), min(crop, int(round(sh * z)))
+    img = cv2.resize(tile.bgr[y0:y0 + sh, x0:x0 + sw], (dw, dh), interpolation=cv2.INTER_AREA)
+    lab = cv2.resize(tile.labels[y0:y0 + sh, x0:x0 + sw], (dw // 2, dh // 2), interpolation=cv2.INTER_NEAREST)
+    rgb = np.zeros((crop, crop, 3), np.float32)
+    rgb[:dh, :dw] = img[:, :, ::-1] * np.float32(1 / 255)
+    full = np.zeros((crop // 2, crop // 2), tile.labels.dtype)
+    full[:dh // 2, :dw // 2] = lab
+    if aug is not None:
+        rgb[:dh, :dw] = colour_jitter(rgb[:dh, :dw], rng, aug)
+        k = int(rng.integers(4))
+        rgb, full = np.rot90(rgb, k), np.rot90(full, k)
+        if rng.random() < 0.5:
+            rgb, full = rgb[:, ::-1], full[:, ::-1]
+    fg, dt = distance_targets(np.ascontiguousarray(full))
+    return np.ascontiguousarray(rgb.transpose(2, 0, 1)), fg, dt

@@ -1,0 +1,205 @@
+"""Training the shoot-instance network on CPU within a wall-clock budget.
+
+Needs the ``[train]`` extra (torch, the EfficientNet-Lite0 ImageNet weights,
+onnx, tqdm). The run is a deterministic function of the seed and the number
+of steps: with a budget, the step count is fixed after the first timed steps
+(so that the cosine learning-rate schedule ends inside the budget) and
+recorded in the model's metadata; ``steps=`` repeats a run exactly.
+
+Validation (per epoch) runs the model on whole validation tiles through the
+same post-processing as the run time and scores them with
+:mod:`teapluck.vision.evaluate`'s one-to-one matching.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from teapluck.vision.dataset import Item
+from teapluck.vision.learned.data import Augment, Tile, load_tiles, sample
+from teapluck.vision.learned.model import FORMAT, META_KEY, VERSION, LearnedModel
+from teapluck.vision.learned.post import PostParams
+
+PHASES = ("data", "forward", "backward", "validation", "export")
+
+
+@dataclass
+class TrainConfig:
+    seed: int = 0
+    budget_s: float = 3600.0
+    steps: int = 0  # 0: as many as fit the budget
+    scale: float = 1 / 3
+    crop: int = 320
+    batch: int = 8
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    encoder_lr_mult: float = 0.5  # the pretrained encoder moves at half the decoder's rate
+    warmup: int = 30
+    threads: int = 2
+    pretrained: bool = True
+    export_reserve_s: float = 25.0
+
+
+@dataclass
+class TrainResult:
+    steps: int
+    epochs: int
+    seconds: dict[str, float]
+    history: list[dict[str, Any]] = field(default_factory=list)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+def validate(model: Any, torch: Any, tiles: list[Tile], scale: float, post: PostParams) -> dict[str, Any]:
+    """Instance scores of the torch network on whole tiles (eval mode)."""
+    from teapluck.vision.evaluate import Counts, score_image
+    from teapluck.vision.stage import VisionStage
+
+    model.eval()
+
+    def run(x: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            return model(torch.from_numpy(x)).numpy()
+
+    stage = VisionStage(LearnedModel(run, scale, post=post))
+    total = Counts()
+    for t in tiles:
+        total.add(score_image(stage.analyse(t.bgr), t.shoots))
+    model.train()
+    return total.summary()
+
+
+def _loss(torch: Any, out: Any, fg: Any, dt: Any) -> Any:
+    F = torch.nn.functional
+    fgl, dtl = out[:, 0], out[:, 1]
+    bce = F.binary_cross_entropy_with_logits(fgl, fg)
+    p = torch.sigmoid(fgl)
+    dice = 1 - (2 * (p * fg).sum() + 1) / (p.sum() + fg.sum() + 1)
+    w = fg + 0.1
+    dtloss = (F.binary_cross_entropy_with_logits(dtl, dt, reduction="none") * w).sum() / w.sum()
+    return bce + dice + dtloss
+
+
+def export_onnx(torch: Any, model: Any, path: Path, meta: dict[str, Any]) -> None:
+    """ONNX (opset 17, H and W dynamic) with the teapluck metadata property."""
+    import onnx
+
+    model.eval()
+    x = torch.zeros(1, 3, 224, 320)
+    tmp = path.with_suffix(".tmp.onnx")
+    torch.onnx.export(model, x, str(tmp), input_names=["image"], output_names=["maps"], opset_version=17,
+                      dynamic_axes={"image": {0: "n", 2: "h", 3: "w"}, "maps": {0: "n", 2: "h2", 3: "w2"}},
+                      dynamo=False)
+    m = onnx.load(str(tmp))
+    tmp.unlink()
+    del m.metadata_props[:]
+    p = m.metadata_props.add()
+    p.key, p.value = META_KEY, json.dumps(meta, sort_keys=True)
+    m.producer_name = "teapluck-vision train"
+    onnx.save(m, str(path))
+
+
+def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[Item] | None = None,
+          bar: Callable[..., Any] | None = None, echo: Callable[[str], None] | None = None) -> TrainResult:
+    """Train, validate per epoch, export ``out``; returns where the time went."""
+    import torch
+
+    from teapluck.vision.learned.net import ShootNet
+
+    t_start = time.perf_counter()
+    say = echo or (lambda s: None)
+    secs = dict.fromkeys(PHASES, 0.0)
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.threads)
+    rng = np.random.default_rng(cfg.seed)
+    t0 = time.perf_counter()
+    tiles = load_tiles(train_items)
+    val = load_tiles(val_items, keep_shoots=True) if val_items else []
+    val_name = "val"
+    if not val:  # no validation tiles: follow the fit on a few training tiles (no augmentation), said so
+        val, val_name = load_tiles(train_items[:: max(1, len(train_items) // 8)][:8], keep_shoots=True), "train-tiles"
+    secs["data"] += time.perf_counter() - t0
+    post = PostParams()
+    model = ShootNet(pretrained=cfg.pretrained)
+    model.train()
+    enc = {id(p) for p in model.encoder_params()}
+    groups = [{"params": [p for p in model.parameters() if id(p) in enc], "lr_mult": cfg.encoder_lr_mult},
+              {"params": [p for p in model.parameters() if id(p) not in enc], "lr_mult": 1.0}]
+    opt = torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    aug = Augment()
+    per_epoch = max(1, math.ceil(len(tiles) / cfg.batch))
+    total = cfg.steps or 10 ** 9
+    history: list[dict[str, Any]] = []
+    pbar = bar(total=cfg.steps or None, unit="step", dynamic_ncols=True) if bar else None
+    step, epoch, loss_sum, loss_n = 0, 0, 0.0, 0
+    while step < total:
+        frac = max(0, step - 10) / max(1, total - 10) if total < 10 ** 9 else 0.0
+        lr = cfg.lr * min(1.0, (step + 1) / cfg.warmup) * (0.05 + 0.475 * (1 + math.cos(math.pi * frac)))
+        for g in opt.param_groups:
+            g["lr"] = lr * g["lr_mult"]
+        t0 = time.perf_counter()
+        if step == 0:
+            t_loop = t0
+        picks = rng.integers(0, len(tiles), cfg.batch)
+        xs, fgs, dts = zip(*(sample(tiles[int(i)], rng, cfg.scale, cfg.crop, aug) for i in picks))
+        x, fg, dt = torch.from_numpy(np.stack(xs)), torch.from_numpy(np.stack(fgs)), torch.from_numpy(np.stack(dts))
+        t1 = time.perf_counter()
+        pred = model(x)
+        loss = _loss(torch, pred, fg, dt)
+        t2 = time.perf_counter()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        t3 = time.perf_counter()
+        secs["data"] += t1 - t0
+        secs["forward"] += t2 - t1
+        secs["backward"] += t3 - t2
+        step += 1
+        loss_sum += float(loss.detach())
+        loss_n += 1
+        if not cfg.steps and step == 10:  # fix the step count so the schedule ends inside the budget
+            per_step = (time.perf_counter() - t_loop) / 10
+            left = cfg.budget_s - (time.perf_counter() - t_start) - cfg.export_reserve_s
+            val_cost = 0.25 * len(val) + 0.5
+            total = max(11, int(left / (per_step * 1.04 + val_cost / per_epoch)) + 10)
+            if pbar is not None:
+                pbar.total = total
+                pbar.refresh()
+        if pbar is not None:
+            pbar.update(1)
+        if step % per_epoch == 0 or step == total:
+            epoch += 1
+            rec: dict[str, Any] = {"epoch": epoch, "step": step, "loss": round(loss_sum / max(loss_n, 1), 4)}
+            loss_sum, loss_n = 0.0, 0
+            rec["scored_on"] = val_name
+            if val:
+                t0 = time.perf_counter()
+                s = validate(model, torch, val, cfg.scale, post)
+                secs["validation"] += time.perf_counter() - t0
+                rec.update({k: round(s[k], 4) for k in ("inst_f1_50", "inst_recall_50", "inst_precision_50",
+                                                       "pick_recall", "pick_precision")})
+            history.append(rec)
+            msg = f"epoch {epoch} step {step}/{total}: loss {rec['loss']:.3f}"
+            if val:
+                msg += (f"  {val_name} F1@.5 {rec['inst_f1_50']:.3f} (R {rec['inst_recall_50']:.3f} P "
+                        f"{rec['inst_precision_50']:.3f})  pick R {rec['pick_recall']:.3f} P {rec['pick_precision']:.3f}")
+            (pbar.write if pbar is not None else say)(msg)
+        if time.perf_counter() - t_start > cfg.budget_s - cfg.export_reserve_s and not cfg.steps:
+            say(f"budget reached at step {step}")
+            break
+    if pbar is not None:
+        pbar.close()
+    t0 = time.perf_counter()
+    meta = {"format": FORMAT, "version": VERSION, "scale": cfg.scale, "fg": post.fg, "core": post.core,
+            "min_px": post.min_px, "seed": cfg.seed, "steps": step, "batch": cfg.batch, "crop": cfg.crop,
+            "encoder": "efficientnet-lite0 (ImageNet)" if cfg.pretrained else "efficientnet-lite0 (random init)",
+            "trained_on": sorted({t.group for t in tiles}), "n_tiles": len(tiles)}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    export_onnx(torch, model, out, meta)
+    secs["export"] += time.perf_counter() - t0
+    return TrainResult(step, epoch, secs, history, meta)
