@@ -13,15 +13,20 @@
 enum {
     T_HELLO = 0x01, T_SET_RATE = 0x02, T_SET_CAL = 0x03, T_HEARTBEAT = 0x04, T_PING = 0x05,
     T_MOVE_TO = 0x10, T_VELOCITY = 0x11, T_SYNC_PULL = 0x12, T_STOP = 0x13, T_ESTOP = 0x14,
-    T_HOME = 0x15, T_TARE = 0x16,
+    T_HOME = 0x15, T_TARE = 0x16, T_GUARDED_CLOSE = 0x17, T_SET_FORCE_LIMIT = 0x18,
+    T_CLEAR_FAULT = 0x19,
     T_HELLO_REPLY = 0x81, T_ACK = 0x82, T_NAK = 0x83, T_FORCE = 0x84, T_STATUS = 0x85,
-    T_FAULT = 0x86, T_PONG = 0x87
+    T_FAULT = 0x86, T_PONG = 0x87, T_GUARD_DONE = 0x88
 };
+enum { G_REACHED = 1, G_LIMIT = 2, G_STALLED = 3, G_CANCELLED = 4 };
 enum {
     E_OK = 0, E_BAD_LENGTH = 1, E_UNKNOWN_TYPE = 2, E_BAD_MOTOR = 3, E_SPEED_RANGE = 4,
     E_POSITION_RANGE = 5, E_RATE_RANGE = 6, E_FAULT_LATCHED = 7, E_NO_SESSION = 8,
-    E_BAD_VALUE = 9
+    E_BAD_VALUE = 9, E_PROTOCOL_VERSION = 10
 };
+
+/* the protocol version that introduced a message type */
+static uint8_t type_version(uint8_t t) { return (t >= 0x17u && t <= 0x19u) || t == 0x88u ? 2u : 1u; }
 
 #define HEADER 7u
 #define BARRIER() atomic_signal_fence(memory_order_seq_cst)
@@ -44,6 +49,7 @@ void fw_init(fw_t *fw)
 {
     memset(fw, 0, sizeof *fw);
     motion_init(&fw->mo);
+    fw->max_protocol = FW_PROTOCOL;
     fw->gain = 200.0;
     fw->zero = 512.0;
     set_rate(fw, 1000u, 100u, false);
@@ -147,6 +153,95 @@ static void check_inputs(fw_t *fw, uint32_t t)
     }
 }
 
+/* -- version 2: the guarded close and the force limit -------------------------------- */
+
+/* "%.2f" of v into out (no printf: it would pull in most of newlib) */
+static size_t fmt_2f(char *out, double v)
+{
+    size_t n = 0;
+    char digits[24];
+    if (v < 0) {
+        out[n++] = '-';
+        v = -v;
+    }
+    double r = nearbyint(v * 100.0);
+    uint64_t c = r < 1e17 ? (uint64_t)r : 99999999999999999ull;
+    size_t k = 0;
+    do {
+        digits[k++] = (char)('0' + c % 10u);
+        c /= 10u;
+    } while (c || k < 3);
+    while (k > 2)
+        out[n++] = digits[--k];
+    out[n++] = '.';
+    out[n++] = digits[1];
+    out[n++] = digits[0];
+    return n;
+}
+
+static void guard_done(fw_t *fw, uint8_t reason, uint32_t t)
+{
+    uint8_t p[19];
+    int32_t pos[FW_NMOTORS];
+    uint8_t fl[FW_NMOTORS];
+    motion_status(&fw->mo, pos, fl);
+    p[0] = reason;
+    put_u16(p + 1, fw->last_raw);
+    put_f32(p + 3, (float)fw->last_newtons);
+    for (int i = 0; i < FW_NMOTORS; i++)
+        put_u32(p + 7 + 4 * i, (uint32_t)pos[i]);
+    send(fw, T_GUARD_DONE, p, sizeof p, t, false);
+}
+
+/* End a running guarded close that touches `mask` (GUARD_DONE cancelled); the caller's
+ * command then acts on the motors. */
+static void guard_cancel(fw_t *fw, uint8_t mask, uint32_t t)
+{
+    if (fw->guard_mask & mask) {
+        fw->guard_mask = 0;
+        guard_done(fw, G_CANCELLED, t);
+    }
+}
+
+static void guard_end(fw_t *fw, uint8_t reason, uint32_t t)
+{
+    motion_halt(&fw->mo, fw->guard_mask);
+    fw->guard_mask = 0;
+    guard_done(fw, reason, t);
+}
+
+/* Every ADC tick of a version 2 session, after the sample: the limit, then the guard. */
+static void guard_tick(fw_t *fw, uint32_t t)
+{
+    double f = fw->last_newtons;
+    if (fw->limit_n > 0.0 && !(fw->latched & (1u << FLT_OVERFORCE)) && f > fw->limit_n) {
+        char msg[64] = "force ";
+        size_t n = 6;
+        n += fmt_2f(msg + n, f);
+        memcpy(msg + n, " N > limit ", 11);
+        n += 11;
+        n += fmt_2f(msg + n, fw->limit_n);
+        memcpy(msg + n, " N", 3);
+        latch(fw, FLT_OVERFORCE, 0, msg, t);
+        guard_cancel(fw, 0x7u, t);
+        return;
+    }
+    if (!fw->guard_mask)
+        return;
+    int32_t pos[FW_NMOTORS];
+    uint8_t fl[FW_NMOTORS], any = 0;
+    motion_status(&fw->mo, pos, fl);
+    for (uint8_t i = 0; i < FW_NMOTORS; i++)
+        if (fw->guard_mask >> i & 1u)
+            any |= fl[i];
+    if (f >= fw->guard_force_n)
+        guard_end(fw, G_REACHED, t);
+    else if (any & MOT_LIMIT)
+        guard_end(fw, G_LIMIT, t);
+    else if (any & MOT_STALLED)
+        guard_end(fw, G_STALLED, t);
+}
+
 /* -- streams -------------------------------------------------------------------------- */
 
 static void flush_force(fw_t *fw)
@@ -198,6 +293,7 @@ static void tick(fw_t *fw, fw_sample_t s)
     if (fw->session && !(fw->latched & (1u << FLT_WATCHDOG)) && (int32_t)(t - fw->last_rx_us) > (int32_t)FW_WATCHDOG_US) {
         fw->c.watchdog_trips++;
         latch(fw, FLT_WATCHDOG, 0, "no host frame for 250 ms: motors stopped, grippers open", t);
+        guard_cancel(fw, 0x7u, t);
     }
     check_inputs(fw, t);
     if (s.raw == 0u || s.raw >= (1u << FW_ADC_BITS) - 1u) {
@@ -212,11 +308,16 @@ static void tick(fw_t *fw, fw_sample_t s)
     fw->tare_i = (uint8_t)((fw->tare_i + 1u) % FW_TARE_SAMPLES);
     if (fw->tare_n < FW_TARE_SAMPLES)
         fw->tare_n++;
+    double newtons = ((double)s.raw - fw->zero) / fw->gain;
     fw->pend[fw->npend] = s;
-    fw->pend_n[fw->npend] = (float)(((double)s.raw - fw->zero) / fw->gain);
+    fw->pend_n[fw->npend] = (float)newtons;
     fw->npend++;
     if (fw->npend >= fw->batch)
         flush_force(fw);
+    fw->last_raw = s.raw;
+    fw->last_newtons = newtons;
+    if (fw->session && fw->version >= 2u)
+        guard_tick(fw, t);
     if (!after(fw->next_status_us, t)) {
         fw->next_status_us += fw->status_period_us;
         if (fw->session)
@@ -233,6 +334,9 @@ static uint8_t execute(fw_t *fw, uint8_t type, const uint8_t *p)
 {
     float speed = 0.0f;
     bool motion = false;
+    uint32_t now = hal_micros();
+    if (type_version(type) > fw->version)
+        return E_PROTOCOL_VERSION;
     switch (type) {
     case T_SET_CAL:
         if (!finite_f(get_f32(p)) || !finite_f(get_f32(p + 4)))
@@ -242,6 +346,16 @@ static uint8_t execute(fw_t *fw, uint8_t type, const uint8_t *p)
     case T_VELOCITY: speed = get_f32(p + 1); motion = true; break;
     case T_SYNC_PULL: speed = get_f32(p + 4); motion = true; break;
     case T_HOME: speed = get_f32(p); motion = true; break;
+    case T_GUARDED_CLOSE:
+        speed = get_f32(p + 1);
+        motion = true;
+        if (!finite_f(get_f32(p + 5)))
+            return E_BAD_VALUE;
+        break;
+    case T_SET_FORCE_LIMIT:
+        if (!finite_f(get_f32(p)))
+            return E_BAD_VALUE;
+        break;
     default: break;
     }
     if (!finite_f(speed))
@@ -257,27 +371,60 @@ static uint8_t execute(fw_t *fw, uint8_t type, const uint8_t *p)
             return E_BAD_MOTOR;
         if (pos < 0 || pos > FW_POS_MAX)
             return E_POSITION_RANGE;
+        guard_cancel(fw, (uint8_t)(1u << p[0]), now);
         motion_move_to(&fw->mo, p[0], pos, speed);
         break;
     }
     case T_VELOCITY:
         if (p[0] & ~0x7u)
             return E_BAD_MOTOR;
+        guard_cancel(fw, p[0], now);
         motion_velocity(&fw->mo, p[0], speed);
         break;
     case T_SYNC_PULL:
+        guard_cancel(fw, 0x3u, now);
         motion_sync_pull(&fw->mo, get_i32(p), speed);
         break;
     case T_STOP:
         if (p[0] & ~0x7u)
             return E_BAD_MOTOR;
+        guard_cancel(fw, p[0], now);
         motion_stop(&fw->mo, p[0]);
         break;
     case T_ESTOP:
+        guard_cancel(fw, 0x7u, now);
         motion_estop(&fw->mo);
         break;
     case T_HOME:
+        guard_cancel(fw, 0x7u, now);
         motion_home(&fw->mo, speed);
+        break;
+    case T_GUARDED_CLOSE: {
+        double force = (double)get_f32(p + 5);
+        if ((p[0] & ~0x5u) || !p[0])
+            return E_BAD_MOTOR;
+        if (!(speed > 0.0f) || (double)speed > FW_GUARD_MAX_SPEED + 1e-3)
+            return E_SPEED_RANGE;
+        if (force <= 0.0 || (fw->limit_n > 0.0 && force >= fw->limit_n))
+            return E_BAD_VALUE;
+        guard_cancel(fw, 0x7u, now);
+        fw->guard_mask = p[0];
+        fw->guard_force_n = force;
+        motion_velocity(&fw->mo, p[0], speed);
+        break;
+    }
+    case T_SET_FORCE_LIMIT: {
+        float lim = get_f32(p);
+        if (!(lim > 0.0f))
+            return E_BAD_VALUE;
+        fw->limit_n = (double)lim;
+        break;
+    }
+    case T_CLEAR_FAULT:
+        if ((fw->latched & (1u << FLT_WATCHDOG))
+            || ((fw->latched & (1u << FLT_OVERFORCE)) && fw->limit_n > 0.0 && fw->last_newtons > fw->limit_n))
+            return E_FAULT_LATCHED;
+        fw->latched &= ~(1u << FLT_OVERFORCE);
         break;
     case T_TARE: {
         if (fw->tare_n) {
@@ -315,6 +462,10 @@ static int payload_len(uint8_t type, uint32_t *min)
 {
     switch (type) {
     case T_HELLO: case T_STOP: return 1;
+    case T_GUARDED_CLOSE: return 9;
+    case T_SET_FORCE_LIMIT: return 4;
+    case T_CLEAR_FAULT: return 0;
+    case T_GUARD_DONE: return 19;
     case T_SET_RATE: case T_PING: case T_HOME: case T_PONG: return 4;
     case T_SET_CAL: case T_SYNC_PULL: return 8;
     case T_HEARTBEAT: case T_ESTOP: case T_TARE: return 0;
@@ -358,12 +509,16 @@ static void answer(fw_t *fw, uint16_t seq, uint8_t type, uint8_t err)
     send(fw, fw->last_reply_type, r, fw->last_reply_len, hal_micros(), false);
 }
 
+/* Version negotiation (protocol section 3): a version 1 device starts a session only on
+ * its own version; a version 2 device on 1 or 2, in the lower of the two. */
 static void hello(fw_t *fw, uint8_t version, uint32_t now)
 {
     static const char name[] = FW_NAME;
+    uint8_t mine = fw->max_protocol;
+    uint8_t agreed = mine >= 2u && version >= 1u ? (version < mine ? version : mine) : mine;
     uint8_t p[11 + sizeof name - 1u];
-    p[0] = FW_PROTOCOL;
-    p[1] = FW_MAJOR;
+    p[0] = agreed;
+    p[1] = mine;
     p[2] = FW_MINOR;
     p[3] = FW_PATCH;
     put_u16(p + 4, (uint16_t)FW_MAX_RATE_HZ);
@@ -371,10 +526,13 @@ static void hello(fw_t *fw, uint8_t version, uint32_t now)
     p[10] = FW_ADC_BITS;
     memcpy(p + 11, name, sizeof name - 1u);
     send(fw, T_HELLO_REPLY, p, sizeof p, now, false);
-    if (version == FW_PROTOCOL) {
+    if (version == agreed && (version == 1u || version == 2u)) {
         fw->session = true;
+        fw->version = version;
         fw->latched = 0;
         fw->have_last = false;
+        fw->guard_mask = 0; /* ended silently */
+        fw->limit_n = version >= 2u ? FW_DEFAULT_LIMIT_N : 0.0;
         fw->rx_overflow_reported = fw->c.rx_overflow_bytes;
         motion_stop(&fw->mo, 0x7u);
     }
@@ -388,7 +546,7 @@ static void dispatch(fw_t *fw, const uint8_t *body, uint32_t n)
     const uint8_t *p = body + HEADER;
     uint32_t len = n - HEADER - 2u;
     uint32_t now = hal_micros();
-    if (!well_formed(type, p, len)) {
+    if (!well_formed(type, p, len) || type_version(type) > fw->max_protocol) {
         fw->c.malformed++;
         fw->c.bytes_dropped += n;
         return;

@@ -16,6 +16,7 @@
 #define FLT_DRIVER        3u
 #define FLT_ADC_SATURATED 4u
 #define FLT_RX_OVERFLOW   5u
+#define FLT_OVERFORCE     6u
 
 typedef struct {
     uint16_t raw;
@@ -65,6 +66,14 @@ typedef struct {
     uint8_t sat_run;
     uint32_t rx_overflow_reported, inputs_last;
     uint32_t now_us;
+    /* protocol version 2: the guarded close and the force limit */
+    uint8_t max_protocol;     /* the highest version this device speaks (1 or 2) */
+    uint8_t version;          /* the session's */
+    uint8_t guard_mask;       /* motors of the running guarded close (0: none) */
+    double guard_force_n;
+    double limit_n;           /* 0: no limit (a version 1 session) */
+    uint16_t last_raw;
+    double last_newtons;
     motion_t mo;
     fw_counters_t c;
 } fw_t;

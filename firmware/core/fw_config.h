@@ -4,10 +4,11 @@
 #define TEAPLUCK_FW_CONFIG_H
 
 #define FW_NAME            "teapluck-fw"
-#define FW_MAJOR           1
-#define FW_MINOR           0
+#define FW_PROTOCOL        2         /* the highest protocol version spoken */
+#define FW_MINOR           0         /* firmware version: FW_PROTOCOL.FW_MINOR.FW_PATCH */
 #define FW_PATCH           0
-#define FW_PROTOCOL        1
+#define FW_GUARD_MAX_SPEED 2000.0    /* steps/s: a guarded close stops dead from this */
+#define FW_DEFAULT_LIMIT_N 10.0      /* force limit of a version 2 session until SET_FORCE_LIMIT */
 
 #define FW_MAX_RATE_HZ     2000u     /* FORCE rate limit (SET_RATE) */
 #define FW_MIN_RATE_HZ     10u

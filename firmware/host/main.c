@@ -208,6 +208,7 @@ int main(int argc, char **argv)
     world_params_t wp;
     stem_t fixed;
     int stem_mode = 0, script = 0, trace = 0;
+    uint8_t protocol = FW_PROTOCOL;
     unsigned long long seed = 0;
     const char *link = NULL;
     world_defaults(&wp);
@@ -222,7 +223,7 @@ int main(int argc, char **argv)
         if (strcmp(a, "--help") == 0 || strcmp(a, "-h") == 0) {
             printf("usage: teapluck-fw [--seed N] [--link PATH] [--no-stem] [--stem-diameter MM] "
                    "[--noise COUNTS] [--drift COUNTS_PER_S] [--stuck-sensor-at S] "
-                   "[--stall-motor a_switch|a_pull|b_switch] [--stall-at S] [--estop-at S] "
+                   "[--stall-motor a_switch|a_pull|b_switch] [--stall-at S] [--estop-at S] [--protocol 1|2] "
                    "[--script] [--physics-trace]\n"
                    "The finger's firmware on a pseudo-terminal: prints the pty's path, then "
                    "serves docs/protocol.md on it until SIGINT/SIGTERM.\n");
@@ -236,6 +237,10 @@ int main(int argc, char **argv)
             seed = strtoull(v, &end, 10);
             if (*end || end == v)
                 return usage("--seed: not a whole number");
+        } else if (strcmp(a, "--protocol") == 0) {
+            if (strcmp(v, "1") != 0 && strcmp(v, "2") != 0)
+                return usage("--protocol: 1 or 2");
+            protocol = (uint8_t)(v[0] - '0');
         } else if (strcmp(a, "--link") == 0) {
             link = v;
         } else if (strcmp(a, "--stall-motor") == 0) {
@@ -264,6 +269,7 @@ int main(int argc, char **argv)
     }
     world_init(&g_world, &wp, seed, stem_mode, &fixed);
     fw_init(&g_fw);
+    g_fw.max_protocol = protocol;
     if (trace)
         return run_trace();
     if (script)

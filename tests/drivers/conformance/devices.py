@@ -197,8 +197,10 @@ class ProgramDevice(Device):
     def _beater(self) -> None:
         while not self._stop.wait(HEARTBEAT_US / 1e6):
             if self.heartbeat:
-                try:
-                    self.send(P.Heartbeat())
+                try:  # under the last command's seq: the tests read `seq` after a command,
+                    # and HEARTBEAT is not acked, so a repeated number names nothing
+                    with self.cond:
+                        self.write(P.encode(P.Heartbeat(), self.seq, 0))
                 except OSError:
                     return
 
