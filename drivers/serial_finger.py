@@ -336,7 +336,7 @@ class SerialFinger(Finger):
         if abs(speed) > self.max_speed + 1e-9:
             raise FingerCommandError(f"{cmd.name}: speed {speed} steps/s exceeds {self.max_speed:g}")
         msg = command_to_message(cmd)
-        if msg.VERSION > self.protocol:
+        if self.protocol and msg.VERSION > self.protocol:  # (not connected: _exchange says so)
             raise FingerCommandError(f"{cmd.name}: needs protocol version {msg.VERSION}; "
                                      f"the session runs version {self.protocol}")
         urgent = isinstance(cmd, EmergencyStop)

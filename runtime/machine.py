@@ -215,12 +215,19 @@ class Plucker:
 
     def _on_guard_done(self, ev: GuardDone) -> None:
         """The device's guarded close ended; ``reached`` is the clamp's stop
-        (the motors already hold). Its other ends are seen by the host's own
-        detectors (limit, stall) or were asked for (cancelled)."""
-        if ev.reason == "reached" and self._device_stop and self.state == "cycle_clamp":
+        (the motors already hold); ``limit`` (jaws closed on nothing) and
+        ``stalled`` are the machine's stem_lost and stall; ``cancelled`` was
+        the host's own doing."""
+        if not self._device_stop or self.state != "cycle_clamp":
+            return
+        if ev.reason == "reached":
             self._held = True
             self._stop_force = ev.newtons
             self._fire("force_reached", f"device stopped the close at {ev.newtons:.3f} N")
+        elif ev.reason == "limit":  # the device stopped at the jaws' limit: nothing between them
+            self._fire("stem_lost", "stem lost: jaws closed on nothing (the device's guarded close)")
+        elif ev.reason == "stalled":
+            self._fire("stalled", "a motor stalled in the device's guarded close")
 
     def _fire(self, trigger: str, why: str) -> None:
         self._why = why

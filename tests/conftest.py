@@ -13,7 +13,9 @@ from teapluck.runtime.run import RunResult, run_sim
 
 @pytest.fixture
 def sim_log(tmp_path: Path) -> Callable[..., tuple[Path, RunResult]]:
+    # a protocol-1 finger: the host's force detectors stop the clamp, and the log
+    # tests edit the force samples those detectors fire on
     def make(name: str = "run.mcap", cfg: Config | None = None) -> tuple[Path, RunResult]:
         path = tmp_path / name
-        return path, run_sim(cfg or small_config(), path)
+        return path, run_sim(cfg or small_config(sim={"protocol": 1}), path)
     return make

@@ -82,3 +82,8 @@ def test_a_v1_host_on_a_v2_device(sink) -> None:
             with emu.cond:
                 assert emu.firmware.version == 1 and emu.firmware.guard.limit_n is None
             f.send(Tare())
+
+
+def test_a_command_before_connecting_says_not_connected() -> None:
+    with pytest.raises(FingerCommandError, match="not connected"):
+        SerialFinger("loop://", MonotonicClock()).send(Tare())

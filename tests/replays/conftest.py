@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 GOLDEN = Path(__file__).resolve().parents[1] / "golden"
-FRESH = ("sim_basic", "sim_png", "sim_slip", "sim_clamp_timeout", "sim_stop")
+FRESH = ("sim_basic", "sim_v1", "sim_png", "sim_slip", "sim_clamp_timeout", "sim_stop")
 
 
 def golden_sources():

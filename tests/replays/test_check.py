@@ -17,7 +17,7 @@ def _first(path: Path, topic: str, pred=lambda d: True) -> dict:
 
 
 def test_divergence_shows_inputs_and_outputs_around_it(tmp_path, capsys, logs):
-    BASIC = logs / "sim_basic.mcap"
+    BASIC = logs / "sim_v1.mcap"  # the host-side stop: its clamp detector is what this edits
     clamp = _first(BASIC, "/core/detector", lambda d: d["trigger"] == "force_reached")
     target = clamp["seq"] - 5
     bad = tmp_path / "bad.mcap"
@@ -92,7 +92,7 @@ def test_unknown_input_kind_is_lost_data(tmp_path, logs):
 
 
 def test_check_dir_summary_and_status(tmp_path, capsys, logs):
-    BASIC = logs / "sim_basic.mcap"
+    BASIC = logs / "sim_v1.mcap"  # the host-side stop: its clamp detector is what this edits
     d = tmp_path / "logs"
     d.mkdir()
     shutil.copy(BASIC, d / "a_good.mcap")

@@ -157,7 +157,7 @@ def test_a_device_reset_mid_run_is_reported_as_a_restart(tmp_path):
 @pytest.mark.parametrize("behaviour,want,not_want", [
     (Behaviour(silent=True), "no answer from", None),
     (Behaviour(junk_flood=True), "no HELLO reply", None),
-    (Behaviour(protocol=2), "speaks protocol version 2", None),
+    (Behaviour(protocol=3), "speaks protocol version 3", None),
     (Behaviour(short_hello=True), "HELLO_REPLY this host cannot read", "baud"),
     (Behaviour(max_speed=0), "max_speed 0", None),
     (Behaviour(adc_bits=0), "adc_bits 0", None),
