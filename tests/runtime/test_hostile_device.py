@@ -27,7 +27,7 @@ from teapluck.runtime.recorder import Recorder
 def _config(dev: HostileDevice, **sections):
     # real time on a shared 2-core machine: a scheduling hiccup must not fault these runs
     # (and an answer may take longer than the default 50 ms)
-    c = small_config(run={"plucks": 1}, **{"timeouts": {"sensor_stale_ms": 300.0},
+    c = small_config(run={"plucks": 1}, **{"timeouts": {"sensor_stale_ms": 1000.0},
                                            "finger": {"ack_timeout_ms": 200.0}, **sections})
     c.finger.port = dev.port
     return c
@@ -151,7 +151,7 @@ def test_non_finite_force_is_a_device_fault_logged_and_replayed(tmp_path, capsys
 
 def test_a_device_that_never_homes_halts_after_bounded_recovery(tmp_path):
     with HostileDevice(Behaviour(never_home=True)) as dev:
-        log, res, code = _run(tmp_path, dev, timeouts={"sensor_stale_ms": 300.0, "clamp_s": 0.4,
+        log, res, code = _run(tmp_path, dev, timeouts={"sensor_stale_ms": 1000.0, "clamp_s": 0.4,
                                                        "reset_s": 0.4})
     assert code == 1 and res.faulted, res.exit_reason
     assert "without the finger homing" in res.exit_reason
