@@ -35,16 +35,16 @@ class TypedDecoder(P.Decoder):
 def check_url(url: str) -> None:
     """A clear error for a network URL whose TCP port cannot exist (pyserial's
     own message for it names neither the port nor the range)."""
-    if "://" not in url or url.startswith(("loop://", "spy://", "alt://", "hwgrep://")):
+    scheme = url.split("://", 1)[0].lower()
+    if scheme not in ("socket", "rfc2217"):
         return
     try:
-        parts = urlsplit(url)
-        port = parts.port
-    except ValueError:
-        port = -1
-    if parts.scheme in ("socket", "rfc2217") and (port is None or not 1 <= port <= 65535):
+        port = urlsplit(url).port
+    except ValueError:  # not a number, out of range, or a broken [IPv6] host
+        port = None
+    if port is None or not 1 <= port <= 65535:
         raise FingerConnectError(f"{url}: the TCP port must be a number within 1..65535 "
-                                 f"(expected {parts.scheme}://HOST:PORT)")
+                                 f"(expected {scheme}://HOST:PORT)")
 
 
 HELLO_LIMITS = (("max_speed", 1, 10_000_000), ("adc_bits", 1, 32), ("max_rate_hz", 10, 65535))

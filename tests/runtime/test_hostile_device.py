@@ -206,7 +206,8 @@ def test_a_second_host_on_the_port_is_refused_with_the_owner_pid(tmp_path, capsy
         again.close()
 
 
-@pytest.mark.parametrize("url", ["socket://localhost:99999", "socket://localhost:0", "socket://localhost:x"])
+@pytest.mark.parametrize("url", ["socket://localhost:99999", "socket://localhost:0", "socket://localhost:x",
+                                 "socket://[::1:7000", "rfc2217://localhost"])
 def test_an_impossible_tcp_port_is_one_clear_line(capsys, url):
     assert cli.main(["--port", url, "--no-log"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
