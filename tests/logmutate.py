@@ -84,3 +84,64 @@ def flip(data: bytes, rng: Any, n: int = 1) -> bytes:
         i = int(rng.integers(len(b)))
         b[i] ^= 1 << int(rng.integers(8))
     return bytes(b)
+
+
+_ODD = [None, True, 0, -1, 1 << 63, 10 ** 400, 0.5, -1e30, "", "far", [], [1], {}, {"x": 1}]
+
+
+def mutate_value(obj: Any, rng: Any) -> Any:
+    """``obj`` (a decoded JSON message) with one value somewhere replaced by
+    an odd one, or one key dropped."""
+    spots: list[tuple[Any, Any]] = []
+
+    def walk(o: Any) -> None:
+        if isinstance(o, dict):
+            for k, v in o.items():
+                spots.append((o, k))
+                walk(v)
+        elif isinstance(o, list):
+            for i, v in enumerate(o):
+                spots.append((o, i))
+                walk(v)
+    new = json.loads(json.dumps(obj))
+    walk(new)
+    if not spots:
+        return _ODD[int(rng.integers(len(_ODD)))]
+    parent, key = spots[int(rng.integers(len(spots)))]
+    if isinstance(parent, dict) and rng.random() < 0.3:
+        del parent[key]
+    else:
+        parent[key] = _ODD[int(rng.integers(len(_ODD)))]
+    return new
+
+
+def fuzz_variants(src: Path, folder: Path, rng: Any, cuts: int, flips: int, payloads: int,
+                  rate: float = 0.02) -> list[Path]:
+    """Damaged copies of the log ``src``: cut at ``cuts`` offsets, ``flips``
+    copies with 1-8 flipped bits, and ``payloads`` copies where a ``rate``
+    share of the JSON messages carry a mutated value (:func:`mutate_value`)
+    and some frames are truncated."""
+    data = src.read_bytes()
+    out: list[Path] = []
+    for i, at in enumerate(sorted(int(x) for x in rng.integers(0, len(data), cuts))):
+        p = folder / f"cut{i}_{at}.mcap"
+        p.write_bytes(cut(data, at))
+        out.append(p)
+    for i in range(flips):
+        p = folder / f"flip{i}.mcap"
+        p.write_bytes(flip(data, rng, int(rng.integers(1, 9))))
+        out.append(p)
+    for i in range(payloads):
+        seed = int(rng.integers(1 << 31))
+
+        def edit(topic: str, body: bytes, r: Any = __import__("numpy").random.default_rng(seed)) -> bytes:
+            if r.random() >= rate:
+                return body
+            if topic == "/camera/image":
+                return body[:int(r.integers(len(body) + 1))]
+            try:
+                return json.dumps(mutate_value(json.loads(body), r)).encode()
+            except ValueError:
+                return body
+        out.append(mutate(src, folder / f"payload{i}.mcap", edit))
+    return out
