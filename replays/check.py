@@ -21,6 +21,7 @@ and outputs around it and what the replay made instead.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections import deque
 from dataclasses import dataclass, field
@@ -36,7 +37,7 @@ from teapluck.runtime.machine import Plucker
 from teapluck.runtime.recorder import (
     DEFAULT_INPUT_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS, SUMMARY_TOPIC, IMAGE_TOPIC, Recorder,
 )
-from teapluck.replays.logfile import LogError, LogMessage, open_log
+from teapluck.replays.logfile import LogError, LogMessage, LogReader, open_log
 
 INPUT_TOPIC_SET = set(INPUT_TOPICS.values()) | {DEFAULT_INPUT_TOPIC}
 NOT_COMPARED = {"error"}  # host I/O, not the machine
@@ -122,6 +123,7 @@ class CheckResult:
     exit_reason: str = ""
     attempts: int = 0
     error: str = ""
+    parts: list[Path] = field(default_factory=list)  # the files checked as one run (a split log's parts)
 
     @property
     def status(self) -> str:
@@ -375,11 +377,14 @@ def check_log(path: str | Path, config_overrides: dict[str, Any] | None = None) 
     from teapluck.runtime.clock import ms
 
     reader = open_log(path)
+    parts, part_problems = split_parts(Path(path), reader.metadata)
+    readers = [reader] if parts == [Path(path)] else [open_log(p) for p in parts]
+    reader = readers[0]
     meta = reader.metadata
-    meta_problems = list(reader.problems)
-    cfg, notes = load_config(meta, Path(path), config_overrides, lenient=reader.newer_version)
+    meta_problems = list(reader.problems) + part_problems
+    cfg, notes = load_config(meta, parts[0], config_overrides, lenient=reader.newer_version)
     cmp = _Comparer()
-    source = LogSource(reader.messages(), cmp, strict_deadlines=meta.get("mode") == "sim")
+    source = LogSource(_parts_messages(readers), cmp, strict_deadlines=meta.get("mode") == "sim")
     core = Core(source, ReplayFinger(), ReplayPositioner(), cmp,
                 stale_after_ns=ms(cfg.timeouts.sensor_stale_ms))
     source.core = core
@@ -387,12 +392,14 @@ def check_log(path: str | Path, config_overrides: dict[str, Any] | None = None) 
     reason = core.run()
     source.drain()
     cmp.finish()
-    problems = list(dict.fromkeys(meta_problems + list(reader.problems) + notes + source.problems))
+    read = [f"{r.path.name}: {p}" if len(readers) > 1 else p for r in readers for p in r.problems]
+    problems = list(dict.fromkeys(meta_problems + read + notes + source.problems))
     problems += [f"{n} messages on {t}, a channel this version does not know, not checked"
                  for t, n in sorted(source.unknown_topics.items())]
     div = cmp.divergence
-    if div is not None and div.expected is None and div.got is not None and reader.problems \
-            and not reader.complete:
+    last = readers[-1]
+    if div is not None and div.expected is None and div.got is not None and last.problems \
+            and not last.complete:
         # The log was cut: outputs the machine made after the cut were never
         # written. That is lost data (reported in problems), not a divergence.
         problems.append(f"{len(cmp.got)} replayed outputs beyond the end of the log not compared")
@@ -400,17 +407,59 @@ def check_log(path: str | Path, config_overrides: dict[str, Any] | None = None) 
     attempts = getattr(machine, "n_attempts", None)
     if attempts is None:
         attempts = len(getattr(machine, "attempts", []))
+    if len(parts) > 1:
+        reason += f" (the {len(parts)} parts of {parts[0].name}, checked as one run)"
     return CheckResult(Path(path), cmp.divergence is None, source.inputs, cmp.matched, cmp.divergence,
-                       problems, reason, attempts)
+                       problems, reason, attempts, parts=parts)
+
+
+def split_parts(path: Path, meta: dict[str, Any]) -> tuple[list[Path], list[str]]:
+    """The files of the run ``path`` belongs to, in order (``[path]`` for a
+    log that was not split), and what is missing. A split log's parts are
+    one run: the machine's state runs on from part to part, so ``--check``
+    replays them together, whichever part it is given."""
+    from teapluck.runtime.recorder import McapRecorder
+
+    if "part" not in meta:
+        return [path], []
+    first = meta.get("first_part")
+    if not isinstance(first, str) or not first or Path(first).name != first:
+        raise LogError(f"{path}: a part of a split log, but its metadata does not name the first part")
+    head = path.with_name(first)
+    if not head.is_file():
+        raise LogError(f"{path}: part {meta.get('part')} of the split log {head}, which is missing: "
+                       f"the parts are checked as one run from the first")
+    parts, i = [head], 1
+    while McapRecorder.part_path(head, i).is_file():
+        parts.append(McapRecorder.part_path(head, i))
+        i += 1
+    problems = []
+    later = sorted(head.parent.glob(f"{head.stem}.part*{head.suffix}"))
+    if len(later) > len(parts) - 1:
+        problems.append(f"part {i} of {head.name} is missing: the {len(later) - (len(parts) - 1)} part(s) "
+                        f"after it were not checked")
+    return parts, problems
+
+
+def _parts_messages(readers: list[LogReader]) -> Iterator[LogMessage]:
+    for r in readers:
+        yield from r.messages()
 
 
 def check_many(paths: list[Path]) -> Iterator[CheckResult]:
     """:func:`check_log` over many logs; a log that cannot be read at all (or
     whose replay raises) is an ``ERROR`` row, not an exception, so one bad
     file does not hide the rest."""
+    covered: dict[Path, CheckResult] = {}  # a split log's parts, checked once as one run
     for p in paths:
+        done = covered.get(Path(p).resolve())
+        if done is not None:
+            yield dataclasses.replace(done, path=Path(p))
+            continue
         try:
-            yield check_log(p)
+            r = check_log(p)
+            covered.update({q.resolve(): r for q in r.parts})
+            yield r
         except LogError as e:
             yield CheckResult(Path(p), False, error=str(e))
         except Exception as e:  # the replay itself broke: report it, go on with the next log
