@@ -9,6 +9,7 @@ Bad input names the key: ``control.clamp_force_n: must be within 3.0..4.0 N
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,6 +63,8 @@ class ControlConfig:
         _range("control.release_samples", self.release_samples, 1, 10_000, "samples")
         if self.overforce_n <= self.clamp_force_n:
             raise ConfigError("control.overforce_n: must be above control.clamp_force_n")
+        _range("control.overforce_n", self.overforce_n, 0.0, 15.0, "N (beyond it the overforce guard is off)")
+        _range("control.release_force_n", self.release_force_n, 0.0, 1.0, "N (the force read as 0 N)")
         if not 0 < self.slow_gap_mm < self.gap_open_mm:
             raise ConfigError("control.slow_gap_mm: must be between 0 and control.gap_open_mm")
         _range("control.separation_keep_fraction", self.separation_keep_fraction, 0.0, 0.95, "")
@@ -71,6 +74,13 @@ class ControlConfig:
             _positive(f"control.{k}", getattr(self, k))
         if self.slow_close_mm_s > self.fast_close_mm_s:
             raise ConfigError("control.slow_close_mm_s: must not exceed control.fast_close_mm_s")
+
+
+TIMEOUT_MAX = {"detect_s": 600.0, "approach_s": 600.0, "clamp_s": 60.0, "pull_s": 60.0, "open_s": 60.0,
+               "reset_s": 120.0, "sensor_stale_ms": 1000.0}
+"""The longest each deadline may be set to: beyond it the watch it keeps
+(a stuck clamp, a silent sensor) would in effect be off."""
+MAX_CONFIG_BYTES = 1 << 20  # a configuration file is a few kB; a bigger "file" (/dev/zero) is refused
 
 
 @dataclass
@@ -88,6 +98,9 @@ class TimeoutConfig:
     def check(self) -> None:
         for f in dataclasses.fields(self):
             _positive(f"timeouts.{f.name}", getattr(self, f.name))
+            unit = "ms" if f.name.endswith("_ms") else "s"
+            _range(f"timeouts.{f.name}", getattr(self, f.name), 0, TIMEOUT_MAX[f.name],
+                   f"{unit} (a longer deadline would switch the safety off)")
 
 
 FAULTS = ("overforce", "slip", "stem_lost", "link_lost", "sensor_stale", "timeout",
@@ -226,8 +239,14 @@ class PositionerConfig:
             raise ConfigError(f"positioner.kind: must be sim or manual, got {self.kind!r}")
         _positive("positioner.speed_mm_s", self.speed_mm_s)
         h = self.homography
-        if len(h) != 3 or any(len(r) != 3 for r in h):
+        if len(h) != 3 or any(not isinstance(r, list) or len(r) != 3 for r in h):
             raise ConfigError("positioner.homography: must be a 3x3 list of lists")
+        from teapluck.runtime.geometry import CalibrationError, Homography
+
+        try:
+            Homography(h)
+        except (CalibrationError, TypeError, ValueError) as e:
+            raise ConfigError(f"positioner.homography: {e} (singular or not numbers)") from None
 
 
 SIM_FAULTS = ("none", "overforce", "slip", "stem_lost", "link_lost", "sensor_stale",
@@ -252,6 +271,7 @@ class SimConfig:
         if self.fault_at_s < 0:
             raise ConfigError("sim.fault_at_s: must be >= 0")
         _range("sim.shoots", self.shoots, 1, 500, "")
+        _range("sim.seed", self.seed, 0, (1 << 63) - 1, "(a non-negative integer)")
         if self.force_noise_n < 0:
             raise ConfigError("sim.force_noise_n: must be >= 0")
         if self.lighting not in ("normal", "strong", "shade"):
@@ -346,13 +366,23 @@ def read_toml(path: str | Path, what: str = "configuration file") -> dict[str, A
     p = Path(path)
     try:
         with open(p, "rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError as e:
-        raise ConfigError(f"{p}: no such {what}") from e
-    except IsADirectoryError as e:
-        raise ConfigError(f"{p}: is a directory, not a {what}") from e
+            data = fh.read(MAX_CONFIG_BYTES + 1)  # bounded: /dev/zero is not a configuration
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: no such {what}") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{p}: is a directory, not a {what}") from None
+    except OSError as e:
+        raise ConfigError(f"{p}: cannot read the {what}: {e.strerror}") from None
+    if len(data) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{p}: over {MAX_CONFIG_BYTES >> 20} MB, not a {what}")
+    try:
+        return tomllib.loads(data.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ConfigError(f"{p}: not valid TOML: not UTF-8 text (a binary file?)") from None
+    except RecursionError:
+        raise ConfigError(f"{p}: not valid TOML: nested too deeply") from None
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{p}: not valid TOML: {e}") from e
+        raise ConfigError(f"{p}: not valid TOML: {e}") from None
 
 
 def load_config(path: str | Path | None) -> Config:
@@ -376,7 +406,13 @@ def _coerce(key: str, current: Any, v: Any) -> Any:
     if isinstance(current, float):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise ConfigError(f"{key}: must be a number, got {v!r}")
-        return float(v)
+        try:
+            f = float(v)
+        except OverflowError:
+            f = float("inf")
+        if not math.isfinite(f):
+            raise ConfigError(f"{key}: must be a finite number, got {v!r}")
+        return f
     if isinstance(current, str):
         if not isinstance(v, str):
             raise ConfigError(f"{key}: must be a string, got {v!r}")

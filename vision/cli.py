@@ -166,12 +166,24 @@ def cmd_eval(a: argparse.Namespace) -> int:
     return 0
 
 
+MASK_SUFFIXES = (".png", ".bmp", ".tif", ".tiff", ".jpg", ".jpeg")
+
+
 def cmd_segment(a: argparse.Namespace) -> int:
+    out = Path(a.out)
+    if out.is_dir():
+        raise CliError(f"--out {out}: is a directory; give a file name such as {out / 'mask.png'}")
+    if out.suffix.lower() not in MASK_SUFFIXES:
+        raise CliError(f"--out {out}: a mask is an image: end the name in {', '.join(MASK_SUFFIXES)}")
     img = read_image(a.image)
     st = _stage(a)
     an = st.analyse(img)
-    if not cv2.imwrite(str(a.out), an.mask):
-        raise CliError(f"{a.out}: cannot write mask")
+    try:
+        written = cv2.imwrite(str(out), an.mask)
+    except cv2.error as e:
+        raise CliError(f"--out {out}: cannot write the mask ({str(e).strip().splitlines()[-1]})") from None
+    if not written:
+        raise CliError(f"--out {out}: cannot write mask")
     print(json.dumps({"targets": [t.to_dict() for t in an.targets]}) if a.json else f"{len(an.targets)} targets; mask -> {a.out}")
     return 0
 

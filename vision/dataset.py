@@ -21,10 +21,14 @@ The group key of an image (Tables 2-4) is its file-name prefix up to the first
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import os
+import sys
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Iterator
 
 import cv2
 import numpy as np
@@ -73,12 +77,17 @@ def camera_of(name: str) -> str:
     return name.split("_", 1)[0]
 
 
-def read_image(path: Path | str) -> np.ndarray:
-    """BGR uint8 H x W x 3, or :class:`DatasetError` saying what is wrong."""
+def read_image(path: Path | str, warnings: list[str] | None = None) -> np.ndarray:
+    """BGR uint8 H x W x 3, or :class:`DatasetError` saying what is wrong.
+    A truncated or corrupt JPEG that still decodes (to a partial image) adds
+    a warning naming the file to ``warnings``."""
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"{path}: no such file")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    with _decoder_messages() as said:
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if warnings is not None:
+        warnings += [f"{path}: {m} (evaluated on what decoded)" for m in said]
     if img is None:
         raise DatasetError(f"{path}: not a readable image")
     try:
@@ -86,6 +95,37 @@ def read_image(path: Path | str) -> np.ndarray:
     except ImageFormatError as e:
         raise DatasetError(str(e)) from e
     return img
+
+
+_DECODER_WARNINGS = ("Corrupt JPEG data", "Premature end of JPEG file", "libpng warning", "Invalid SOS")
+
+
+@contextlib.contextmanager
+def _decoder_messages() -> Iterator[list[str]]:
+    """What the image decoders (libjpeg, libpng) print on the process's
+    stderr while the block runs, as a list of lines -- their only report of
+    a damaged file that still decodes. Other stderr output is passed on."""
+    said: list[str] = []
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no file descriptor 2 (an embedded interpreter)
+        yield said
+        return
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield said
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            text = tmp.read(1 << 16).decode("utf-8", "replace")
+    for line in text.splitlines():
+        if line.startswith(_DECODER_WARNINGS):
+            said.append(line.strip())
+        elif line.strip():
+            sys.stderr.write(line + "\n")
 
 
 def read_mask(path: Path, shape: tuple[int, int]) -> np.ndarray:

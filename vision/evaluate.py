@@ -122,7 +122,7 @@ def evaluate(stage: VisionStage, ds: Dataset, items: Iterable[Item] | None = Non
     if overlays is not None:
         overlays.mkdir(parents=True, exist_ok=True)
     for it in (ds.items if items is None else items):
-        img = read_image(it.image_path)
+        img = read_image(it.image_path, rep.warnings)
         shoots = instance_masks(it, img.shape[:2], rep.warnings)
         if resize != 1.0:
             size = (int(round(img.shape[1] * resize)), int(round(img.shape[0] * resize)))
