@@ -13,7 +13,7 @@ ARMFLAGS  := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard
 FUZZ_FRAMES ?= 1000000
 FUZZ_SEED   ?= 1
 HOSTCC    ?= cc
-FUZZCC    ?= $(shell command -v clang >/dev/null 2>&1 && echo clang || echo $(HOSTCC))
+FUZZCC    ?= $(HOSTCC)
 
 .PHONY: all arm host fuzz cppcheck clean
 all: arm

@@ -50,6 +50,7 @@ void fw_init(fw_t *fw)
     memset(fw, 0, sizeof *fw);
     motion_init(&fw->mo);
     fw->max_protocol = FW_PROTOCOL;
+    fw->watchdog_us = FW_WATCHDOG_US;
     fw->gain = 200.0;
     fw->zero = 512.0;
     set_rate(fw, 1000u, 100u, false);
@@ -290,7 +291,7 @@ static void tick(fw_t *fw, fw_sample_t s)
 {
     uint32_t t = s.t_us;
     fw->now_us = t;
-    if (fw->session && !(fw->latched & (1u << FLT_WATCHDOG)) && (int32_t)(t - fw->last_rx_us) > (int32_t)FW_WATCHDOG_US) {
+    if (fw->session && !(fw->latched & (1u << FLT_WATCHDOG)) && (int32_t)(t - fw->last_rx_us) > (int32_t)fw->watchdog_us) {
         fw->c.watchdog_trips++;
         latch(fw, FLT_WATCHDOG, 0, "no host frame for 250 ms: motors stopped, grippers open", t);
         guard_cancel(fw, 0x7u, t);

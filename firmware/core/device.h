@@ -49,6 +49,7 @@ typedef struct {
     bool session;
     uint32_t latched;         /* bit (1 << code) per latched FAULT code */
     uint32_t last_rx_us;
+    uint32_t watchdog_us;     /* FW_WATCHDOG_US; the host build's tests may widen it */
     bool have_last;
     uint16_t last_seq;
     uint8_t last_reply[4];    /* the answer to last_seq: ACK (3 bytes) or NAK (4) */

@@ -1,9 +1,9 @@
 /* The host build: the portable core on a pseudo-terminal, in real time, over world.c.
  *
  * Device time follows the monotonic clock; the step ISR runs at FW_STEP_HZ and the ADC ISR
- * at the force rate, both in device time. When this process is descheduled for more than
- * 20 ms, device time pauses for the gap (the firmware did not run), so bytes that waited in
- * the pty never count as a silent host. Command line: docs/firmware.md. */
+ * at the force rate, both in device time, caught up after each wait. When this process was
+ * descheduled for more than 20 ms, the watchdog does not count the gap (as the emulator
+ * does): bytes that waited in the pty are not a silent host. Command line: docs/firmware.md. */
 #define _DEFAULT_SOURCE
 #define _XOPEN_SOURCE 600
 #include <errno.h>
@@ -209,6 +209,7 @@ int main(int argc, char **argv)
     stem_t fixed;
     int stem_mode = 0, script = 0, trace = 0;
     uint8_t protocol = FW_PROTOCOL;
+    double watchdog_ms = FW_WATCHDOG_US / 1000.0;
     unsigned long long seed = 0;
     const char *link = NULL;
     world_defaults(&wp);
@@ -223,7 +224,7 @@ int main(int argc, char **argv)
         if (strcmp(a, "--help") == 0 || strcmp(a, "-h") == 0) {
             printf("usage: teapluck-fw [--seed N] [--link PATH] [--no-stem] [--stem-diameter MM] "
                    "[--noise COUNTS] [--drift COUNTS_PER_S] [--stuck-sensor-at S] "
-                   "[--stall-motor a_switch|a_pull|b_switch] [--stall-at S] [--estop-at S] [--protocol 1|2] "
+                   "[--stall-motor a_switch|a_pull|b_switch] [--stall-at S] [--estop-at S] [--protocol 1|2] [--watchdog-ms MS] "
                    "[--script] [--physics-trace]\n"
                    "The finger's firmware on a pseudo-terminal: prints the pty's path, then "
                    "serves docs/protocol.md on it until SIGINT/SIGTERM.\n");
@@ -262,6 +263,8 @@ int main(int argc, char **argv)
             wp.stall_at_s = d;
         } else if (strcmp(a, "--estop-at") == 0 && d >= 0) {
             wp.estop_at_s = d;
+        } else if (strcmp(a, "--watchdog-ms") == 0 && d >= 1 && d <= 60000) {
+            watchdog_ms = d;
         } else {
             fprintf(stderr, "teapluck-fw: unknown option or bad value: %s %s\n", a, v);
             return 2;
@@ -270,6 +273,7 @@ int main(int argc, char **argv)
     world_init(&g_world, &wp, seed, stem_mode, &fixed);
     fw_init(&g_fw);
     g_fw.max_protocol = protocol;
+    g_fw.watchdog_us = (uint32_t)(watchdog_ms * 1000.0);
     if (trace)
         return run_trace();
     if (script)
@@ -308,21 +312,26 @@ int main(int argc, char **argv)
     printf("%s\n", name);
     fflush(stdout);
 
-    uint64_t t0 = mono_us(), paused = 0, last = t0;
+    uint64_t t0 = mono_us(), last = t0;
     while (!g_stop) {
         uint64_t now = mono_us();
-        if (now - last > 20000u) /* descheduled: the firmware did not run meanwhile */
-            paused += now - last - 1000u;
+        if (now - last > 20000u) /* descheduled: a real MCU would have heard the host meanwhile */
+            g_fw.last_rx_us += (uint32_t)(now - last - 20000u);
         last = now;
         uint8_t buf[4096];
         ssize_t n;
         while ((n = read(master, buf, sizeof buf)) > 0) {
-            for (ssize_t k = 0; k < n; k++)
+            /* a pty delivers faster than any UART: the main loop polls between bytes as
+             * the board's does between interrupts */
+            for (ssize_t k = 0; k < n; k++) {
                 fw_isr_uart_rx(&g_fw, buf[k]);
+                if ((k & 63) == 63)
+                    fw_poll(&g_fw);
+            }
             fw_poll(&g_fw);
         }
         fw_poll(&g_fw);
-        advance_to(now - t0 - paused);
+        advance_to(now - t0);
         drain_tx(master, NULL);
         uint64_t wake = g_next_adc_us > g_dev_us ? g_next_adc_us - g_dev_us : 0;
         struct pollfd pfd = {.fd = master, .events = POLLIN};
