@@ -26,13 +26,11 @@ static double uniform(world_t *w, double lo, double hi)
 
 static double normal(world_t *w)
 {
-    double u, v, s;
-    do {
-        u = uniform(w, -1.0, 1.0);
-        v = uniform(w, -1.0, 1.0);
-        s = u * u + v * v;
-    } while (s >= 1.0 || s == 0.0);
-    return u * sqrt(-2.0 * log(s) / s);
+    for (;;) { /* Marsaglia's polar method */
+        double u = uniform(w, -1.0, 1.0), v = uniform(w, -1.0, 1.0), s = u * u + v * v;
+        if (s < 1.0 && s > 0.0)
+            return u * sqrt(-2.0 * log(s) / s);
+    }
 }
 
 void world_defaults(world_params_t *p)

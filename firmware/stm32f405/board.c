@@ -115,7 +115,8 @@ void SysTick_Handler(void)
         fw_isr_adc(&g_fw, (uint16_t)(ADC_DR & 0xFFFu));
     }
     uint32_t end = SYST_CVR;
-    uint32_t took = start >= end ? start - end : start + g_tick_cycles - end;
+    uint32_t took = (start + g_tick_cycles - end) % g_tick_cycles; /* a down-counter */
+    // cppcheck-suppress unsignedLessThanZero ; it takes the two reads of the volatile counter for one
     if (took > g_isr_max_cycles)
         g_isr_max_cycles = took;
 }
@@ -144,7 +145,7 @@ void USART1_IRQHandler(void)
 
 /* -- bring-up -------------------------------------------------------------------------- */
 
-static bool wait_set(volatile uint32_t *reg, uint32_t bit)
+static bool wait_set(const volatile uint32_t *reg, uint32_t bit)
 {
     for (uint32_t i = 0; i < 100000u; i++)
         if (*reg & bit)
@@ -164,7 +165,7 @@ static void clocks(void)
     if (!wait_set(&RCC_CR, RCC_CR_HSERDY))
         return; /* no crystal: stay on the 16 MHz HSI (the link still works, slower ramps are not) */
     /* PLL: 8 MHz / M=8 x N=336 / P=2 = 168 MHz, / Q=7 = 48 MHz; source HSE */
-    RCC_PLLCFGR = 8u | (336u << 6) | (0u << 16) | (1u << 22) | (7u << 24);
+    RCC_PLLCFGR = 8u | (336u << 6) | (1u << 22) | (7u << 24); /* P=2 is PLLP=0 */
     RCC_CR |= RCC_CR_PLLON;
     if (!wait_set(&RCC_CR, RCC_CR_PLLRDY))
         return;

@@ -2,7 +2,7 @@
 #include <stdint.h>
 #include "regs.h"
 
-extern uint32_t _sidata, _sdata, _edata, _sbss, _ebss, _estack;
+extern uint32_t _sidata[], _sdata[], _edata[], _sbss[], _ebss[], _estack;
 int main(void);
 void Reset_Handler(void);
 void Default_Handler(void);
@@ -28,11 +28,13 @@ void HardFault_Handler(void)
 
 void Reset_Handler(void)
 {
-    uint32_t *src = &_sidata, *dst = &_sdata;
-    while (dst < &_edata)
-        *dst++ = *src++;
-    for (dst = &_sbss; dst < &_ebss;)
-        *dst++ = 0;
+    /* the linker's section bounds, as addresses (they are not C objects) */
+    uintptr_t n_data = ((uintptr_t)_edata - (uintptr_t)_sdata) / 4u;
+    uintptr_t n_bss = ((uintptr_t)_ebss - (uintptr_t)_sbss) / 4u;
+    for (uintptr_t i = 0; i < n_data; i++)
+        _sdata[i] = _sidata[i];
+    for (uintptr_t i = 0; i < n_bss; i++)
+        _sbss[i] = 0;
     SCB_CPACR |= 0xFu << 20; /* CP10, CP11: the FPU */
     __asm__ volatile("dsb\n isb" ::: "memory");
     (void)main();
