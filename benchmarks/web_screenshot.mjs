@@ -10,7 +10,8 @@
 // Needs `chromium` (apt-get install -y chromium) and Node 20's built-in
 // WebSocket (the flag above); no npm packages.
 import { spawn } from "node:child_process";
-import { mkdtempSync, rmSync, writeFileSync } from "node:fs";
+import { mkdtempSync, readFileSync, rmSync, writeFileSync } from "node:fs";
+import { createServer as createHttpServer } from "node:http";
 import { tmpdir } from "node:os";
 import { join } from "node:path";
 import { createServer } from "node:net";
@@ -27,6 +28,9 @@ const waitS = Number(opt("--wait-s", "40"));
 const [w, h] = opt("--size", "1600x1000").split("x").map(Number);
 const replay = opt("--replay", ".venv/bin/teapluck-replay");
 const query = opt("--query", null); // replaces the printed URL's query (trying viewer URL forms)
+// --rrd FILE: the viewer loads FILE (teapluck-replay --save of the same log) over HTTP from here instead of
+// the gRPC proxy: in headless Chromium the viewer never tried the proxy URL (benchmarks/README.md)
+const rrd = opt("--rrd", null);
 const [log, out] = args;
 if (!log || !out) {
   console.error("usage: node --experimental-websocket benchmarks/web_screenshot.mjs LOG.mcap OUT.png [--wait-s S]");
@@ -56,9 +60,19 @@ const server = spawn(replay, ["--web", "--web-port", String(webPort), "--grpc-po
   { stdio: ["ignore", "pipe", "inherit"] });
 const profile = mkdtempSync(join(tmpdir(), "teapluck-chromium-"));
 let browser = null;
+let files = null;
 try {
   const [, url] = await waitForLine(server, "stdout", /web viewer: (\S+)[\s\S]*serving on/, "teapluck-replay --web");
-  const page = query === null ? url : url.split("?")[0] + query.replaceAll("{grpc}", String(grpcPort));
+  let page = query === null ? url : url.split("?")[0] + query.replaceAll("{grpc}", String(grpcPort));
+  if (rrd) {
+    const body = readFileSync(rrd);
+    const rrdPort = await freePort();
+    files = createHttpServer((req, res) => {
+      res.writeHead(200, { "Content-Type": "application/octet-stream", "Access-Control-Allow-Origin": "*" });
+      res.end(body);
+    }).listen(rrdPort, "127.0.0.1");
+    page = url.split("?")[0] + "?url=" + encodeURIComponent(`http://127.0.0.1:${rrdPort}/log.rrd`);
+  }
   console.log(`serving ${log}: ${page}`);
   browser = spawn("chromium", [
     "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
@@ -110,6 +124,7 @@ try {
   ws.close();
 } finally {
   if (browser) browser.kill("SIGTERM");
+  if (files) files.close();
   server.kill("SIGTERM");
   await new Promise((r) => (server.exitCode !== null ? r() : server.on("exit", r)));
   rmSync(profile, { recursive: true, force: true });

@@ -2,10 +2,11 @@
 each attempt ended.
 
 * ``camera/image/target`` -- the target being plucked (cyan, thick, labelled
-  with its attempt), from the positioner command to the attempt's end;
-  ``camera/image/targets`` is logged again at that moment with the frame's
-  other detections dimmed, and once more at the attempt's end without the
-  plucked shoot's box when it came off.
+  with its attempt) and ``camera/image/others`` -- the frame's other
+  detections, dimmed, from the positioner command (when
+  ``camera/image/targets``, the plain detections, is emptied) to the
+  attempt's end (when both are emptied: the next detections, without the
+  shoot that came off, show what is left).
 * ``attempts/table`` -- one row per attempt (``AnyValues``: number, outcome,
   forces, pull, detail) for the dataframe view; ``attempts/table5`` -- the
   run's Table 5 so far, a Markdown ``TextDocument`` updated at every attempt.
@@ -48,6 +49,18 @@ def table5_markdown(counts: dict[str, int]) -> str:
     return "\n".join(rows)
 
 
+def log_styles(rec: Any) -> None:
+    """The static colours and line widths (negative radii: UI points, the
+    same on any camera resolution) of the detections, the dimmed others and
+    the target. Static, since static data shadows any per-row value."""
+    import rerun as rr
+
+    for entity, colour, radius in (("camera/image/targets", BOX_COLOUR, -1.0),
+                                   ("camera/image/others", DIMMED_COLOUR, -1.0),
+                                   ("camera/image/target", CHOSEN_COLOUR, -2.5)):
+        rr.log(entity, rr.Boxes2D.from_fields(colors=[colour], radii=[radius]), static=True, recording=rec)
+
+
 class Attempts:
     """Follows the converter: detections rows, frames, positioner moves and
     attempt outcomes (in log order), and logs the entities above."""
@@ -82,11 +95,11 @@ class Attempts:
             return
         n = self.closed + 1
         self.current = (frame_t, boxes, i)
-        t = int(d["t_ns"])
+        t = int(d["t_ns"]) + 1  # 1 ns after the detections they restyle (same dispatch): they come after
         idx = self._index(t, n)
-        others = np.delete(boxes, i, axis=0)
-        self._boxes("camera/image/targets", idx, others, DIMMED_COLOUR, 1.0, None)
-        self._boxes("camera/image/target", idx, boxes[i:i + 1], CHOSEN_COLOUR, 3.0, f"attempt {n}")
+        self._boxes("camera/image/targets", idx, np.empty((0, 4), np.float32))  # the frame's detections ...
+        self._boxes("camera/image/others", idx, np.delete(boxes, i, axis=0))  # ... dimmed, but the target
+        self._boxes("camera/image/target", idx, boxes[i:i + 1], f"attempt {n}")
         got = self.frames.get(frame_t)
         if got is not None:  # the attempt timeline's picture: the frame the target was chosen from
             import rerun as rr
@@ -109,13 +122,9 @@ class Attempts:
             detail=[str(d.get("detail") or "")]))
         rr.send_columns("attempts/table5", indexes=idx, recording=self.rec, columns=rr.TextDocument.columns(
             text=[f"**Table 5 after attempt {n}**\n\n" + table5_markdown(self.counts)], media_type=["text/markdown"]))
-        if self.current is not None:
-            _, boxes, i = self.current
-            rr.send_columns("camera/image/target", indexes=[self._time(t)], recording=self.rec,
-                            columns=rr.Boxes2D.columns(half_sizes=np.empty((0, 2), np.float32)).partition([0]))
-            if outcome in ("success", "incomplete"):  # the shoot came off: its box goes
-                self._boxes("camera/image/targets", [self._time(t)], np.delete(boxes, i, axis=0), DIMMED_COLOUR,
-                            1.0, None)
+        if self.current is not None:  # the attempt is over: its boxes go (the next detections show what is left)
+            for entity in ("camera/image/target", "camera/image/others"):
+                self._boxes(entity, [self._time(t)], np.empty((0, 4), np.float32))
             self.current = None
 
     # -- helpers -------------------------------------------------------------
@@ -132,13 +141,13 @@ class Attempts:
     def _index(self, t: int, n: int) -> list[Any]:
         return [self._time(t), self._seq(n)]
 
-    def _boxes(self, entity: str, idx: list[Any], boxes: np.ndarray, colour: int, radius: float,
-               label: str | None) -> None:
+    def _boxes(self, entity: str, idx: list[Any], boxes: np.ndarray, label: str | None = None) -> None:
+        """One row of boxes (x, y, w, h); colours and line widths are the
+        entity's static style (:func:`log_styles`)."""
         import rerun as rr
 
         b = np.asarray(boxes, np.float32).reshape(-1, 4)
-        kw: dict[str, Any] = {"half_sizes": b[:, 2:] / 2, "centers": b[:, :2] + b[:, 2:] / 2,
-                              "colors": np.full(len(b), colour, np.uint32), "radii": np.full(len(b), radius, np.float32)}
+        kw: dict[str, Any] = {"half_sizes": b[:, 2:] / 2, "centers": b[:, :2] + b[:, 2:] / 2}
         if label is not None:
             kw["labels"] = [label] * len(b)
         rr.send_columns(entity, indexes=idx, recording=self.rec, columns=rr.Boxes2D.columns(**kw).partition([len(b)]))

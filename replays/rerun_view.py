@@ -55,7 +55,7 @@ from teapluck.runtime.events import MOTORS
 from teapluck.runtime.foxglove import VIEWER_TOPICS
 from teapluck.runtime.recorder import DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS
 from teapluck.replays.logfile import LogReader, Progress, check_fields, decode_image
-from teapluck.replays.rerun_attempts import Attempts
+from teapluck.replays.rerun_attempts import Attempts, log_styles
 from teapluck.replays.rerun_layout import blueprint, send_properties
 
 __all__ = ["ConvertStats", "FooterIndex", "blueprint", "log_to_rerun", "machine_states", "state_colour"]
@@ -801,7 +801,7 @@ def _log_to_rerun(path: str | Path, rec: Any, progress: Progress | None, masks: 
                                                       (1, "tender leaf", MASK_FILL),
                                                       (2, "tender leaf (outline)", MASK_OUTLINE)]),
            static=True, recording=rec)
-    rr.log("camera/image/targets", rr.Boxes2D.from_fields(colors=[0xFFEA00FF]), static=True, recording=rec)
+    log_styles(rec)
     rr.log("camera/image/picks", rr.Points2D.from_fields(colors=[0xFF1744FF], radii=3.0), static=True,
            recording=rec)
     thresholds = {}
