@@ -15,7 +15,7 @@ Entity layout (the contract the tests read back):
   machine chose a target from (the frames that matter when looking at an
   attempt), and shown until that attempt ends; ``masks="all"`` does every
   frame (slow), ``"none"`` none.
-* ``camera/image/target``, ``attempts/table``, ``attempts/table5`` and the
+* ``camera/image/target``, ``camera/image/others``, ``attempts/table``, ``attempts/table5`` and the
   ``attempt`` timeline: :mod:`teapluck.replays.rerun_attempts`.
 * Recording properties (``run``, ``config``) and the start time:
   :mod:`teapluck.replays.rerun_layout`, which also holds the blueprint.
