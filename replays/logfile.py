@@ -785,6 +785,11 @@ def _map(b: Any, off: int) -> dict[str, str]:
     return out
 
 
+LOG_MODES = ("sim", "live", "selftest", "study-trial")
+"""The ``mode`` of the programs that write teapluck logs: a run, simulated or
+live, ``teapluck-rig selftest`` and a study's trial log."""
+
+
 def _metadata_problems(meta: dict[str, Any]) -> list[str]:
     """What is wrong with the shape of a ``teapluck`` metadata record (the
     configuration's values are checked where a configuration is built)."""
@@ -797,8 +802,8 @@ def _metadata_problems(meta: dict[str, Any]) -> list[str]:
     else:
         out += [f"configuration section [{k}] is {type(v).__name__}, not a table"
                 for k, v in cfg.items() if not isinstance(v, dict)]
-    if "mode" in meta and meta["mode"] not in ("sim", "live"):
-        out.append(f"mode is {str(meta['mode'])[:40]!r}, not 'sim' or 'live'")
+    if "mode" in meta and meta["mode"] not in LOG_MODES:
+        out.append(f"mode is {str(meta['mode'])[:40]!r}, not one of {', '.join(LOG_MODES)}")
     return out
 
 

@@ -173,9 +173,9 @@ class RecoveryConfig:
         _range("recovery.forget_after", self.forget_after, 1, 1_000_000, "attempts")
 
 
-REAL_FRAMES_MODEL = "linear"
+REAL_FRAMES_MODEL = "default"
 """What ``vision.model = "auto"`` runs on real frames (a camera, ``--scene``
-tiles): ``"default"``, the shipped learned model, once it ships."""
+tiles): the learned shoot-instance model shipped with the package."""
 
 
 @dataclass

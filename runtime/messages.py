@@ -11,6 +11,7 @@ a message (an attempt that never found a target has no ``frame_index``).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 from teapluck.vision.targets import Target
 
@@ -89,6 +90,8 @@ class RunSummary:
     true_counts: dict[str, int] = field(default_factory=dict)
     counters: dict[str, int] = field(default_factory=dict)
     dropped_frames: int = 0
+    vision: dict[str, Any] = field(default_factory=dict)
+    selftest: dict[str, Any] = field(default_factory=dict)
 
 
 OUTPUT_MESSAGES: dict[str, type] = {

@@ -83,10 +83,14 @@ FIELD_DOCS: dict[str, str] = {
     "true_counts": "(simulation) the ground truth per outcome",
     "counters": "(live runs) the serial link's counters",
     "dropped_frames": "(live runs) camera frames dropped",
+    "vision": "(live runs) the vision worker: frames `analysed`, `skipped` while busy, `failed`, `mean_ms`, `error`",
+    "selftest": "(self-test logs) the checks and their results, as `teapluck-rig selftest --json` prints them",
 }
 
 
 def _type(s: dict[str, Any]) -> str:
+    if not s:
+        return "any JSON value"
     if "anyOf" in s:
         return " or ".join(_type(a) for a in s["anyOf"])
     if "const" in s:

@@ -50,6 +50,8 @@ def _type_schema(tp: Any, strict: bool) -> dict[str, Any]:
     """The schema of one annotated type."""
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
+    if tp is typing.Any:  # a free-form JSON value (a tool's own report inside the summary)
+        return {}
     if tp is bool:
         return {"type": "boolean"}
     if tp is int:

@@ -328,7 +328,8 @@ def selftest_port(port: str, cfg: "Config", *, log: Path | None = None, seconds:
         except FingerError:
             pass
         if recorder is not None:
-            recorder.summary({"t_ns": clock.now_ns(), "exit_reason": "selftest " + ("passed" if res.ok else "failed"),
+            recorder.summary({"attempts": 0, "counts": {}, "success_rate": 0.0, "t_ns": clock.now_ns(),
+                              "exit_reason": "selftest " + ("passed" if res.ok else "failed"),
                               "selftest": res.to_dict(), "counters": link.finger.counters()})
         return res
     finally:
