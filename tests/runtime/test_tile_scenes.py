@@ -124,6 +124,7 @@ def test_sim_on_tiles_plucks_and_the_shoots_leave_the_frame(tiles_dir, tmp_path)
     from teapluck.replays.check import check_log
     from teapluck.replays.logfile import LogReader
     from teapluck.runtime.clock import VirtualClock
+    from teapluck.runtime.config import settle_clamp_stop
     from teapluck.runtime.events import Start
     from teapluck.runtime.recorder import McapRecorder
     from teapluck.runtime.run import build_sim, run_metadata
@@ -132,6 +133,7 @@ def test_sim_on_tiles_plucks_and_the_shoots_leave_the_frame(tiles_dir, tmp_path)
                        camera={"width": 1280, "height": 1280, "fps": 2.0})
     tiles = TileSet.load(tiles_dir)
     stage, log = _Oracle(), tmp_path / "tiles.mcap"
+    settle_clamp_stop(cfg.control, cfg.sim.protocol)  # as run_sim does, before the config is logged
     rec = McapRecorder(log, run_metadata(cfg, "sim", None, stage), threaded=False)
     try:
         core, machine, source, world = build_sim(cfg, rec, VirtualClock(), stage, tiles)
