@@ -81,7 +81,8 @@ def open_log(path: str | Path) -> "LogReader":
     metadata record -- another program's log)."""
     r = LogReader(path)
     r.read_metadata()
-    if not r.has_metadata:
+    cut_short = any("truncated" in p for p in r.problems)  # a log cut before its metadata: say that
+    if not r.has_metadata and not cut_short:
         raise LogError(f"{r.path}: not a teapluck log (no teapluck metadata)")
     return r
 
@@ -781,8 +782,6 @@ def _metadata_problems(meta: dict[str, Any]) -> list[str]:
     else:
         out += [f"configuration section [{k}] is {type(v).__name__}, not a table"
                 for k, v in cfg.items() if not isinstance(v, dict)]
-    if "mode" in meta and meta["mode"] not in ("sim", "live"):
-        out.append(f"mode is {str(meta['mode'])[:40]!r}, not 'sim' or 'live'")
     return out
 
 

@@ -11,6 +11,7 @@ a message (an attempt that never found a target has no ``frame_index``).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 from teapluck.vision.targets import Target
 
@@ -78,17 +79,19 @@ class CoreError:
 
 @dataclass(frozen=True, slots=True)
 class RunSummary:
-    """The end-of-run summary, written once."""
+    """The end-of-run summary, written once (by a run, a study trial or the
+    rig's self-test: the plucking fields are absent from the last)."""
 
-    attempts: int
-    counts: dict[str, int]
-    success_rate: float
     exit_reason: str
     t_ns: int
+    attempts: int = 0
+    counts: dict[str, int] = field(default_factory=dict)
+    success_rate: float = 0.0
     true_outcomes: tuple[str, ...] = ()
     true_counts: dict[str, int] = field(default_factory=dict)
     counters: dict[str, int] = field(default_factory=dict)
     dropped_frames: int = 0
+    selftest: dict[str, Any] = field(default_factory=dict)
 
 
 OUTPUT_MESSAGES: dict[str, type] = {

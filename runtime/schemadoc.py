@@ -79,10 +79,13 @@ FIELD_DOCS: dict[str, str] = {
     "true_counts": "(simulation) the ground truth per outcome",
     "counters": "(live runs) the serial link's counters",
     "dropped_frames": "(live runs) camera frames dropped",
+    "selftest": "(`teapluck-rig selftest`) the pass/fail table",
 }
 
 
 def _type(s: dict[str, Any]) -> str:
+    if not s:
+        return "any"
     if "anyOf" in s:
         return " or ".join(_type(a) for a in s["anyOf"])
     if "const" in s:

@@ -50,6 +50,8 @@ def _type_schema(tp: Any, strict: bool) -> dict[str, Any]:
     """The schema of one annotated type."""
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
+    if tp is Any:
+        return {}
     if tp is bool:
         return {"type": "boolean"}
     if tp is int:
@@ -200,6 +202,8 @@ def compile_schema(schema: dict[str, Any] | bool) -> Check:
                                         "oneOf", "anyOf"}
     if unknown:
         raise TypeError(f"the fast validator does not know {sorted(unknown)}")
+    if set(schema) - _IGNORED == {"type", "minimum", "maximum"} and schema["type"] in ("integer", "number"):
+        return _scalar(schema["type"], schema["minimum"], schema["maximum"])  # the common case, in one step
     checks: list[Check] = []
     if "type" in schema:
         t = schema["type"]
@@ -238,9 +242,9 @@ def compile_schema(schema: dict[str, Any] | bool) -> Check:
             for k, x in v.items():
                 c = props.get(k)
                 if c is not None:
-                    c(x, _join(p, k))
+                    c(x, f"{p}.{k}" if p else k)
                 elif extra_check is not None:
-                    extra_check(x, _join(p, k))
+                    extra_check(x, f"{p}.{k}" if p else k)
         checks.append(object_check)
     if any(k in schema for k in ("items", "prefixItems", "minItems", "maxItems")):
         prefix = [compile_schema(s) for s in schema.get("prefixItems", ())]
@@ -278,6 +282,19 @@ def compile_schema(schema: dict[str, Any] | bool) -> Check:
         for c in checks:
             c(v, p)
     return all_checks
+
+
+def _scalar(kind: str, lo: float, hi: float) -> Check:
+    """``{"type": "integer" | "number", "minimum": lo, "maximum": hi}``."""
+    name = _NAMES[kind]
+    types = (int,) if kind == "integer" else (int, float)
+
+    def check(v: Any, p: str) -> None:
+        if type(v) not in types:
+            raise Invalid(f"{_where(p)} is {_show(v)}, not {name}")
+        if v < lo or v > hi:
+            raise Invalid(f"{_where(p)} is {_show(v)}, out of range")
+    return check
 
 
 def _one_of(alts: list[dict[str, Any]]) -> Check:
