@@ -79,13 +79,14 @@ class CoreError:
 
 @dataclass(frozen=True, slots=True)
 class RunSummary:
-    """The end-of-run summary, written once."""
+    """The end-of-run summary, written once (by a run, a study trial or the
+    rig's self-test: the plucking fields are absent from the last)."""
 
-    attempts: int
-    counts: dict[str, int]
-    success_rate: float
     exit_reason: str
     t_ns: int
+    attempts: int = 0
+    counts: dict[str, int] = field(default_factory=dict)
+    success_rate: float = 0.0
     true_outcomes: tuple[str, ...] = ()
     true_counts: dict[str, int] = field(default_factory=dict)
     counters: dict[str, int] = field(default_factory=dict)
