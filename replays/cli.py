@@ -346,9 +346,9 @@ def _finish_file(direct: Any, save: str | None) -> bool:
 
 
 def _serve_until_interrupted(seconds: float | None, quiet: bool) -> None:
-    if not quiet:
-        print("serving on 127.0.0.1; Ctrl-C to stop", flush=True)
-    try:
+    try:  # the notice inside: a stop right after it is still a normal end
+        if not quiet:
+            print("serving on 127.0.0.1; Ctrl-C or SIGTERM to stop", flush=True)
         if seconds is None:
             while True:
                 time.sleep(3600)
