@@ -785,7 +785,7 @@ def _metadata_problems(meta: dict[str, Any]) -> list[str]:
     return out
 
 
-def _refuse_constant(name: str) -> Any:
+def refuse_json_constant(name: str) -> Any:
     raise ValueError(f"{name} is not JSON")  # the recorder never writes NaN or Infinity
 
 
@@ -793,7 +793,7 @@ def loads(data: Any) -> Any:
     """A JSON message body as Python values: ``ValueError`` for bytes that
     are not JSON (including ``NaN``/``Infinity``, nesting too deep to read)."""
     try:
-        return json.loads(bytes(data), parse_constant=_refuse_constant)
+        return json.loads(bytes(data), parse_constant=refuse_json_constant)
     except RecursionError:
         raise ValueError("bad JSON: nested too deeply") from None
     except (ValueError, UnicodeDecodeError) as e:

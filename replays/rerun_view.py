@@ -47,7 +47,7 @@ import numpy as np
 
 from teapluck.runtime.events import MOTORS
 from teapluck.runtime.recorder import DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS
-from teapluck.replays.logfile import Progress, check_fields, decode_image, loads, open_log
+from teapluck.replays.logfile import Progress, refuse_json_constant, check_fields, decode_image, loads, open_log
 
 BATCH = 20_000  # samples per send_columns call: bounded memory for any log length
 IMAGE_BATCH = 32  # frames per send_columns call (~4 MB of 720p JPEG): interleaved A/B, 10-min log: 6.5 s vs 7.0-7.5 s for 16
@@ -406,7 +406,7 @@ _SPACE = re.compile(r"\s*")
 def _json_rows(text: bytes) -> list[Any]:
     """The JSON values in ``text``, one after the other (each may span lines)."""
     s = text.decode("utf-8")
-    dec = json.JSONDecoder()
+    dec = json.JSONDecoder(parse_constant=refuse_json_constant)  # NaN, Infinity: not JSON
     rows, i = [], _SPACE.match(s, 0).end()
     while i < len(s):
         obj, i = dec.raw_decode(s, i)

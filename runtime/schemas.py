@@ -292,7 +292,7 @@ def _scalar(kind: str, lo: float, hi: float) -> Check:
     def check(v: Any, p: str) -> None:
         if type(v) not in types:
             raise Invalid(f"{_where(p)} is {_show(v)}, not {name}")
-        if v < lo or v > hi:
+        if not lo <= v <= hi:  # NaN too (never JSON, but Python's json reads it)
             raise Invalid(f"{_where(p)} is {_show(v)}, out of range")
     return check
 
