@@ -54,7 +54,7 @@ import numpy as np
 from teapluck.runtime.events import MOTORS
 from teapluck.runtime.foxglove import VIEWER_TOPICS
 from teapluck.runtime.recorder import DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS
-from teapluck.replays.logfile import Progress, check_fields, decode_image, loads, open_log
+from teapluck.replays.logfile import Progress, check_fields, decode_image, loads, open_log, refuse_json_constant
 from teapluck.replays.rerun_attempts import Attempts, log_styles
 from teapluck.replays.rerun_layout import blueprint, send_properties
 
@@ -419,7 +419,7 @@ _SPACE = re.compile(r"\s*")
 def _json_rows(text: bytes) -> list[Any]:
     """The JSON values in ``text``, one after the other (each may span lines)."""
     s = text.decode("utf-8")
-    dec = json.JSONDecoder()
+    dec = json.JSONDecoder(parse_constant=refuse_json_constant)  # NaN, Infinity: not JSON
     rows, i = [], _SPACE.match(s, 0).end()
     while i < len(s):
         obj, i = dec.raw_decode(s, i)
