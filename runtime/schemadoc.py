@@ -9,11 +9,11 @@ dataclass fails the generation until it is described here.
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 from pathlib import Path
 from typing import Any
 
+from teapluck.runtime.docblock import update_block
 from teapluck.runtime.schemas import CHANNEL_TITLES, channel_schema
 from teapluck.runtime.topics import DEFAULT_INPUT_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS, SUMMARY_TOPIC
 
@@ -162,15 +162,7 @@ def block() -> str:
 
 
 def update(path: Path) -> bool:
-    text = path.read_text(encoding="utf-8")
-    pat = re.compile(re.escape(BEGIN) + r".*?" + re.escape(END), re.S)
-    if not pat.search(text):
-        raise SystemExit(f"{path}: no message-fields markers found")
-    new = pat.sub(lambda _: block(), text)
-    if new != text:
-        path.write_text(new, encoding="utf-8")
-        return True
-    return False
+    return update_block(path, BEGIN, END, block(), "message-fields")
 
 
 def main(argv: list[str] | None = None) -> int:
