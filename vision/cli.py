@@ -153,8 +153,21 @@ def cmd_fit(a: argparse.Namespace) -> int:
     return 0
 
 
-def _stage(a: argparse.Namespace) -> VisionStage:
-    model = load_model(a.model) if a.model else LinearModel()
+MODEL_HELP = ("'default' (the learned shoot-instance model shipped with teapluck), 'linear' "
+              "(the paper's colour rule, Eq. 4) or a model file (.npz from fit, .onnx from train)")
+
+
+def _stage(a: argparse.Namespace, default: str = "default") -> VisionStage:
+    """The vision stage ``--model`` names (``default``, ``linear`` or a file)."""
+    name = a.model or default
+    if name == "default":
+        from teapluck.vision.learned.model import LearnedModel, default_path
+
+        model = LearnedModel.from_file(default_path(), name="default")
+    elif name == "linear":
+        model = LinearModel()
+    else:
+        model = load_model(name)
     return VisionStage(model, a.min_area, a.max_area)
 
 
@@ -199,7 +212,7 @@ def cmd_segment(a: argparse.Namespace) -> int:
     if out.suffix.lower() not in MASK_SUFFIXES:
         raise CliError(f"--out {out}: a mask is an image: end the name in {', '.join(MASK_SUFFIXES)}")
     img = read_image(a.image)
-    st = _stage(a)
+    st = _stage(a, default="linear")
     an = st.analyse(img)
     try:
         written = cv2.imwrite(str(out), an.mask)
@@ -234,7 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("eval", parents=[common],
                        help="instance scores (IoU matching, picks, AP50), the paper's R_i/R_m, pixel scores")
     e.add_argument("dataset")
-    e.add_argument("--model", help="fitted model file (default: the paper's rule)")
+    e.add_argument("--model", help=f"{MODEL_HELP}; default: default")
     e.add_argument("--overlays", help="write overlay images to this folder")
     e.add_argument("--resize", type=float, default=1.0)
     e.add_argument("--per-image", action="store_true")
@@ -242,14 +255,14 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("segment", parents=[common], help="mask and targets of one image")
     s.add_argument("image")
     s.add_argument("--out", required=True)
-    s.add_argument("--model")
+    s.add_argument("--model", help=f"{MODEL_HELP}; default: linear")
     s.set_defaults(fn=cmd_segment)
     from teapluck.vision.learned.cli_train import add_parser as add_train
     add_train(sub, common)
     pr = sub.add_parser("predict", parents=[common], help="instance label PNG + targets JSON per image")
     pr.add_argument("images", nargs="+", help="image files or folders of images (no labels needed)")
     pr.add_argument("--out", required=True, help="output folder: NAME.png (16-bit labels) and NAME.json")
-    pr.add_argument("--model", help="fitted model file (default: the paper's rule)")
+    pr.add_argument("--model", help=f"{MODEL_HELP}; default: default")
     pr.add_argument("--overlays", nargs="?", const="", default=None, metavar="DIR",
                     help="also write overlay pictures (to DIR, or as NAME_overlay.jpg in --out)")
     pr.set_defaults(fn=cmd_predict)

@@ -24,7 +24,7 @@ def make_pairs(tmp_path, n=3):
 
 def test_eval_json_on_synthetic_pairs(tmp_path, capsys):
     make_pairs(tmp_path)
-    assert main(["eval", str(tmp_path), "--json", "--overlays", str(tmp_path / "ov")]) == 0
+    assert main(["eval", str(tmp_path), "--model", "linear", "--json", "--overlays", str(tmp_path / "ov")]) == 0
     d = json.loads(capsys.readouterr().out)
     keys = ("inst_recall_50", "inst_precision_50", "inst_f1_50", "inst_recall_25", "inst_precision_25",
             "pick_recall", "pick_precision", "mask_ap50", "R_i", "R_m", "n_shoots", "n_targets")
@@ -36,7 +36,7 @@ def test_eval_json_on_synthetic_pairs(tmp_path, capsys):
     assert d["R_i"] > 0.8 and d["R_m"] < 0.2
     assert len(list((tmp_path / "ov").glob("*.jpg"))) == 3
     assert 0 <= d["inst_recall_50"] <= d["inst_recall_25"] <= 1 and 0 <= d["mask_ap50"] <= 1
-    assert main(["eval", str(tmp_path)]) == 0
+    assert main(["eval", str(tmp_path), "--model", "linear"]) == 0
     table = capsys.readouterr().out.splitlines()
     assert table[0].split()[:6] == ["group", "images", "shoots", "targets", "R@.5", "P@.5"]
     assert "paper" in table[0] and any(ln.startswith("all ") for ln in table)

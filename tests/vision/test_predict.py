@@ -22,7 +22,7 @@ def test_predict_writes_uint16_labels_matching_the_json(tmp_path, capsys):
     (src / "notes.txt").write_text("not an image")
     (src / "broken.jpg").write_bytes(b"\xff\xd8 truncated")
     out = tmp_path / "out"
-    assert main(["predict", str(src), "--out", str(out), "--overlays", "--json"]) == 0
+    assert main(["predict", str(src), "--model", "linear", "--out", str(out), "--overlays", "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["images"] == ["frame0", "frame1"] and rep["n_warnings"] == 2
     assert any("notes.txt" in w for w in rep["warnings"]) and any("broken.jpg" in w for w in rep["warnings"])
@@ -47,7 +47,7 @@ def test_predict_writes_uint16_labels_matching_the_json(tmp_path, capsys):
 def test_predict_single_files_and_bad_out(tmp_path, capsys):
     src = make_images(tmp_path / "in", 1)
     out = tmp_path / "o2"
-    assert main(["predict", str(src / "frame0.png"), "--out", str(out)]) == 0
+    assert main(["predict", str(src / "frame0.png"), "--model", "linear", "--out", str(out)]) == 0
     assert "1 images" in capsys.readouterr().out
     assert cv2.imread(str(out / "frame0.png"), cv2.IMREAD_UNCHANGED).dtype == np.uint16
     (tmp_path / "afile").write_text("x")
@@ -63,3 +63,21 @@ def test_predict_single_files_and_bad_out(tmp_path, capsys):
     assert main(["predict", str(empty), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert "no image to predict on" in err and "a.txt" in err and len(err.splitlines()) == 1
+
+
+def test_predict_runs_the_shipped_model_by_default(tea_shoot, tmp_path, capsys):
+    """Without --model, predict runs the learned model (the runtime's default on
+    real frames), which finds shoots on a real tile where the paper rule finds none."""
+    tile = tea_shoot / "images" / "NODE1_2024_07_09-16_13_32_1000_0_2280_1280.jpg"
+    assert main(["predict", str(tile), "--out", str(tmp_path / "a"), "--json"]) == 0
+    learned = json.loads(capsys.readouterr().out)["n_targets"]
+    assert main(["predict", str(tile), "--model", "linear", "--out", str(tmp_path / "b"), "--json"]) == 0
+    linear = json.loads(capsys.readouterr().out)["n_targets"]
+    assert learned >= 5 and linear == 0
+
+
+def test_unknown_model_file_is_one_line(tmp_path, capsys):
+    src = make_images(tmp_path / "in", 1)
+    assert main(["predict", str(src), "--model", str(tmp_path / "nope.onnx"), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nope.onnx" in err[0]
