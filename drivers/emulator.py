@@ -45,6 +45,7 @@ FIRMWARE_VERSION = FIRMWARE_VERSIONS[P.PROTOCOL_VERSION]
 WATCHDOG_US = 250_000
 STALL_FORGIVE_US = 20_000  # a gap between emulator cycles longer than this is the OS, not the host
 MAX_RATE_HZ = 2000
+PERIOD_US_MAX = 0xFFFF  # FORCE's period_us is a u16: below 16 Hz it says 65 535 (protocol, section 5)
 
 
 @dataclass(frozen=True)
@@ -103,7 +104,7 @@ class Firmware:
         partly filled batch is sent as it is)."""
         first = not hasattr(self, "period_us")
         if not first and getattr(self, "_batch", None) and self.session:
-            self.outbox.append((P.Force(self.period_us, tuple(self._batch)), self._batch_t0))
+            self.outbox.append((self._force_frame(), self._batch_t0))
         self.force_hz, self.status_hz = force_hz, status_hz
         self.period_us = max(1, round(1e6 / force_hz))
         self.substeps = max(1, math.ceil(self.period_us / 1000))  # physics dt <= 1 ms
@@ -114,6 +115,10 @@ class Firmware:
             self.next_status_us = self.status_period_us
         self._batch: list[tuple[int, float]] = []
         self._batch_t0 = 0
+
+    def _force_frame(self) -> P.Force:
+        """The batch as a FORCE frame; ``period_us`` capped at its u16 range."""
+        return P.Force(min(self.period_us, PERIOD_US_MAX), tuple(self._batch))
 
     def _load_stem(self) -> None:
         if self._no_stem:
@@ -143,7 +148,7 @@ class Firmware:
             self._batch.append((raw, newtons))
             if len(self._batch) >= self.batch:
                 if self.session:
-                    self.outbox.append((P.Force(self.period_us, tuple(self._batch)), self._batch_t0))
+                    self.outbox.append((self._force_frame(), self._batch_t0))
                 self._batch = []
             if self.session and self.version >= 2:
                 self._guard_tick(raw, newtons, t)
@@ -206,13 +211,15 @@ class Firmware:
             for m in self.physics.motor_states()))
 
     # -- the host --------------------------------------------------------------
-    def receive(self, pkt: P.Packet) -> None:
-        """Act on one host packet (already CRC-checked)."""
-        self.feed(self.now_us)
+    def receive(self, pkt: P.Packet, at_us: int | None = None) -> None:
+        """Act on one host packet (already CRC-checked) that arrived at
+        ``at_us`` (default: the firmware's time). A valid host frame, and
+        nothing else, feeds the watchdog (protocol, section 4)."""
         msg = pkt.msg
         if msg.VERSION > self.max_protocol:  # a type this device's codec does not know
             self.rx_malformed += 1
             return
+        self.feed(self.now_us if at_us is None else max(self.now_us, at_us))
         if isinstance(msg, P.Hello):
             self._hello(msg.protocol)
             return
@@ -446,25 +453,23 @@ class Emulator:
         # real MCU sees bytes as they arrive, but this thread may have been
         # descheduled for a while, and bytes that waited in the pty must not
         # count as a silent host (a false watchdog trip).
-        host_alive = self._read_pending(now_ns)
+        # Only a valid frame among them feeds the watchdog (garbage does not).
+        self._read_pending(now_ns)
         stalled_us = (now_ns - self._last_cycle_ns) // 1000 - STALL_FORGIVE_US if self._last_cycle_ns else 0
         self._last_cycle_ns = now_ns
         with self.cond:
-            if fw.session:
-                if host_alive:
-                    fw.feed(now_us)
-                elif stalled_us > 0:
-                    # This thread (and with it, in one process, the host) was
-                    # descheduled: the watchdog does not count time the
-                    # emulated firmware itself did not run.
-                    fw.last_rx_us += stalled_us
+            if fw.session and stalled_us > 0:
+                # This thread (and with it, in one process, the host) was
+                # descheduled: the watchdog does not count time the
+                # emulated firmware itself did not run.
+                fw.last_rx_us += stalled_us
             if not self.disconnected and (self._disconnect_req or (
                     fl.disconnect_at_s is not None and now_us >= fl.disconnect_at_s * 1e6)):
                 self._close_pty()
             while self._rx and self._rx[0][0] <= now_ns:
                 for pkt in self._decoder.feed(self._rx.popleft()[1]):
                     self.counters["frames_in"] += 1
-                    fw.receive(pkt)
+                    fw.receive(pkt, now_us)
             fw.rx_crc_errors = self._decoder.crc_errors
             fw.advance(now_us)
             self.counters["max_host_silence_us"] = fw.max_quiet_us

@@ -213,10 +213,15 @@ class FingerPhysics:
         self.move_to(A_PULL, pull.pos + steps, speed)
 
     def stop(self, motors: tuple[int, ...] = (0, 1, 2)) -> None:
+        """Ramped stop. During SYNC_PULL a stop that names A-pull leaves
+        A-switch geared to it until A-pull stands (the grip holds); a stop of
+        A-switch alone ends the gearing and ramps it down from A-pull's speed."""
         for i in motors:
             m = self.motors[i]
             if m.mode == "follow":
-                m.vel = 0.0
+                if A_PULL in motors:
+                    continue
+                m.vel = self.motors[A_PULL].vel
             m.mode, m.target_vel = "velocity", 0.0
 
     def halt(self, motors: tuple[int, ...] = (0, 1, 2)) -> None:
@@ -260,8 +265,8 @@ class FingerPhysics:
                 sw.stalled = True
             else:
                 sw.pos, sw.vel = pull.pos + sw.target_pos, pull.vel
-            if pull.mode != "move":  # A-pull's move is done: the gearing ends
-                sw.mode, sw.target_vel, sw.vel = "velocity", 0.0, 0.0
+            if pull.mode != "move" and not (pull.mode == "velocity" and (pull.target_vel or pull.vel)):
+                sw.mode, sw.target_vel, sw.vel = "velocity", 0.0, 0.0  # A-pull stands: the gearing ends
         self._step_stem()
 
     def _step_motor(self, i: int, m: _Motor, dt: float) -> None:
@@ -281,10 +286,14 @@ class FingerPhysics:
         if m.mode == "move" and (m.target_pos - m.pos) * (m.target_pos - new) <= 0:
             new, m.vel, m.mode, m.target_vel = m.target_pos, 0.0, "velocity", 0.0
         # hard limits: switch motors cannot close past touching jaws, nothing below home
+        # a motor that reaches one stops there, as if stopped dead ("until ... a limit"),
+        # and keeps the flag until it moves again
         lo, hi = 0.0, self._hard_max(i)
-        m.limit = False
         if new < lo or new > hi:
             new, m.vel, m.limit = min(max(new, lo), hi), 0.0, True
+            m.mode, m.target_vel = "velocity", 0.0
+        elif new != m.pos:
+            m.limit = False
         # a switch motor pushing a clamped stem stalls at its force limit
         if i in (A_SWITCH, B_SWITCH) and m.vel > 0 and self._pair_force(i) >= p.stall_force:
             new, m.vel, m.stalled = m.pos, 0.0, True

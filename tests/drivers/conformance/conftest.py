@@ -25,7 +25,7 @@ import os
 KINDS = ["emulator", "emulator-pty", "external"]
 PTY_SMOKE = {"test_doc_examples_host_to_device", "test_watchdog_stops_opens_reports_and_latches",
              "test_guarded_close_stops_at_the_force_and_holds", "test_force_limit_stops_opens_faults_and_latches",
-             "test_a_version_1_device_negotiates_down"}
+             "test_a_version_1_device_negotiates_down", "test_garbage_does_not_feed_the_watchdog"}
 FULL = "TEAPLUCK_CONFORMANCE_FULL"
 
 
