@@ -88,7 +88,7 @@ class _FaultClock(Recorder):
 def test_estop_is_written_first_and_within_5_ms_of_the_fault(tmp_path):
     """The device falls silent as the slow close begins: the stale sensor
     faults, and the ESTOP frame is the first command written after it -- not
-    behind six tries of the clamp's STOP (about 300 ms before).
+    behind the retries of the clamp's STOP.
 
     5 ms is asserted on the core thread's own time (CPU), which a loaded test
     machine's scheduler cannot stretch; on the wall clock, only that nothing

@@ -12,6 +12,7 @@ from simhelpers import small_config
 from teapluck.replays.logfile import LogReader
 from teapluck.runtime import recorder as recorder_mod
 from teapluck.runtime.cli import main as run_main
+from teapluck.runtime.live_view import TeeRecorder
 from teapluck.runtime.recorder import LogWriteError, McapRecorder, MemoryRecorder, Recorder, RecorderError
 from teapluck.runtime.run import run_sim
 
@@ -45,42 +46,23 @@ class _FillingDisk:
         self.fh.close()
 
 
-class _Tee(Recorder):
-    """Keeps the run's inputs and outputs while the real recorder writes."""
-
-    def __init__(self, inner: Recorder) -> None:
-        self.inner, self.mem = inner, MemoryRecorder(keep_inputs=True)
-
-    def input(self, seq, ev):
-        self.mem.input(seq, ev)
-        self.inner.input(seq, ev)
-
-    def output(self, kind, data):
-        self.mem.output(kind, data)
-        self.inner.output(kind, data)
-
-    def frame(self, *a):
-        self.inner.frame(*a)
-
-    def summary(self, data):
-        self.inner.summary(data)
-
-    def close(self):
-        self.inner.close()
-
-
 def test_a_full_disk_stops_the_machine_safely_and_says_so(tmp_path, monkeypatch):
     path = tmp_path / "full.mcap"
     disks: list[_FillingDisk] = []
     monkeypatch.setattr(recorder_mod, "open_log_file",
                         lambda p, overwrite: disks.append(_FillingDisk(p, 300_000)) or disks[-1])
     monkeypatch.setitem(McapRecorder.__init__.__kwdefaults__, "chunk_size", 32 << 10)  # small chunks
-    tees: list[_Tee] = []
+    mems: list[MemoryRecorder] = []  # the run's inputs and outputs, kept while the real recorder writes
+
+    def keep(r: Recorder) -> Recorder:
+        mems.append(MemoryRecorder(keep_inputs=True))
+        return TeeRecorder(mems[-1], r)
+
     cfg = small_config(run={"plucks": 20})
     with pytest.raises(LogWriteError, match="log write failed: no space left on device") as info:
-        run_sim(cfg, path, recorder_wrap=lambda r: tees.append(_Tee(r)) or tees[-1])
+        run_sim(cfg, path, recorder_wrap=keep)
     assert info.value.__cause__ is None and info.value.__context__ is None  # one error, not a chain
-    mem = tees[0].mem
+    mem = mems[0]
     stops = [ev for _, ev in mem.inputs if ev.kind == "stop"]
     assert [s.reason for s in stops] == ["log write failed: no space left on device"]
     outs = mem.outputs
