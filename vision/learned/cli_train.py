@@ -80,7 +80,20 @@ def add_parser(sub: Any, common: argparse.ArgumentParser) -> None:
     t.add_argument("--crop", type=int, default=320)
     t.add_argument("--batch", type=int, default=8)
     t.add_argument("--report", help="write the training history and held-out scores as JSON here")
+    t.add_argument("--no-tune", action="store_true",
+                   help="keep the default post-processing thresholds instead of choosing them on training tiles")
     t.set_defaults(fn=cmd_train)
+    u = sub.add_parser("tune", parents=[common],
+                       help="choose a learned model's post-processing thresholds on labelled tiles (needs [train])",
+                       description="Grid-search the foreground/core thresholds and the smallest instance of an "
+                                   "ONNX model on up to 24 tiles of DATASET (held-out cameras excluded) and write "
+                                   "the model with the chosen ones to --out.")
+    u.add_argument("model", help="the ONNX model file (from 'teapluck-vision train')")
+    u.add_argument("dataset", help="labelled tiles (images/ + labels/)")
+    u.add_argument("--out", required=True, help="the ONNX model file to write (may be the input)")
+    u.add_argument("--holdout-camera", action="append", default=[], metavar="CAM",
+                   help="do not tune on this group's tiles (repeatable)")
+    u.set_defaults(fn=cmd_tune)
 
 
 def cmd_train(a: argparse.Namespace) -> int:
@@ -111,7 +124,7 @@ def cmd_train(a: argparse.Namespace) -> int:
         raise ValueError(f"{a.dataset}: no training tiles left")
     out = Path(a.out)
     cfg = TrainConfig(seed=a.seed, budget_s=a.budget_min * 60, steps=a.steps, threads=a.threads,
-                      crop=a.crop, batch=a.batch)
+                      crop=a.crop, batch=a.batch, tune_post=not a.no_tune)
     print(f"training on {len(tr)} tiles ({', '.join(sorted({i.group for i in tr}))}), validating on {len(va)}, "
           f"holding out {len(held)}; budget {a.budget_min:g} min, seed {a.seed}", file=sys.stderr)
     res = train(tr, out, cfg, va, bar=tqdm, echo=lambda s: print(s, file=sys.stderr))
@@ -127,4 +140,31 @@ def cmd_train(a: argparse.Namespace) -> int:
     if a.report:
         Path(a.report).write_text(json.dumps(report, indent=1))
     print(json.dumps({"model": str(out), "steps": res.steps}) if a.json else f"wrote {out} ({res.steps} steps)")
+    return 0
+
+
+def cmd_tune(a: argparse.Namespace) -> int:
+    gone = missing_extra()
+    if gone is not None:
+        print(f"{INSTALL} ({gone} is missing)", file=sys.stderr)
+        return 2
+    import shutil
+
+    from teapluck.vision.learned.model import LearnedModel
+    from teapluck.vision.learned.train import tune_file
+    from teapluck.vision.learned.tune import MAX_TILES
+
+    LearnedModel.from_file(a.model)  # a clear error for a file that is no teapluck model
+    ds = load_dataset(a.dataset, a.group_by)
+    items = [i for i in ds.items if i.group not in a.holdout_camera]
+    if not items:
+        raise ValueError(f"{a.dataset}: no tiles left to tune on")
+    items = items[:: max(1, len(items) // MAX_TILES)][:MAX_TILES]
+    out = Path(a.out)
+    if out.resolve() != Path(a.model).resolve():
+        shutil.copyfile(a.model, out)
+    post, rows = tune_file(out, items)
+    best = rows[0]
+    print(f"{out}: fg {post.fg}, core {post.core}, min_px {post.min_px} on {len(items)} tiles: "
+          f"F1@.5 {best['inst_f1_50']:.3f}, pick R {best['pick_recall']:.3f} P {best['pick_precision']:.3f}")
     return 0

@@ -26,7 +26,7 @@ from teapluck.vision.learned.data import Augment, Tile, load_tiles, sample
 from teapluck.vision.learned.model import FORMAT, META_KEY, VERSION, LearnedModel
 from teapluck.vision.learned.post import PostParams
 
-PHASES = ("data", "forward", "backward", "validation", "export")
+PHASES = ("data", "forward", "backward", "validation", "export", "tuning")
 
 
 @dataclass
@@ -44,6 +44,8 @@ class TrainConfig:
     threads: int = 2
     pretrained: bool = True
     export_reserve_s: float = 25.0
+    tune_post: bool = True  # pick the post-processing thresholds on training tiles after the export
+    tune_s_per_eval: float = 0.12  # budget estimate of one (tile, candidate) evaluation of the search
 
 
 @dataclass
@@ -113,6 +115,9 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
 
     t_start = time.perf_counter()
     say = echo or (lambda s: None)
+    from teapluck.vision.learned import tune as tuning
+    n_tune = min(tuning.MAX_TILES, len(train_items)) if cfg.tune_post else 0
+    reserve = cfg.export_reserve_s + n_tune * len(tuning.grid()) * cfg.tune_s_per_eval
     secs = dict.fromkeys(PHASES, 0.0)
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
@@ -164,7 +169,7 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
         loss_n += 1
         if not cfg.steps and step == 10:  # fix the step count so the schedule ends inside the budget
             per_step = (time.perf_counter() - t_loop) / 10
-            left = cfg.budget_s - (time.perf_counter() - t_start) - cfg.export_reserve_s
+            left = cfg.budget_s - (time.perf_counter() - t_start) - reserve
             val_cost = 0.25 * len(val) + 0.5
             total = max(11, int(left / (per_step * 1.04 + val_cost / per_epoch)) + 10)
             if pbar is not None:
@@ -189,7 +194,7 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
                 msg += (f"  {val_name} F1@.5 {rec['inst_f1_50']:.3f} (R {rec['inst_recall_50']:.3f} P "
                         f"{rec['inst_precision_50']:.3f})  pick R {rec['pick_recall']:.3f} P {rec['pick_precision']:.3f}")
             (pbar.write if pbar is not None else say)(msg)
-        if time.perf_counter() - t_start > cfg.budget_s - cfg.export_reserve_s and not cfg.steps:
+        if time.perf_counter() - t_start > cfg.budget_s - reserve and not cfg.steps:
             say(f"budget reached at step {step}")
             break
     if pbar is not None:
@@ -202,4 +207,33 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
     out.parent.mkdir(parents=True, exist_ok=True)
     export_onnx(torch, model, out, meta)
     secs["export"] += time.perf_counter() - t0
+    if n_tune:
+        t0 = time.perf_counter()
+        post, rows = tune_file(out, train_items[:: max(1, len(train_items) // n_tune)][:n_tune])
+        meta.update(post_fields(post, n_tune))
+        secs["tuning"] += time.perf_counter() - t0
+        say(f"post-processing chosen on {n_tune} training tiles: fg {post.fg}, core {post.core}, "
+            f"min_px {post.min_px} (F1@.5 {rows[0]['inst_f1_50']:.3f}, pick R {rows[0]['pick_recall']:.3f} "
+            f"P {rows[0]['pick_precision']:.3f})")
     return TrainResult(step, epoch, secs, history, meta)
+
+
+def post_fields(post: PostParams, n_tiles: int) -> dict[str, Any]:
+    """The metadata fields a threshold search writes."""
+    return {"fg": post.fg, "core": post.core, "min_px": post.min_px, "post_tuned_on_tiles": n_tiles}
+
+
+def tune_file(path: Path, items: list[Item]) -> tuple[PostParams, list[dict[str, Any]]]:
+    """Pick the post-processing thresholds of the ONNX model ``path`` on
+    ``items`` through the run-time path and store them in the file."""
+    from teapluck.vision.dataset import instance_masks, read_image
+    from teapluck.vision.learned import tune as tuning
+
+    frames = []
+    for it in items:
+        img = read_image(it.image_path)
+        frames.append((img, instance_masks(it, img.shape[:2])))
+    m = LearnedModel.from_file(path)
+    post, rows = tuning.tune(m.run, m.scale, frames)
+    tuning.write_post(path, post, {"post_tuned_on_tiles": len(items)})
+    return post, rows
