@@ -17,8 +17,8 @@ import numpy as np
 
 from teapluck.drivers.emulator import Emulator
 from teapluck.drivers.serial_finger import SerialFinger
-from teapluck.runtime.clock import MonotonicClock
-from teapluck.runtime.events import ForceSample
+from teapluck.vocab.clock import MonotonicClock
+from teapluck.vocab.events import ForceSample
 
 
 def main() -> int:

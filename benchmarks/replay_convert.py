@@ -79,9 +79,9 @@ def _frames(n: int = FPS) -> list[bytes]:
 def synthesise(path: Path, minutes: float) -> dict:
     """Write a ``minutes``-long log to ``path``; returns its vital statistics."""
     from teapluck.runtime.config import Config
-    from teapluck.runtime.events import Detections, ForceSample, MotorState, MotorStatus
+    from teapluck.vocab.events import Detections, ForceSample, MotorState, MotorStatus
     from teapluck.runtime.recorder import McapRecorder
-    from teapluck.vision.targets import Target
+    from teapluck.vocab.targets import Target
 
     cfg = Config()
     cfg.update({"camera": {"width": W, "height": H, "fps": float(FPS)}})
@@ -173,7 +173,7 @@ def floor_child(log: str, out: str, extra: list[str]) -> None:
     from mcap.reader import make_reader
 
     from teapluck.replays.logfile import decode_image
-    from teapluck.runtime.recorder import IMAGE_TOPIC
+    from teapluck.vocab.topics import IMAGE_TOPIC
 
     with open(log, "rb") as fh:
         reader = make_reader(fh)

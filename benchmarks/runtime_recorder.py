@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from teapluck.runtime.config import Config
-from teapluck.runtime.events import ForceSample
+from teapluck.vocab.events import ForceSample
 from teapluck.runtime.recorder import McapRecorder
 from teapluck.replays.logfile import LogReader
 

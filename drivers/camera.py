@@ -16,12 +16,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from teapluck.drivers.scenes import Scene
+from teapluck.vocab.errors import DeviceError
 
 if TYPE_CHECKING:
-    from teapluck.runtime.clock import Clock
+    from teapluck.vocab.clock import Clock
 
 
-class CameraError(Exception):
+class CameraError(DeviceError):
     """The camera could not be opened or stopped delivering frames."""
 
 

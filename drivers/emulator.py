@@ -35,9 +35,10 @@ from typing import Callable
 import numpy as np
 
 from teapluck.drivers import protocol as P
+from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, STOP_SIGNALS, signal_exit
 from teapluck.drivers.guard import DeviceGuard, GuardEnd, GuardError, Overforce
 from teapluck.drivers.physics import FingerParams, FingerPhysics, Stem, StemDistribution
-from teapluck.runtime.events import MOTORS
+from teapluck.vocab.events import MOTORS
 
 FIRMWARE_NAME = "teapluck-emu"
 FIRMWARE_VERSIONS = {1: (1, 0, 0), 2: (2, 0, 0)}  # by the highest protocol version spoken
@@ -301,7 +302,7 @@ class Firmware:
                 self._guard_done(self.guard.start(_motors(msg.mask), msg.speed, msg.force_n), self.now_us)
             except GuardError as e:
                 return e.code
-        elif isinstance(msg, P.SetForceLimit):
+        elif isinstance(msg, P.SetForceLimitMsg):
             try:
                 self.guard.set_limit(msg.limit_n)
             except GuardError as e:
@@ -312,11 +313,11 @@ class Firmware:
             self.latched = None
         elif isinstance(msg, P.TareMsg):
             ph.tare()
-        elif isinstance(msg, P.SetCalibration):
+        elif isinstance(msg, P.SetCalibrationMsg):
             if msg.counts_per_newton <= 0:
                 return "bad_value"
             ph.set_calibration(msg.counts_per_newton, msg.zero_counts)
-        elif isinstance(msg, P.SetRate):
+        elif isinstance(msg, P.SetRateMsg):
             if not (10 <= msg.force_hz <= MAX_RATE_HZ and 1 <= msg.status_hz <= 200):
                 return "rate_range"
             self.set_rate(msg.force_hz, msg.status_hz)
@@ -616,14 +617,14 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     # Explicitly: a process started in the background by a shell inherits
     # SIGINT as *ignored*, and Python then never raises KeyboardInterrupt.
-    for sg in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+    for sg in STOP_SIGNALS:
         signal.signal(sg, lambda signum, frame: _on_stop_signal(stop, signum))
     emu.start()
     print(port, flush=True)
     try:
         while not stop.wait(0.5):
             if emu.error is not None:
-                return 1
+                return EXIT_FAIL
     except KeyboardInterrupt:
         pass
     finally:
@@ -639,7 +640,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{emu.counters}", flush=True)
     except OSError:  # nobody reads our output any more (a closed pipe): nothing to say it to
         pass
-    return 0
+    return EXIT_OK
 
 
 SHUTDOWN_GRACE_S = 3.0
@@ -651,12 +652,12 @@ def _on_stop_signal(stop: threading.Event, signum: int) -> None:
     exits anyway: a blocked write to an unread pipe must not keep it alive);
     a second one exits at once."""
     if stop.is_set():
-        os._exit(128 + signum)
+        os._exit(signal_exit(signum))
     stop.set()
 
     def exit_later() -> None:
         if not threading.Event().wait(SHUTDOWN_GRACE_S):
-            os._exit(128 + signum)
+            os._exit(signal_exit(signum))
 
     threading.Thread(target=exit_later, name="shutdown-guard", daemon=True).start()
 

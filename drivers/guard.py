@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 from teapluck.drivers.physics import A_SWITCH, B_SWITCH, FingerPhysics
 from teapluck.drivers.protocol import DEFAULT_FORCE_LIMIT_N as DEFAULT_LIMIT_N, GUARD_MAX_SPEED
+from teapluck.vocab.errors import DeviceError
 GUARD_MOTORS = (A_SWITCH, B_SWITCH)
 
 
@@ -48,7 +49,7 @@ class Overforce:
         return f"force {self.newtons:.2f} N > limit {self.limit_n:.2f} N"
 
 
-class GuardError(ValueError):
+class GuardError(DeviceError, ValueError):
     """A guarded close or limit the device refuses; ``code`` is the NAK's name."""
 
     def __init__(self, code: str, what: str) -> None:

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from teapluck.runtime.events import MOTORS, MotorState
+from teapluck.vocab.events import MOTORS, MotorState
 
 A_SWITCH, A_PULL, B_SWITCH = range(3)
 

@@ -20,6 +20,7 @@ import os
 import re
 import tempfile
 from pathlib import Path
+from teapluck.vocab.errors import LinkError
 
 try:
     import fcntl
@@ -29,7 +30,7 @@ except ImportError:  # pragma: no cover - Windows: the OS opens COM ports exclus
 LOCK_DIRS = ("/run/lock", tempfile.gettempdir())
 
 
-class PortInUse(Exception):
+class PortInUse(LinkError):
     """Another process holds the port's lock; ``pid`` is its PID (0 if unknown)."""
 
     def __init__(self, port: str, pid: int) -> None:

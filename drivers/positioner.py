@@ -4,7 +4,7 @@ The paper's rig has no arm yet, so the runtime talks to a positioner
 interface: the simulated positioner travels at a set speed in the simulated
 world; others (a manual positioner where the operator confirms placement, an
 arm) implement the same two methods. Arrival is an event
-(:class:`~teapluck.runtime.events.PositionerArrived`) delivered through the
+(:class:`~teapluck.vocab.events.PositionerArrived`) delivered through the
 core's event source, never a blocking call.
 """
 from __future__ import annotations

@@ -28,6 +28,9 @@ import struct
 from dataclasses import dataclass, field
 from typing import ClassVar
 
+from teapluck.vocab.errors import LinkError
+from teapluck.vocab.faults import DEVICE_FAULTS
+
 PROTOCOL_VERSION = 2  # the highest version this codec speaks
 PROTOCOL_VERSIONS = (1, 2)
 GUARD_MAX_SPEED = 2000.0  # steps/s: the fastest guarded close (the motors stop dead from it)
@@ -38,7 +41,7 @@ CRC = struct.Struct("<H")
 MAX_BATCH = 8  # force samples per FORCE frame
 
 
-class ProtocolError(ValueError):
+class ProtocolError(LinkError, ValueError):
     """A message could not be encoded (a value out of the wire's range)."""
 
 
@@ -118,7 +121,7 @@ class Hello(Message):
 
 
 @dataclass(frozen=True)
-class SetRate(Message):
+class SetRateMsg(Message):
     force_hz: int = 1000
     status_hz: int = 100
     TYPE: ClassVar[int] = 0x02
@@ -127,7 +130,7 @@ class SetRate(Message):
 
 
 @dataclass(frozen=True)
-class SetCalibration(Message):
+class SetCalibrationMsg(Message):
     counts_per_newton: float = 200.0
     zero_counts: float = 512.0
     TYPE: ClassVar[int] = 0x03
@@ -221,7 +224,7 @@ class GuardedCloseMsg(Message):
 
 
 @dataclass(frozen=True)
-class SetForceLimit(Message):
+class SetForceLimitMsg(Message):
     """v2: the device's hard force limit (newtons): above it the device stops,
     opens and latches an ``overforce`` FAULT."""
     limit_n: float = DEFAULT_FORCE_LIMIT_N
@@ -389,8 +392,8 @@ class GuardDone(Message):
 
 
 MESSAGES: dict[int, type[Message]] = {c.TYPE: c for c in (
-    Hello, SetRate, SetCalibration, Heartbeat, Ping, MoveToMsg, VelocityMsg, SyncPullMsg,
-    StopMsg, EStopMsg, HomeMsg, TareMsg, GuardedCloseMsg, SetForceLimit, ClearFaultMsg,
+    Hello, SetRateMsg, SetCalibrationMsg, Heartbeat, Ping, MoveToMsg, VelocityMsg, SyncPullMsg,
+    StopMsg, EStopMsg, HomeMsg, TareMsg, GuardedCloseMsg, SetForceLimitMsg, ClearFaultMsg,
     HelloReply, Ack, Nak, Force, Status, Fault, Pong, GuardDone)}
 
 # NAK error codes
@@ -398,9 +401,8 @@ ERRORS = {1: "bad_length", 2: "unknown_type", 3: "bad_motor", 4: "speed_range",
           5: "position_range", 6: "rate_range", 7: "fault_latched", 8: "no_session",
           9: "bad_value", 10: "protocol_version"}
 ERR = {v: k for k, v in ERRORS.items()}
-# FAULT codes
-FAULTS = {1: "watchdog", 2: "estop", 3: "driver", 4: "adc_saturated", 5: "rx_overflow", 6: "overforce"}
-FLT = {v: k for k, v in FAULTS.items()}
+# FAULT codes (the table is the vocabulary's: the host names device faults by it)
+FLT = {v: k for k, v in DEVICE_FAULTS.items()}
 
 
 # -- the codec ----------------------------------------------------------------
@@ -492,8 +494,8 @@ def f32(x: float) -> float:
 EXAMPLES: tuple[tuple[str, Message, int, int], ...] = (
     ("HELLO", Hello(1), 1, 1_000),
     ("HELLO_REPLY", HelloReply(1, 1, 0, 0, 2000, 6000, 12, "teapluck-emu"), 0, 1_250),
-    ("SET_RATE", SetRate(2000, 100), 2, 2_000),
-    ("SET_CALIBRATION", SetCalibration(200.0, 512.0), 3, 2_500),
+    ("SET_RATE", SetRateMsg(2000, 100), 2, 2_000),
+    ("SET_CALIBRATION", SetCalibrationMsg(200.0, 512.0), 3, 2_500),
     ("HEARTBEAT", Heartbeat(), 4, 50_000),
     ("PING", Ping(5), 5, 51_000),
     ("PONG", Pong(5), 9, 51_200),
@@ -516,7 +518,7 @@ EXAMPLES: tuple[tuple[str, Message, int, int], ...] = (
 EXAMPLES_V2: tuple[tuple[str, Message, int, int], ...] = (
     ("HELLO (v2 host)", Hello(2), 1, 1_000),
     ("HELLO_REPLY (v2 device)", HelloReply(2, 2, 0, 0, 2000, 6000, 12, "teapluck-emu"), 0, 1_250),
-    ("SET_FORCE_LIMIT", SetForceLimit(7.0), 4, 3_000),
+    ("SET_FORCE_LIMIT", SetForceLimitMsg(7.0), 4, 3_000),
     ("GUARDED_CLOSE", GuardedCloseMsg(0b101, 400.0, 4.0), 20, 500_000),
     ("GUARD_DONE (reached)", GuardDone(GRD["reached"], 1313, 4.005, (920, 0, 930)), 612, 812_000),
     ("GUARD_DONE (jaws closed on nothing)", GuardDone(GRD["limit"], 513, 0.005, (1200, 0, 1200)), 700, 900_000),

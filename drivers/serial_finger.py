@@ -49,12 +49,14 @@ import serial.tools.list_ports
 from teapluck.drivers import protocol as P
 from teapluck.drivers.link_guard import RESTART_BACK_US, TypedDecoder, check_hello_limits, check_url
 from teapluck.drivers.port_lock import PortInUse, PortLock
-from teapluck.drivers.finger import (
-    ClearFault, Command, EmergencyStop, EventSink, Finger, FingerCommandError, FingerConnectError,
-    GuardedClose, Home, MoveTo, SetCalibration, SetForceLimit, SetRate, Stop, SyncPull, Tare, Velocity,
+from teapluck.vocab.faults import DEVICE_FAULTS
+from teapluck.drivers.finger import EventSink, Finger, FingerCommandError, FingerConnectError
+from teapluck.vocab.commands import (
+    ClearFault, Command, EmergencyStop, GuardedClose, Home, MoveTo, SetCalibration, SetForceLimit, SetRate,
+    Stop, SyncPull, Tare, Velocity,
 )
-from teapluck.runtime.clock import Clock
-from teapluck.runtime.events import (
+from teapluck.vocab.clock import Clock
+from teapluck.vocab.events import (
     MOTORS, DeviceFault, ForceSample, GuardDone, LinkLost, MotorState, MotorStatus,
 )
 
@@ -87,13 +89,13 @@ def command_to_message(cmd: Command) -> P.Message:
     if isinstance(cmd, Tare):
         return P.TareMsg()
     if isinstance(cmd, SetCalibration):
-        return P.SetCalibration(float(cmd.counts_per_newton), float(cmd.zero_counts))
+        return P.SetCalibrationMsg(float(cmd.counts_per_newton), float(cmd.zero_counts))
     if isinstance(cmd, SetRate):
-        return P.SetRate(int(cmd.force_hz), int(cmd.status_hz))
+        return P.SetRateMsg(int(cmd.force_hz), int(cmd.status_hz))
     if isinstance(cmd, GuardedClose):
         return P.GuardedCloseMsg(mask(cmd.motors), float(cmd.speed), float(cmd.force_n))
     if isinstance(cmd, SetForceLimit):
-        return P.SetForceLimit(float(cmd.limit_n))
+        return P.SetForceLimitMsg(float(cmd.limit_n))
     if isinstance(cmd, ClearFault):
         return P.ClearFaultMsg()
     raise FingerCommandError(f"command {cmd.name!r} has no wire message")
@@ -501,7 +503,7 @@ class SerialFinger(Finger):
         elif isinstance(msg, P.Fault):
             self._c["faults"] += 1
             self._last_t_ns = max(self._last_t_ns, now)
-            sink(DeviceFault(self._last_t_ns, P.FAULTS.get(msg.code, f"fault_{msg.code}"), msg.message))
+            sink(DeviceFault(self._last_t_ns, DEVICE_FAULTS.get(msg.code, f"fault_{msg.code}"), msg.message))
         elif isinstance(msg, P.GuardDone):
             self._last_t_ns = max(self._last_t_ns, now)
             sink(GuardDone(self._last_t_ns, dev_us, P.GUARD_REASONS.get(msg.reason, f"reason_{msg.reason}"),

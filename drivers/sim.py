@@ -21,16 +21,17 @@ from typing import Callable
 import numpy as np
 
 from teapluck.drivers.camera import Frame, SyntheticCamera
-from teapluck.drivers.finger import (
-    ClearFault, Command, EmergencyStop, Finger, FingerCommandError, GuardedClose, Home, MoveTo,
-    SetForceLimit, Stop, SyncPull, Tare, Velocity,
+from teapluck.drivers.finger import Finger, FingerCommandError
+from teapluck.vocab.commands import (
+    ClearFault, Command, EmergencyStop, GuardedClose, Home, MoveTo, SetForceLimit, Stop, SyncPull, Tare,
+    Velocity,
 )
 from teapluck.drivers.guard import DEFAULT_LIMIT_N, DeviceGuard, GuardEnd, GuardError, Overforce
 from teapluck.drivers.physics import FingerParams, FingerPhysics, Stem, StemDistribution
 from teapluck.drivers.positioner import Positioner
 from teapluck.drivers.scenes import Scene
-from teapluck.runtime.core import EventSource
-from teapluck.runtime.events import (
+from teapluck.vocab.source import EventSource
+from teapluck.vocab.events import (
     MOTORS, Detections, DeviceFault, Event, ForceSample, GuardDone, MotorStatus, PositionerArrived,
 )
 

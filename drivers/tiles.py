@@ -28,13 +28,14 @@ import numpy as np
 
 from teapluck.drivers.camera import _quiet_opencv, _restore_opencv
 from teapluck.drivers.scenes import Shoot
+from teapluck.vocab.errors import DataError
 
 STEM_OFFSET_PX = 2.0  # the picking point sits this far beyond the outline's stem end
 REACH = 0.35  # the finger holds a shoot placed within REACH * sqrt(area) px of its outline
 REMNANT_KEEP = 0.4  # a torn shoot keeps this fraction of its length, from the stem end
 
 
-class SceneError(ValueError):
+class SceneError(DataError, ValueError):
     """A scene source that cannot be used (message names it and why)."""
 
 

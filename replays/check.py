@@ -1,7 +1,7 @@
 """Replay check: re-execute a log's inputs and compare every output.
 
 The logged input events -- whatever kinds the runtime has
-(:func:`teapluck.runtime.events.event_from_dict` decodes them; nothing here
+(:func:`teapluck.vocab.events.event_from_dict` decodes them; nothing here
 lists them) -- are fed, in logged order, through a new core and the same
 machine built from the logged configuration, against a :class:`ReplayFinger`
 and :class:`ReplayPositioner` that only accept commands. Every output the
@@ -28,17 +28,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
-from teapluck.drivers.finger import Command, Finger
+from teapluck.drivers.finger import Finger
+from teapluck.vocab.commands import Command
 from teapluck.drivers.positioner import Positioner
-from teapluck.runtime.config import Config, ConfigError
-from teapluck.runtime.core import Core, EventSource, SourceExhausted
-from teapluck.runtime.events import Event, EventFormatError, Timeout, event_from_dict
+from teapluck.runtime.config import Config
+from teapluck.vocab.errors import ConfigError
+from teapluck.runtime.core import Core
+from teapluck.vocab.source import EventSource, SourceExhausted
+from teapluck.vocab.events import Event, EventFormatError, Timeout, event_from_dict
 from teapluck.runtime.foxglove import VIEWER_TOPICS
 from teapluck.runtime.machine import Plucker
-from teapluck.runtime.recorder import (
-    DEFAULT_INPUT_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS, SUMMARY_TOPIC, IMAGE_TOPIC, Recorder,
-)
-from teapluck.replays.logfile import LogError, LogMessage, LogReader, open_log
+from teapluck.runtime.recorder import Recorder
+from teapluck.vocab.topics import DEFAULT_INPUT_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS, SUMMARY_TOPIC, IMAGE_TOPIC
+from teapluck.replays.logfile import LogMessage, LogReader, open_log
+from teapluck.vocab.errors import LogError
 
 INPUT_TOPIC_SET = set(INPUT_TOPICS.values()) | {DEFAULT_INPUT_TOPIC}
 NOT_COMPARED = {"error"}  # host I/O, not the machine
@@ -407,7 +410,7 @@ def check_log(path: str | Path, config_overrides: dict[str, Any] | None = None, 
     :class:`ModelChanged` when the log's vision model is not the one this
     installation builds from its configuration, unless ``allow_model_change``
     (the machine replays from the logged detections either way)."""
-    from teapluck.runtime.clock import ms
+    from teapluck.vocab.clock import ms
 
     reader = open_log(path)
     parts, part_problems = split_parts(Path(path), reader.metadata)

@@ -19,8 +19,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-EXIT_OK, EXIT_DIVERGED, EXIT_USAGE = 0, 1, 2
-EXIT_INTERRUPTED = 130  # Ctrl-C, as the shell reports it
+from teapluck.vocab.exits import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
+
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -108,7 +108,7 @@ class ProgressBar:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from teapluck.replays.logfile import LogError
+    from teapluck.vocab.errors import LogError
 
     if args.what_if:  # `--what-if K=V LOG` reads LOG as a value: give it back
         args.logs += [w for w in args.what_if if "=" not in w]
@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def expand_logs(items: list[str]) -> list[Path]:
     """Files as given; a folder becomes its ``*.mcap`` files in name order."""
-    from teapluck.replays.logfile import LogError
+    from teapluck.vocab.errors import LogError
 
     out: list[Path] = []
     for item in items:
@@ -212,7 +212,7 @@ def _check(args: argparse.Namespace, logs: list[Path]) -> int:
         print(summary_table(results))
     if any(r.error for r in results) and len(results) == 1:
         return EXIT_USAGE
-    return EXIT_OK if all(r.passed for r in results) else EXIT_DIVERGED
+    return EXIT_OK if all(r.passed for r in results) else EXIT_FAIL
 
 
 # -- --summary ----------------------------------------------------------------
@@ -231,7 +231,7 @@ def _summary(args: argparse.Namespace, logs: list[Path]) -> int:
         print(json.dumps(summary_json(sums), indent=2))
     else:
         print(format_summary(sums))
-    return EXIT_DIVERGED if any(s.problems for s in sums) else EXIT_OK
+    return EXIT_FAIL if any(s.problems for s in sums) else EXIT_OK
 
 
 # -- --what-if ----------------------------------------------------------------
@@ -259,7 +259,7 @@ def _what_if(args: argparse.Namespace, logs: list[Path]) -> int:
         print(json.dumps([r.to_json() for r in reports], indent=2))
     else:
         print("\n\n".join(format_report(r) for r in reports))
-    return EXIT_DIVERGED if any(r.problems for r in reports) else EXIT_OK
+    return EXIT_FAIL if any(r.problems for r in reports) else EXIT_OK
 
 
 # -- viewing ------------------------------------------------------------------
@@ -314,7 +314,7 @@ def _view(args: argparse.Namespace, logs: list[Path]) -> int:
                 bar.close()
             _warn(log, st.problems)
             if st.problems:
-                status = EXIT_DIVERGED
+                status = EXIT_FAIL
             if not args.quiet:
                 shown = f" ({st.frames_recorded} in the recording)" if st.frames_recorded != st.frames else ""
                 print(f"{log}: {st.force_samples} force samples, {st.frames} frames{shown}, {st.masks} masks, "
@@ -331,7 +331,7 @@ def _view(args: argparse.Namespace, logs: list[Path]) -> int:
             stop_on_sigterm()
         written = _finish_file(direct, args.save)
     if not written:
-        return EXIT_DIVERGED
+        return EXIT_FAIL
     if args.save and not args.quiet:
         print(f"saved {args.save}")
     return status

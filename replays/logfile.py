@@ -42,8 +42,10 @@ try:  # ISA-L's CRC-32 (same polynomial as zlib's) runs ~20x faster: the
 except ImportError:  # pragma: no cover - a platform without isal wheels
     from zlib import crc32 as _crc32
 
-from teapluck.runtime.recorder import IMAGE_TOPIC, LOG_FORMAT_VERSION, METADATA_NAME
-from teapluck.runtime.schemas import CHANNEL_ENCODINGS, validate
+from teapluck.runtime.recorder import LOG_FORMAT_VERSION
+from teapluck.vocab.topics import IMAGE_TOPIC, METADATA_NAME
+from teapluck.vocab.errors import LogError
+from teapluck.vocab.schemas import CHANNEL_ENCODINGS, validate
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 1, 2, 3, 4, 5, 6
@@ -61,10 +63,6 @@ _CHUNK_HEAD = struct.Struct("<QQQI")
 
 Progress = Callable[[int, int], None]
 """``progress(bytes_read, file_size)``: called now and then while reading."""
-
-
-class LogError(Exception):
-    """The file is not a readable teapluck log at all."""
 
 
 def _file_kind(mode: int) -> str:
@@ -818,7 +816,7 @@ def loads(data: Any) -> Any:
 
 def check_fields(topic: str, obj: Any) -> None:
     """``ValueError`` naming the field if ``obj`` does not fit ``topic``'s
-    schema (:mod:`teapluck.runtime.schemas`); other topics pass."""
+    schema (:mod:`teapluck.vocab.schemas`); other topics pass."""
     validate(topic, obj)
 
 

@@ -51,9 +51,9 @@ from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
 
-from teapluck.runtime.events import MOTORS
+from teapluck.vocab.events import MOTORS
 from teapluck.runtime.foxglove import VIEWER_TOPICS
-from teapluck.runtime.recorder import DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS
+from teapluck.vocab.topics import DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS
 from teapluck.replays.logfile import Progress, check_fields, decode_image, loads, open_log, refuse_json_constant
 from teapluck.replays.rerun_attempts import Attempts, log_styles
 from teapluck.replays.rerun_layout import blueprint, send_properties
@@ -666,7 +666,8 @@ class _Masks:
     def _make_stage(self) -> Any:
         """The logged configuration's vision stage; ``False`` (masks off, a
         problem saying why) when the log's vision settings are unusable."""
-        from teapluck.runtime.config import Config, ConfigError, VisionConfig
+        from teapluck.runtime.config import Config, VisionConfig
+        from teapluck.vocab.errors import ConfigError
         from teapluck.vision.stage import VisionStage
 
         known = VisionConfig().__dict__

@@ -32,6 +32,7 @@ import queue
 import tempfile
 import threading
 from pathlib import Path
+from teapluck.vocab.errors import LogError
 
 try:
     import fcntl
@@ -44,7 +45,7 @@ BUFFERS = 4  # buffers in all: one filling from the FIFO while the others wait f
 PIPE_SIZE = 1 << 20  # the FIFO's kernel buffer (the unprivileged maximum on Linux)
 
 
-class RrdWriteError(OSError):
+class RrdWriteError(LogError, OSError):
     """The recording could not be written to its file (disk full, I/O error)."""
 
 

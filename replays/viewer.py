@@ -21,12 +21,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 from urllib.parse import quote
+from teapluck.vocab.errors import TeapluckError
 
 HOST = "127.0.0.1"
 VIEWER_PORT = 9876
 
 
-class ViewerError(Exception):
+class ViewerError(TeapluckError):
     """The viewer could not be started or reached."""
 
 

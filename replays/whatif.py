@@ -32,8 +32,11 @@ from typing import Any
 import numpy as np
 
 from teapluck.replays.check import load_config
-from teapluck.replays.logfile import LogError, Progress, open_log
-from teapluck.runtime.config import Config, ConfigError
+from teapluck.replays.logfile import Progress, open_log
+from teapluck.vocab.errors import LogError
+from teapluck.runtime.config import Config
+from teapluck.vocab.errors import ConfigError
+from teapluck.vocab.errors import ConfigError
 
 # key -> (states in which its detector is armed, how it fires)
 FORCE_KEYS: dict[str, tuple[tuple[str, ...], str]] = {
@@ -46,7 +49,7 @@ PENDING_FRAMES = 256
 NEAR_PX = 2.0  # frames awaiting their detections input
 
 
-class WhatIfError(ValueError):
+class WhatIfError(ConfigError):
     """A --what-if key or value that cannot be used."""
 
 
@@ -136,7 +139,7 @@ class WhatIfReport:
 
 
 def _targets(ts: Any) -> tuple:
-    from teapluck.vision.targets import Target
+    from teapluck.vocab.targets import Target
 
     return tuple(t if isinstance(t, Target) else Target.from_dict(t) for t in ts)
 

@@ -16,10 +16,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from teapluck.runtime.config import REAL_FRAMES_MODEL, ConfigError, load_config
+from teapluck.runtime.config import REAL_FRAMES_MODEL, load_config
+from teapluck.vocab.errors import ConfigError
+from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, EXIT_USAGE, SIGNAL_EXIT
 
-EXIT_OK, EXIT_FAULT, EXIT_USAGE = 0, 1, 2
-SIGNAL_EXIT = {signal.SIGINT: 130, signal.SIGTERM: 143, signal.SIGHUP: 129}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -206,7 +206,7 @@ def _report(result: Any, log: Path | None, args: argparse.Namespace) -> None:
 
 def _run_sim(cfg, log: Path | None, args: argparse.Namespace, early: list[int]) -> int:
     from teapluck.drivers.tiles import SceneError
-    from teapluck.runtime.events import StopRequest
+    from teapluck.vocab.events import StopRequest
     from teapluck.runtime.recorder import LogWriteError, RecorderError
     from teapluck.runtime.run import run_sim
 
@@ -231,7 +231,7 @@ def _run_sim(cfg, log: Path | None, args: argparse.Namespace, early: list[int]) 
                          on_source=on_source, on_status=status, overwrite=args.overwrite)
     except LogWriteError as e:  # the run was stopped safely when the log could not be written
         print(f"teapluck-run: {e}", file=sys.stderr)
-        return EXIT_FAULT
+        return EXIT_FAIL
     except (RecorderError, SceneError) as e:
         print(f"teapluck-run: {e}", file=sys.stderr)
         return EXIT_USAGE
@@ -242,7 +242,7 @@ def _run_sim(cfg, log: Path | None, args: argparse.Namespace, early: list[int]) 
     _report(result, log, args)
     if got_signal:
         return SIGNAL_EXIT[got_signal[0]]
-    return EXIT_FAULT if result.faulted else EXIT_OK
+    return EXIT_FAIL if result.faulted else EXIT_OK
 
 
 def _ask_operator(x_mm: float, y_mm: float, confirm: Any) -> None:
@@ -270,7 +270,7 @@ def _run_port(cfg, log: Path | None, args: argparse.Namespace, early: list[int])
     except LogWriteError as e:  # the run was stopped safely when the log could not be written
         status.done()
         print(f"teapluck-run: {e}", file=sys.stderr)
-        return EXIT_FAULT
+        return EXIT_FAIL
     except LiveError as e:
         status.done()
         print(f"teapluck-run: {e}", file=sys.stderr)

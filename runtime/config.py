@@ -20,10 +20,8 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-
-class ConfigError(ValueError):
-    """A configuration value is missing, unknown or out of range."""
-
+from teapluck.vocab.errors import ConfigError
+from teapluck.vocab.faults import FAULTS, HALT_ONLY
 
 CLAMP_STOPS = ("auto", "device", "host")
 
@@ -129,8 +127,6 @@ class TimeoutConfig:
         _range("timeouts.sensor_stuck_ms", self.sensor_stuck_ms, 5.0, 1000.0, "ms")
 
 
-FAULTS = ("overforce", "slip", "stem_lost", "link_lost", "sensor_stale", "sensor_stuck", "timeout",
-          "motor_stall", "device")
 POLICIES = ("retry", "next", "halt")
 
 
@@ -166,7 +162,7 @@ class RecoveryConfig:
             v = getattr(self, f)
             if v not in POLICIES:
                 raise ConfigError(f"recovery.{f}: must be one of {', '.join(POLICIES)}, got {v!r}")
-        for f in ("link_lost", "sensor_stale", "sensor_stuck", "motor_stall", "device"):
+        for f in HALT_ONLY:
             if getattr(self, f) != "halt":
                 raise ConfigError(f"recovery.{f}: only 'halt' is safe: the finger's state is unknown")
         _positive("recovery.verify_radius_px", self.verify_radius_px)

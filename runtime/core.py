@@ -1,6 +1,6 @@
 """The deterministic core: one thread, one ordered stream of events.
 
-Drivers turn everything into timestamped :mod:`events <teapluck.runtime.events>`
+Drivers turn everything into timestamped :mod:`events <teapluck.vocab.events>`
 and hand them to an :class:`EventSource`; the :class:`Core` takes them one at
 a time, in order, and
 
@@ -21,40 +21,20 @@ from __future__ import annotations
 
 import math
 import queue
-from abc import ABC, abstractmethod
 from typing import TYPE_CHECKING, Any, Callable
 
-from teapluck.runtime.clock import Clock
+from teapluck.vocab.clock import Clock
 from teapluck.runtime.detectors import Detector
-from teapluck.runtime.events import (
+from teapluck.vocab.events import (
     DeviceFault, Event, ForceSample, LinkLost, MotorStatus, Timeout,
 )
+from teapluck.vocab.source import EventSource, SourceExhausted
 
 if TYPE_CHECKING:
-    from teapluck.drivers.finger import Command, Finger
+    from teapluck.drivers.finger import Finger
+    from teapluck.vocab.commands import Command
     from teapluck.drivers.positioner import Positioner
     from teapluck.runtime.recorder import Recorder
-
-
-class SourceExhausted(Exception):
-    """The event source has nothing more to give (end of a log)."""
-
-
-class EventSource(ABC):
-    """Where the core's events come from: a live queue, a simulation, a log."""
-
-    @abstractmethod
-    def next_event(self, until_ns: int | None) -> Event | None:
-        """The next event, or None when ``until_ns`` (the next deadline) comes
-        first. Raises :class:`SourceExhausted` when there will be no more."""
-
-    def inject(self, ev: Event) -> None:
-        """Queue an event made by the host itself (a failed write becomes a
-        ``link_lost``); it is dispatched and logged like any other input."""
-        raise NotImplementedError
-
-    def close(self) -> None:
-        """Release whatever the source holds. Idempotent."""
 
 
 class QueueSource(EventSource):
@@ -240,4 +220,4 @@ class Core:
         self.exit_reason = reason
 
 
-__all__ = ["Core", "EventSource", "QueueSource", "SourceExhausted", "DeviceFault"]
+__all__ = ["Core", "QueueSource"]

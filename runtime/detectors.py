@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 
-from teapluck.runtime.events import MOTORS, Event, ForceSample, MotorStatus
+from teapluck.vocab.events import MOTORS, Event, ForceSample, MotorStatus
 
 
 class Detector(ABC):

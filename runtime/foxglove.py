@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from typing import Any, Iterator
 
-from teapluck.runtime.events import MOTORS, Detections, Event, ForceSample, MotorStatus
+from teapluck.vocab.events import MOTORS, Detections, Event, ForceSample, MotorStatus
 
 ANNOTATIONS_TOPIC = "/camera/annotations"
 TARGET_TOPIC = "/camera/target"
@@ -88,7 +88,7 @@ class ViewerChannels:
         from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
         from foxglove_schemas_protobuf.Log_pb2 import Log
 
-        from teapluck.runtime.recorder import OUTPUT_TOPICS, SUMMARY_TOPIC  # the recorder's module is loaded
+        from teapluck.vocab.topics import OUTPUT_TOPICS, SUMMARY_TOPIC# the recorder's module is loaded
 
         self._kinds = {v: k for k, v in OUTPUT_TOPICS.items()}
         self._summary_topic = SUMMARY_TOPIC

@@ -10,9 +10,10 @@ from __future__ import annotations
 from typing import Sequence
 
 import numpy as np
+from teapluck.vocab.errors import DataError
 
 
-class CalibrationError(ValueError):
+class CalibrationError(DataError, ValueError):
     """The point pairs cannot define a homography."""
 
 

@@ -25,20 +25,20 @@ from typing import Any, Callable
 from teapluck.drivers.camera import Camera, CameraError
 from teapluck.drivers.finger import Finger, FingerError
 from teapluck.drivers.positioner import Positioner
-from teapluck.runtime.clock import Clock, MonotonicClock, ms
-from teapluck.runtime.config import Config, ConfigError, settle_clamp_stop
+from teapluck.vocab.clock import Clock, MonotonicClock, ms
+from teapluck.runtime.config import Config, settle_clamp_stop
+from teapluck.vocab.errors import ConfigError
 from teapluck.runtime.core import Core, QueueSource
-from teapluck.runtime.events import PositionerArrived, Start, StopRequest
+from teapluck.vocab.events import PositionerArrived, Start, StopRequest
 from teapluck.runtime.machine import Plucker
 from teapluck.runtime.recorder import McapRecorder, NullRecorder, Recorder
 from teapluck.runtime.run import FramePipeline, RunResult, looking, resolve_vision_model, run_metadata
 from teapluck.runtime.vision_worker import VisionWorker
 from teapluck.vision.stage import VisionStage
+from teapluck.vocab.errors import TeapluckError
+from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, SIGNAL_EXIT
 
-SIGNALS = {signal.SIGINT: 130, signal.SIGTERM: 143, signal.SIGHUP: 129}
-
-
-class LiveError(Exception):
+class LiveError(TeapluckError):
     """A live run could not start (port, camera, log). ``signum``: the stop
     signal that came while it was starting, if one did."""
 
@@ -191,7 +191,7 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
         source.put(StopRequest(clock.now_ns(), signal.Signals(signum).name))
 
     if install_signals and threading.current_thread() is threading.main_thread():
-        old_handlers = {sg: signal.signal(sg, on_signal) for sg in SIGNALS}
+        old_handlers = {sg: signal.signal(sg, on_signal) for sg in SIGNAL_EXIT}
     for sg in pending_signals:
         on_signal(sg)
     try:
@@ -233,7 +233,7 @@ def _run_live(cfg: Config, log: Path | None, clock: MonotonicClock, source: Queu
             raise FingerError(str(e)) from e
         cal = cfg.calibration
         if cal.counts_per_newton > 0:  # the configuration's calibration wins over the device's
-            from teapluck.drivers.finger import SetCalibration
+            from teapluck.vocab.commands import SetCalibration
 
             finger.send(SetCalibration(cal.counts_per_newton, cal.zero_counts))
     except FingerError as e:
@@ -317,6 +317,6 @@ def _run_live(cfg: Config, log: Path | None, clock: MonotonicClock, source: Queu
         if positioner is not None:
             positioner.close()
         recorder.close()
-    sig = next((s for s in got if s in SIGNALS), None)
-    status = SIGNALS[sig] if sig is not None else (1 if result.faulted else 0)
+    sig = next((s for s in got if s in SIGNAL_EXIT), None)
+    status = SIGNAL_EXIT[sig] if sig is not None else (EXIT_FAIL if result.faulted else EXIT_OK)
     return result, status

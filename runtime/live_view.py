@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from teapluck.runtime.events import MOTORS, Event, ForceSample, MotorStatus
+from teapluck.vocab.events import MOTORS, Event, ForceSample, MotorStatus
 from teapluck.runtime.recorder import Recorder
 
 

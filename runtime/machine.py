@@ -42,26 +42,25 @@ from typing import Any
 
 from transitions.extensions import HierarchicalMachine
 
-from teapluck.drivers.finger import (
+from teapluck.vocab.commands import (
     ClearFault, EmergencyStop, GuardedClose, Home, MoveTo, Stop, SyncPull, Tare, Velocity,
 )
-from teapluck.runtime.clock import ms, s
+from teapluck.vocab.clock import ms, s
 from teapluck.runtime.config import Config
 from teapluck.runtime.core import Core
 from teapluck.runtime.detectors import (
     DropFromPeak, FrozenRaw, MotorFlag, MotorsAt, RisingThreshold, SettledBelow,
 )
-from teapluck.runtime.events import (
+from teapluck.vocab.events import (
     Detections, DeviceFault, Event, ForceSample, GuardDone, LinkLost, PositionerArrived, Start, StopRequest,
 )
 from teapluck.runtime.geometry import Homography
-from teapluck.vision.targets import Target
+from teapluck.vocab.faults import FAULTS
+from teapluck.vocab.targets import Target
 
 PHASES = ["detect", "approach", "clamp", "pull", "open", "reset"]
-FAULTS = ["overforce", "slip", "stem_lost", "link_lost", "sensor_stale", "sensor_stuck", "timeout",
-          "motor_stall", "device"]
 STATES: list[Any] = ["idle", {"name": "cycle", "children": PHASES},
-                     {"name": "fault", "children": FAULTS}, "stopped"]
+                     {"name": "fault", "children": list(FAULTS)}, "stopped"]
 _ACTIVE = ["idle", "cycle", "fault"]
 TRANSITIONS: list[dict[str, Any]] = [
     {"trigger": "start", "source": "idle", "dest": "cycle_detect"},

@@ -16,15 +16,16 @@ import cv2
 import numpy as np
 
 from teapluck.drivers.camera import Frame
-from teapluck.runtime.clock import VirtualClock, ms
+from teapluck.vocab.clock import VirtualClock, ms
 from teapluck.runtime.config import REAL_FRAMES_MODEL, Config, settle_clamp_stop
-from teapluck.runtime.core import Core, EventSource
-from teapluck.runtime.events import Start, StopRequest
+from teapluck.runtime.core import Core
+from teapluck.vocab.source import EventSource
+from teapluck.vocab.events import Start, StopRequest
 from teapluck.runtime.machine import Plucker
 from teapluck.runtime.recorder import McapRecorder, NullRecorder, Recorder
 from teapluck.runtime.vision_worker import SimVision
 from teapluck.vision.stage import VisionStage
-from teapluck.vision.targets import Target
+from teapluck.vocab.targets import Target
 
 
 def software_version() -> str:

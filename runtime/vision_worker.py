@@ -22,9 +22,9 @@ import threading
 from typing import Callable
 
 from teapluck.drivers.camera import Frame
-from teapluck.runtime.clock import Clock
-from teapluck.runtime.events import Detections
-from teapluck.vision.targets import Target
+from teapluck.vocab.clock import Clock
+from teapluck.vocab.events import Detections
+from teapluck.vocab.targets import Target
 
 Analyse = Callable[[Frame], "tuple[Target, ...]"]
 

@@ -25,7 +25,7 @@ def rewrite_log(src: Path, dst: Path, edit: Callable[[str, dict], dict | None] |
     changed or dropped."""
     from logmutate import mutate
 
-    from teapluck.runtime.schemas import CHANNEL_ENCODINGS
+    from teapluck.vocab.schemas import CHANNEL_ENCODINGS
 
     changed = 0
 

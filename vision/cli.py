@@ -34,10 +34,12 @@ from teapluck.vision.fit import average, fit_grid
 from teapluck.vision.model import LinearModel, ModelFileError, load_model, save_model
 from teapluck.vision.segment import ImageFormatError, LinearColorRule
 from teapluck.vision.stage import VisionStage
+from teapluck.vocab.errors import TeapluckError
+from teapluck.vocab.exits import EXIT_OK, EXIT_USAGE
 
 
-class CliError(Exception):
-    pass
+class CliError(TeapluckError):
+    """A command line that cannot be carried out (a missing or wrong argument)."""
 
 
 def sample_boxes(img: np.ndarray, tender: np.ndarray, rng: np.random.Generator, per_image: int = 10,
@@ -101,7 +103,7 @@ def cmd_fit(a: argparse.Namespace) -> int:
         model = fit_colour_region(ds.items, a.min_area, a.max_area, zooms=zooms)
         save_model(model, a.out, {"trained_on": sorted({i.group for i in ds.items}), "zooms": list(zooms)})
         print(json.dumps({"model": str(a.out), **model.meta()}) if a.json else f"wrote {a.out} ({model.kind})")
-        return 0
+        return EXIT_OK
     rng = np.random.default_rng(a.seed)
     boxes = _read_boxes(Path(a.boxes)) if a.boxes else None
     rows, all_t, all_b = [], [], []
@@ -138,7 +140,7 @@ def cmd_fit(a: argparse.Namespace) -> int:
         print(json.dumps({"images": {n: r.to_dict() for n, r in rows}, "average_best": avg,
                           "average_first": average([r for _, r in rows], "first"),
                           "pooled": pooled.to_dict(), "model": str(a.out), "default": "best (max margin)"}))
-        return 0
+        return EXIT_OK
     print("image                                         feas    x      y      z      T     n/N    m/M   first-found")
     for n, r in rows:
         b = r.best
@@ -150,7 +152,7 @@ def cmd_fit(a: argparse.Namespace) -> int:
     print(f"pooled fit ({pooled.n_tender}+{pooled.n_background} px): x={p[0]} y={p[1]} z={p[2]} T={p[3]}  "
           f"n/N={pooled.n_frac:.3f} m/M={pooled.m_frac:.3f}  {state}; first found {pooled.first}")
     print(f"wrote {a.out} (max-margin pooled fit)")
-    return 0
+    return EXIT_OK
 
 
 MODEL_HELP = ("'default' (the learned shoot-instance model shipped with teapluck), 'linear' "
@@ -180,7 +182,7 @@ def cmd_eval(a: argparse.Namespace) -> int:
         print(rep.table())
         if rep.warnings:
             print(f"{len(rep.warnings)} warnings (first: {rep.warnings[0]})")
-    return 0
+    return EXIT_OK
 
 
 def cmd_predict(a: argparse.Namespace) -> int:
@@ -199,7 +201,7 @@ def cmd_predict(a: argparse.Namespace) -> int:
         print(f"{len(res.written)} images, {res.n_targets} targets -> {out}")
         if res.warnings:
             print(f"{len(res.warnings)} warnings (first: {res.warnings[0]})")
-    return 0
+    return EXIT_OK
 
 
 MASK_SUFFIXES = (".png", ".bmp", ".tif", ".tiff", ".jpg", ".jpeg")
@@ -221,7 +223,7 @@ def cmd_segment(a: argparse.Namespace) -> int:
     if not written:
         raise CliError(f"--out {out}: cannot write mask")
     print(json.dumps({"targets": [t.to_dict() for t in an.targets]}) if a.json else f"{len(an.targets)} targets; mask -> {a.out}")
-    return 0
+    return EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -275,7 +277,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(a.fn(a))
     except (CliError, DatasetError, ModelFileError, ImageFormatError, ValueError, OSError) as e:
         print(f"teapluck-vision: error: {e}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
 
 
 if __name__ == "__main__":

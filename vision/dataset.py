@@ -34,11 +34,12 @@ import cv2
 import numpy as np
 
 from teapluck.vision.segment import ImageFormatError, check_frame
+from teapluck.vocab.errors import DataError
 
 IMAGE_EXT = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
 
 
-class DatasetError(ValueError):
+class DatasetError(DataError, ValueError):
     """A dataset file is missing, unreadable or malformed (message names it)."""
 
 

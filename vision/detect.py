@@ -36,7 +36,7 @@ import cv2
 import numpy as np
 
 from teapluck.vision.segment import compiled_kernels
-from teapluck.vision.targets import Target
+from teapluck.vocab.targets import Target
 
 
 @dataclass(frozen=True)

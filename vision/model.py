@@ -35,7 +35,8 @@ from teapluck.vision.detect import (Region, build_regions, clean_mask, component
                                     regions, shape_confidence, sort_targets, to_target)
 from teapluck.vision.regionfeat import FEATURES, TreeEnsemble, region_features
 from teapluck.vision.segment import LinearColorRule, check_frame
-from teapluck.vision.targets import Target
+from teapluck.vocab.targets import Target
+from teapluck.vocab.errors import VisionModelError
 
 if TYPE_CHECKING:
     from teapluck.vision.learned.model import LearnedModel
@@ -45,7 +46,7 @@ BINS = 32
 COLOUR_REGION_VERSION = 5
 
 
-class ModelFileError(ValueError):
+class ModelFileError(VisionModelError, ValueError):
     """A model file is missing or not in the teapluck-vision format."""
 
 

@@ -20,11 +20,12 @@ import numpy as np
 from teapluck.vision.dataset import IMAGE_EXT, DatasetError, read_image
 from teapluck.vision.instances import target_index_image
 from teapluck.vision.stage import Analysis, VisionStage
+from teapluck.vocab.errors import DataError
 
 MAX_TARGETS = 65535  # what a 16-bit label image can number
 
 
-class PredictError(ValueError):
+class PredictError(DataError, ValueError):
     """The inputs or the output folder cannot be used (message names them)."""
 
 

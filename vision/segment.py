@@ -47,12 +47,13 @@ from typing import Any, Iterator
 
 import cv2
 import numpy as np
+from teapluck.vocab.errors import DataError
 
 PAPER_RULE = (0.764, 0.392, -1.157, 90.3)
 BAND = 2  # undecided levels either side of 128 in the fixed-point score
 
 
-class ImageFormatError(ValueError):
+class ImageFormatError(DataError, ValueError):
     """The frame is not an H x W x 3 uint8 image."""
 
 

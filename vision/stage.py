@@ -20,7 +20,7 @@ import numpy as np
 from teapluck.vision.detect import Region, sort_targets, target_order, to_target
 from teapluck.vision.model import ColourRegionModel, LinearModel, load_model
 from teapluck.vision.segment import LinearColorRule, compiled_kernels
-from teapluck.vision.targets import Target
+from teapluck.vocab.targets import Target
 
 
 @dataclass

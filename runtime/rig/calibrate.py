@@ -29,7 +29,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from teapluck.drivers.finger import SetCalibration, Tare
+from teapluck.vocab.commands import SetCalibration, Tare
 from teapluck.runtime.config import Config, save_config
 from teapluck.runtime.rig.link import G, Link, RigError
 

@@ -20,10 +20,11 @@ from pathlib import Path
 from typing import Any, Callable, TextIO
 
 from teapluck.drivers.finger import FingerConnectError, FingerError
-from teapluck.runtime.config import Config, ConfigError, load_config
+from teapluck.runtime.config import Config, load_config
+from teapluck.vocab.errors import ConfigError
 from teapluck.runtime.rig.link import G, RigError
+from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, EXIT_USAGE
 
-EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 PROG = "teapluck-rig"
 
 

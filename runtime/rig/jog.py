@@ -2,7 +2,7 @@
 
 A new rig's first question is whether each stepper turns the way the host
 thinks: closing a pair is a *positive* switch move, and the upper pair's gap
-is A-switch *relative to* A-pull (drivers/finger.py). A motor wired the other
+is A-switch *relative to* A-pull (vocab/commands.py). A motor wired the other
 way round would drive a jaw open when the machine closes it -- or, worse,
 close when it opens. :meth:`Jogger.check_directions` moves each motor a
 little, checks the device's STATUS moved the same sign by about the same
@@ -31,8 +31,9 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Iterable
 
-from teapluck.drivers.finger import EmergencyStop, FingerError, Home, MoveTo, SyncPull, Tare
-from teapluck.runtime.events import MOTORS
+from teapluck.drivers.finger import FingerError
+from teapluck.vocab.commands import EmergencyStop, Home, MoveTo, SyncPull, Tare
+from teapluck.vocab.events import MOTORS
 from teapluck.runtime.rig.link import Link, RigError, SoftLimits
 from teapluck.runtime.rig.selftest import wait_fresh_status, wait_position
 

@@ -14,16 +14,18 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from teapluck.drivers.finger import Command, Finger
-from teapluck.runtime.clock import Clock
+from teapluck.drivers.finger import Finger
+from teapluck.vocab.commands import Command
+from teapluck.vocab.clock import Clock
 from teapluck.runtime.config import Config
-from teapluck.runtime.events import MOTORS, DeviceFault, Event, ForceSample, LinkLost, MotorStatus
+from teapluck.vocab.events import MOTORS, DeviceFault, Event, ForceSample, LinkLost, MotorStatus
 from teapluck.runtime.recorder import Recorder
+from teapluck.vocab.errors import DeviceError
 
 G = 9.80665  # standard gravity, m/s^2: a reference mass's weight in newtons
 
 
-class RigError(Exception):
+class RigError(DeviceError):
     """A rig procedure could not be carried out (device refused, no data,
     bad input); the message says what to do."""
 
@@ -209,9 +211,9 @@ def open_link(port: str, cfg: Config, *, recorder: Recorder | None = None,
     ``port`` as a live run does (rates from ``cfg.finger``; the configured
     calibration sent when there is one). Raises
     :class:`~teapluck.drivers.finger.FingerConnectError` with what to do."""
-    from teapluck.drivers.finger import SetCalibration
+    from teapluck.vocab.commands import SetCalibration
     from teapluck.drivers.serial_finger import SerialFinger
-    from teapluck.runtime.clock import MonotonicClock
+    from teapluck.vocab.clock import MonotonicClock
 
     clock = clock or MonotonicClock()
     sink = RigSink(recorder)

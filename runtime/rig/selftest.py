@@ -32,8 +32,9 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
-from teapluck.drivers.finger import EmergencyStop, FingerError, Home, MoveTo
-from teapluck.runtime.events import MOTORS
+from teapluck.drivers.finger import FingerError
+from teapluck.vocab.commands import EmergencyStop, Home, MoveTo
+from teapluck.vocab.events import MOTORS
 from teapluck.runtime.rig.link import Link, RigError, RigSink, SoftLimits, firmware_line, open_link
 
 if TYPE_CHECKING:
@@ -309,7 +310,7 @@ def selftest_port(port: str, cfg: "Config", *, log: Path | None = None, seconds:
     """Connect, run the self-test, log it to MCAP (``log``), leave the finger
     safe (ESTOP on close). Raises FingerConnectError when it cannot connect,
     RecorderError when the log cannot be written."""
-    from teapluck.runtime.clock import MonotonicClock
+    from teapluck.vocab.clock import MonotonicClock
     from teapluck.runtime.recorder import McapRecorder, Recorder
     from teapluck.runtime.run import run_metadata
 

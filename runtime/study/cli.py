@@ -16,7 +16,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-EXIT_OK, EXIT_USAGE = 0, 2
+from teapluck.vocab.exits import EXIT_OK, EXIT_USAGE
+
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
@@ -75,7 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def params_from_args(args: argparse.Namespace) -> Any:
     """Defaults <- study file <- flags."""
-    from teapluck.runtime.config import ConfigError
+    from teapluck.vocab.errors import ConfigError
     from teapluck.runtime.study.distributions import check_stems, params_from_toml, parse_range
     from teapluck.runtime.study.trial import TrialParams
 
@@ -126,7 +127,7 @@ def _value(text: str) -> Any:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from teapluck.runtime.config import ConfigError
+    from teapluck.vocab.errors import ConfigError
 
     try:
         params = params_from_args(args)
@@ -180,7 +181,7 @@ def _compare(args: argparse.Namespace, params: Any) -> int:
     out.mkdir(parents=True, exist_ok=True)
     names = sorted(SWEEPS) if args.what == "all" else [args.what]
     if args.values and len(names) > 1:
-        from teapluck.runtime.config import ConfigError
+        from teapluck.vocab.errors import ConfigError
         raise ConfigError("--values: give one comparison, not 'all'")
     comps = []
     for name in names:

@@ -30,7 +30,8 @@ from pathlib import Path
 from typing import Any
 
 from teapluck.drivers.physics import FingerParams, StemDistribution
-from teapluck.runtime.config import Config, ConfigError, read_toml
+from teapluck.runtime.config import Config, read_toml
+from teapluck.vocab.errors import ConfigError
 from teapluck.runtime.study.trial import TrialParams
 
 RANGE_FIELDS = ("diameter_mm", "stiffness", "friction", "strength_per_mm", "crush_base")

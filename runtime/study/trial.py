@@ -26,13 +26,13 @@ from typing import Any
 import numpy as np
 
 from teapluck.drivers.physics import FingerParams, StemDistribution
-from teapluck.runtime.clock import ms
+from teapluck.vocab.clock import ms
 from teapluck.runtime.config import Config, settle_clamp_stop
 from teapluck.runtime.core import Core
-from teapluck.runtime.events import Detections, Start
+from teapluck.vocab.events import Detections, Start
 from teapluck.runtime.machine import Plucker
 from teapluck.runtime.recorder import NullRecorder, Recorder
-from teapluck.vision.targets import Target
+from teapluck.vocab.targets import Target
 
 TRUTH_OUTCOMES = ("success", "clamp_broken", "slipping", "incomplete", "not_plucked", "no_stem")
 """The physical model's outcomes (:attr:`StemState.outcome`): Table 5's four

@@ -6,7 +6,7 @@ from typing import Callable
 
 import pytest
 
-from teapluck.runtime.events import Event
+from teapluck.vocab.events import Event
 
 
 class Sink:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from teapluck.drivers.camera import CameraError, ImageFolderCamera, OpenCVCamera
-from teapluck.runtime.clock import MonotonicClock, VirtualClock
+from teapluck.vocab.clock import MonotonicClock, VirtualClock
 
 
 @pytest.fixture

@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from teapluck.drivers import protocol as P
+from teapluck.vocab.faults import DEVICE_FAULTS
 from teapluck.drivers.emulator import WATCHDOG_US, Firmware
 from teapluck.drivers.physics import FingerParams, Stem
 
@@ -42,7 +43,7 @@ def test_hello_reply_and_streams_at_1khz() -> None:
 
 def test_2khz_batches_two_samples_per_frame() -> None:
     fw = fw_session()
-    fw.receive(P.Packet(2, 0, P.SetRate(2000, 100)))
+    fw.receive(P.Packet(2, 0, P.SetRateMsg(2000, 100)))
     drain(fw)
     fw.advance(50_000)
     forces = [m for m in drain(fw) if isinstance(m, P.Force)]
@@ -68,8 +69,8 @@ def test_naks() -> None:
     fw = fw_session()
     drain(fw)
     cases = [(P.MoveToMsg(5, 0, 1.0), "bad_motor"), (P.MoveToMsg(0, -5, 1.0), "position_range"),
-             (P.VelocityMsg(1, 1e6), "speed_range"), (P.SetRate(5000, 100), "rate_range"),
-             (P.HomeMsg(float("nan")), "bad_value"), (P.SetCalibration(0.0, 1.0), "bad_value")]
+             (P.VelocityMsg(1, 1e6), "speed_range"), (P.SetRateMsg(5000, 100), "rate_range"),
+             (P.HomeMsg(float("nan")), "bad_value"), (P.SetCalibrationMsg(0.0, 1.0), "bad_value")]
     for i, (msg, err) in enumerate(cases):
         fw.receive(P.Packet(10 + i, 0, msg))
         (nak,) = drain(fw)
@@ -84,7 +85,7 @@ def test_watchdog_stops_opens_reports_and_latches() -> None:
     assert fw.latched is None and fw.physics.motors[0].pos > 0
     fw.advance(WATCHDOG_US + 2_000)
     faults = [m for m in drain(fw) if isinstance(m, P.Fault)]
-    assert [P.FAULTS[f.code] for f in faults] == ["watchdog"]
+    assert [DEVICE_FAULTS[f.code] for f in faults] == ["watchdog"]
     assert fw.latched == "watchdog"
     fw.advance(WATCHDOG_US + 300_000)
     up, low = fw.physics.gaps_mm()
@@ -114,7 +115,7 @@ def test_no_stem_option() -> None:
 
 def test_calibration_sets_device_newtons() -> None:
     fw = fw_session(no_stem=True)
-    fw.receive(P.Packet(2, 0, P.SetCalibration(100.0, 412.0)))
+    fw.receive(P.Packet(2, 0, P.SetCalibrationMsg(100.0, 412.0)))
     drain(fw)
     fw.advance(5_000)
     raw, n = [m for m in drain(fw) if isinstance(m, P.Force)][-1].samples[0]

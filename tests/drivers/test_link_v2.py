@@ -7,13 +7,12 @@ import pytest
 
 from teapluck.drivers import protocol as P
 from teapluck.drivers.emulator import Emulator
-from teapluck.drivers.finger import (
-    ClearFault, FingerCommandError, GuardedClose, MoveTo, SetCalibration, Tare,
-)
+from teapluck.drivers.finger import FingerCommandError
+from teapluck.vocab.commands import ClearFault, GuardedClose, MoveTo, SetCalibration, Tare
 from teapluck.drivers.physics import FingerParams, Stem
 from teapluck.drivers.serial_finger import SerialFinger
-from teapluck.runtime.clock import MonotonicClock
-from teapluck.runtime.events import DeviceFault, GuardDone
+from teapluck.vocab.clock import MonotonicClock
+from teapluck.vocab.events import DeviceFault, GuardDone
 
 SPM = FingerParams().steps_per_mm
 

@@ -17,8 +17,8 @@ text = st.text(max_size=40).filter(lambda s: len(s.encode()) <= 200)
 
 MESSAGES = st.one_of(
     st.builds(P.Hello, u8),
-    st.builds(P.SetRate, u16, u16),
-    st.builds(P.SetCalibration, f32, f32),
+    st.builds(P.SetRateMsg, u16, u16),
+    st.builds(P.SetCalibrationMsg, f32, f32),
     st.just(P.Heartbeat()),
     st.builds(P.Ping, u32),
     st.builds(P.MoveToMsg, u8, i32, f32),
@@ -36,7 +36,7 @@ MESSAGES = st.one_of(
     st.builds(P.Fault, u8, u8, text),
     st.builds(P.Pong, u32),
     st.builds(P.GuardedCloseMsg, u8, f32, f32),
-    st.builds(P.SetForceLimit, f32),
+    st.builds(P.SetForceLimitMsg, f32),
     st.just(P.ClearFaultMsg()),
     st.builds(P.GuardDone, u8, u16, f32, st.tuples(i32, i32, i32)),
 )

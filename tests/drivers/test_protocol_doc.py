@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from teapluck.drivers import protocol as P
+from teapluck.vocab.faults import DEVICE_FAULTS
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "protocol.md"
 BLOCKS = [("examples", P.EXAMPLES, ""), ("examples-v2", P.EXAMPLES_V2, " --v2")]
@@ -39,4 +40,4 @@ def test_doc_names_every_type() -> None:
 def test_v2_examples_cover_every_v2_message() -> None:
     v2 = {c for c in P.MESSAGES.values() if c.VERSION == 2}
     assert v2 <= {type(m) for _, m, _, _ in P.EXAMPLES_V2}
-    assert {P.FAULTS[m.code] for _, m, _, _ in P.EXAMPLES_V2 if isinstance(m, P.Fault)} == {"overforce"}
+    assert {DEVICE_FAULTS[m.code] for _, m, _, _ in P.EXAMPLES_V2 if isinstance(m, P.Fault)} == {"overforce"}

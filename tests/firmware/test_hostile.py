@@ -11,6 +11,7 @@ import numpy as np
 
 from fwproc import FirmwareProcess
 from teapluck.drivers import protocol as P
+from teapluck.vocab.faults import DEVICE_FAULTS
 
 
 class Link:
@@ -99,7 +100,7 @@ def test_silent_host_watchdog_stops_the_motors_within_250_ms(firmware_exe) -> No
             assert moving is not None
             last_host_us = moving.time_us  # device time of a frame after the host's last one
             fault = link.wait(lambda p: isinstance(p.msg, P.Fault), timeout=10.0, heartbeat=False)
-            assert fault is not None and P.FAULTS[fault.msg.code] == "watchdog"
+            assert fault is not None and DEVICE_FAULTS[fault.msg.code] == "watchdog"
             assert fault.time_us - last_host_us <= 250_000 + 25_000
             # stopped and opening: every STATUS after the fault shows A-switch and B-switch
             # going back to open (positions falling) until they stand at 0

@@ -12,6 +12,7 @@ import pytest
 import serial
 
 from teapluck.drivers import protocol as P
+from teapluck.vocab.faults import DEVICE_FAULTS
 
 
 @pytest.fixture
@@ -64,7 +65,7 @@ def test_arm_image_answers_hello_streams_and_trips_its_watchdog(qemu_port) -> No
         while fault is None and time.monotonic() < deadline:  # the host goes silent
             fault = next((p for p in dec.feed(s.read(4096)) if isinstance(p.msg, P.Fault)), None)
         assert fault is not None, "no FAULT watchdog from the ARM image after the host went silent"
-        assert P.FAULTS[fault.msg.code] == "watchdog"
+        assert DEVICE_FAULTS[fault.msg.code] == "watchdog"
         assert 250_000 <= fault.time_us - last_us + 25_000 and fault.time_us - last_us <= 250_000 + 25_000
         assert dec.crc_errors == 0
     finally:

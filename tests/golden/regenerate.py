@@ -84,14 +84,14 @@ def sim_clamp_timeout(path: Path) -> None:
 
 def sim_stop(path: Path) -> None:
     """An operator stop in the middle of a pluck."""
-    from teapluck.runtime.events import StopRequest
+    from teapluck.vocab.events import StopRequest
 
     _sim(path, on_source=lambda src: src.inject(StopRequest(1_000_000_000, "operator")))
 
 
 def sim_device_fault(path: Path) -> None:
     """The device reports a fault of its own while clamping."""
-    from teapluck.runtime.events import DeviceFault
+    from teapluck.vocab.events import DeviceFault
 
     _sim(path, on_source=lambda src: src.inject(DeviceFault(900_000_000, "E_STALL", "motor 2 stalled")))
 

@@ -72,7 +72,7 @@ def test_inputs_after_the_machine_finished(tmp_path, logs):
     BASIC = logs / "sim_basic.mcap"
     """A log whose first force sample is turned into a stop: the replayed
     machine stops at once, while the log carries on."""
-    from teapluck.runtime.events import StopRequest
+    from teapluck.vocab.events import StopRequest
 
     first_force = _first(BASIC, "/finger/force", lambda d: d["t_ns"] > 300_000_000)
     stopped = tmp_path / "stop.mcap"

@@ -13,7 +13,7 @@ from logmutate import mutate
 from simhelpers import small_config
 from teapluck.replays.check import check_log
 from teapluck.replays.cli import main as replay_main
-from teapluck.replays.logfile import LogError
+from teapluck.vocab.errors import LogError
 from teapluck.runtime.run import run_sim
 
 

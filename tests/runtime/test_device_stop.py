@@ -6,9 +6,10 @@ from __future__ import annotations
 import pytest
 
 from simhelpers import small_config
-from teapluck.drivers.finger import ClearFault, GuardedClose, Home
+from teapluck.vocab.commands import ClearFault, GuardedClose, Home
 from teapluck.replays.check import check_log
-from teapluck.runtime.config import ConfigError, settle_clamp_stop
+from teapluck.runtime.config import settle_clamp_stop
+from teapluck.vocab.errors import ConfigError
 from teapluck.runtime.recorder import MemoryRecorder
 from teapluck.runtime.run import build_sim, run_sim
 from teapluck.runtime.study.trial import TrialParams, run_trial
@@ -19,7 +20,7 @@ def run(recorder=None, **sections):
     settle_clamp_stop(cfg.control, cfg.sim.protocol)
     rec = recorder or MemoryRecorder(keep_inputs=True)
     core, machine, source, world = build_sim(cfg, rec)
-    from teapluck.runtime.events import Start
+    from teapluck.vocab.events import Start
 
     source.inject(Start(0))
     core.run()
@@ -113,7 +114,7 @@ def test_device_stop_is_immune_to_host_latency() -> None:
 
 
 def test_finger_commands_round_trip() -> None:
-    from teapluck.drivers.finger import command_from_dict
+    from teapluck.vocab.commands import command_from_dict
 
     for c in (GuardedClose(("a_switch", "b_switch"), 400.0, 4.0), ClearFault(), Home(10.0)):
         assert command_from_dict(c.to_dict()) == c

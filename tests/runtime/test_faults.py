@@ -86,7 +86,7 @@ def test_crushed_stems_are_clamp_broken(tmp_path):
 def test_stop_request_from_every_state(state):
     """A stop in any state ends the run: estop in that very step when the
     finger may be moving, and the machine says why."""
-    from teapluck.runtime.events import Start, StopRequest, Timeout
+    from teapluck.vocab.events import Start, StopRequest, Timeout
     from teapluck.runtime.recorder import MemoryRecorder
     from teapluck.runtime.run import build_sim
 

@@ -19,7 +19,7 @@ from teapluck.drivers.serial_finger import SerialFinger
 from teapluck.replays.check import check_log
 from teapluck.replays.logfile import LogReader
 from teapluck.runtime import cli
-from teapluck.runtime.clock import MonotonicClock
+from teapluck.vocab.clock import MonotonicClock
 from teapluck.runtime.live import run_live
 from teapluck.runtime.recorder import Recorder
 

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from simhelpers import small_config
-from teapluck.runtime.clock import MonotonicClock
+from teapluck.vocab.clock import MonotonicClock
 from teapluck.runtime.core import QueueSource
-from teapluck.runtime.events import PositionerArrived
+from teapluck.vocab.events import PositionerArrived
 from teapluck.runtime.geometry import CalibrationError, Homography
 from teapluck.runtime.live import ManualPositioner, TravelPositioner
 

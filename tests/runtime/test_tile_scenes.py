@@ -104,7 +104,7 @@ class _Oracle:
 
     def __call__(self, bgr):
         from teapluck.vision.detect import sort_targets
-        from teapluck.vision.targets import Target
+        from teapluck.vocab.targets import Target
 
         sc = self.world.scene
         assert bgr.shape == sc.image.shape
@@ -123,9 +123,9 @@ class _Oracle:
 def test_sim_on_tiles_plucks_and_the_shoots_leave_the_frame(tiles_dir, tmp_path):
     from teapluck.replays.check import check_log
     from teapluck.replays.logfile import LogReader
-    from teapluck.runtime.clock import VirtualClock
+    from teapluck.vocab.clock import VirtualClock
     from teapluck.runtime.config import settle_clamp_stop
-    from teapluck.runtime.events import Start
+    from teapluck.vocab.events import Start
     from teapluck.runtime.recorder import McapRecorder
     from teapluck.runtime.run import build_sim, run_metadata
 

@@ -5,13 +5,14 @@ from pathlib import Path
 
 import pytest
 
-from teapluck.runtime.clock import VirtualClock, ms
-from teapluck.runtime.config import Config, ConfigError, load_config
+from teapluck.vocab.clock import VirtualClock, ms
+from teapluck.runtime.config import Config, load_config
+from teapluck.vocab.errors import ConfigError
 from teapluck.runtime.detectors import DropFromPeak, RisingThreshold, SettledBelow
-from teapluck.runtime.events import (
+from teapluck.vocab.events import (
     Detections, ForceSample, MotorState, MotorStatus, StopRequest, Timeout, event_from_dict,
 )
-from teapluck.vision.targets import Target
+from teapluck.vocab.targets import Target
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -15,7 +15,8 @@ import pytest
 jsonschema = pytest.importorskip("jsonschema", reason="jsonschema (the [test] extra) is not installed")
 
 from teapluck.replays.logfile import LogReader
-from teapluck.runtime import messages, schemadoc, schemas
+from teapluck.runtime import schemadoc
+from teapluck.vocab import messages, schemas
 
 ROOT = Path(__file__).resolve().parents[2]
 GOLDEN = sorted((ROOT / "tests" / "golden").glob("*.mcap"))

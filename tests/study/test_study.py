@@ -8,7 +8,8 @@ import pickle
 import pytest
 
 from teapluck.replays.check import check_log
-from teapluck.runtime.config import Config, ConfigError
+from teapluck.runtime.config import Config
+from teapluck.vocab.errors import ConfigError
 from teapluck.runtime.study import TrialParams, run_trial
 from teapluck.runtime.study import report
 from teapluck.runtime.study.cli import main as sim_main

@@ -6,7 +6,7 @@ from teapluck.vision.evaluate import Counts, score_image
 from teapluck.vision.instances import (average_precision, greedy_match, match_iou, overlap_table,
                                        target_index_image)
 from teapluck.vision.stage import Analysis
-from teapluck.vision.targets import Target
+from teapluck.vocab.targets import Target
 
 H = W = 100
 

@@ -23,7 +23,7 @@ from teapluck.vision.detect import target_order
 from teapluck.vision.learned.post import PostParams, instances, targets_of
 from teapluck.vision.model import ModelFileError
 from teapluck.vision.segment import check_frame
-from teapluck.vision.targets import Target
+from teapluck.vocab.targets import Target
 
 FORMAT = "teapluck-shoot-instances"
 VERSION = 1

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from teapluck.vision.targets import Target
+from teapluck.vocab.targets import Target
 
 
 @dataclass(frozen=True)

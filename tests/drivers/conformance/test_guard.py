@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 from teapluck.drivers import protocol as P
+from teapluck.vocab.faults import DEVICE_FAULTS
 
 SPM = 200
 NEAR = int((6.0 - 2.2) * SPM)  # a 1.5 mm stem is touched at a 1.5 mm gap: start closing slowly above it
@@ -34,7 +35,7 @@ def guard_done(d, mark: int, within_s: float = 3.0) -> P.Packet:
 
 def test_guarded_close_stops_at_the_force_and_holds(device) -> None:
     d = v2(device, "--stem-diameter", "1.5", "--noise", "0")
-    assert isinstance(d.command(P.SetForceLimit(7.0)), P.Ack)
+    assert isinstance(d.command(P.SetForceLimitMsg(7.0)), P.Ack)
     at_near(d)
     mark = d.mark()
     assert d.command(P.GuardedCloseMsg(0b101, 400.0, 4.0)) == P.Ack(d.last_seq, P.GuardedCloseMsg.TYPE)
@@ -107,7 +108,7 @@ def test_a_new_session_ends_a_guarded_close_silently(device) -> None:
 
 def test_guarded_close_naks(device) -> None:
     d = v2(device, "--no-stem")
-    assert isinstance(d.command(P.SetForceLimit(7.0)), P.Ack)
+    assert isinstance(d.command(P.SetForceLimitMsg(7.0)), P.Ack)
     cases = [(P.GuardedCloseMsg(0b010, 400.0, 4.0), "bad_motor"),
              (P.GuardedCloseMsg(0b111, 400.0, 4.0), "bad_motor"),
              (P.GuardedCloseMsg(0, 400.0, 4.0), "bad_motor"),
@@ -117,8 +118,8 @@ def test_guarded_close_naks(device) -> None:
              (P.GuardedCloseMsg(0b101, 400.0, 7.0), "bad_value"),
              (P.GuardedCloseMsg(0b101, 400.0, 0.0), "bad_value"),
              (P.GuardedCloseMsg(0b101, 400.0, math.nan), "bad_value"),
-             (P.SetForceLimit(0.0), "bad_value"), (P.SetForceLimit(-1.0), "bad_value"),
-             (P.SetForceLimit(math.inf), "bad_value")]
+             (P.SetForceLimitMsg(0.0), "bad_value"), (P.SetForceLimitMsg(-1.0), "bad_value"),
+             (P.SetForceLimitMsg(math.inf), "bad_value")]
     for msg, err in cases:
         nak = d.command(msg)
         assert isinstance(nak, P.Nak) and P.ERRORS[nak.error] == err, msg
@@ -127,19 +128,19 @@ def test_guarded_close_naks(device) -> None:
 def test_v2_messages_in_a_v1_session(device) -> None:
     d = device("--no-stem")
     assert d.hello(1).protocol == 1
-    for msg in (P.GuardedCloseMsg(0b101, 400.0, 4.0), P.SetForceLimit(7.0), P.ClearFaultMsg()):
+    for msg in (P.GuardedCloseMsg(0b101, 400.0, 4.0), P.SetForceLimitMsg(7.0), P.ClearFaultMsg()):
         assert d.command(msg) == P.Nak(d.last_seq, msg.TYPE, P.ERR["protocol_version"])
 
 
 def test_force_limit_stops_opens_faults_and_latches(device) -> None:
     d = v2(device, "--stem-diameter", "1.5", "--noise", "0")
-    assert isinstance(d.command(P.SetForceLimit(2.0)), P.Ack)
+    assert isinstance(d.command(P.SetForceLimitMsg(2.0)), P.Ack)
     at_near(d)
     mark = d.mark()
     assert isinstance(d.command(P.GuardedCloseMsg(0b101, 400.0, 1.9)), P.Ack)
     assert isinstance(d.command(P.VelocityMsg(0b101, 400.0)), P.Ack)  # cancels the close: no stop at 1.9 N
     fault = d.wait_for(lambda p: isinstance(p.msg, P.Fault), 3.0, since=mark)
-    assert fault is not None and P.FAULTS[fault.msg.code] == "overforce"
+    assert fault is not None and DEVICE_FAULTS[fault.msg.code] == "overforce"
     assert "limit 2.00 N" in fault.msg.message
     crossing = [s for f in d.since(mark, P.Force) for s in f.samples if s[1] > 2.0]
     assert crossing and crossing[0][1] < 2.1  # it acted on the first sample above the limit
@@ -150,7 +151,7 @@ def test_force_limit_stops_opens_faults_and_latches(device) -> None:
                 P.HomeMsg(100.0), P.GuardedCloseMsg(0b101, 400.0, 1.0)):
         nak = d.command(msg)
         assert isinstance(nak, P.Nak) and P.ERRORS[nak.error] == "fault_latched", msg
-    for msg in (P.StopMsg(0b111), P.EStopMsg(), P.TareMsg(), P.SetRate(1000, 100)):
+    for msg in (P.StopMsg(0b111), P.EStopMsg(), P.TareMsg(), P.SetRateMsg(1000, 100)):
         assert isinstance(d.command(msg), P.Ack), msg
     assert len(d.since(mark, P.Fault)) == 1  # latched: reported once
     assert d.command(P.ClearFaultMsg()) == P.Ack(d.last_seq, P.ClearFaultMsg.TYPE)
@@ -159,15 +160,15 @@ def test_force_limit_stops_opens_faults_and_latches(device) -> None:
 
 def test_clear_fault_refused_while_the_force_is_above_the_limit(device) -> None:
     d = v2(device, "--no-stem", "--noise", "0")
-    assert isinstance(d.command(P.SetCalibration(200.0, 512.0 + 200 * 3.0)), P.Ack)  # reads -3 N
-    assert isinstance(d.command(P.SetCalibration(200.0, 512.0 - 200 * 3.0)), P.Ack)  # reads +3 N
+    assert isinstance(d.command(P.SetCalibrationMsg(200.0, 512.0 + 200 * 3.0)), P.Ack)  # reads -3 N
+    assert isinstance(d.command(P.SetCalibrationMsg(200.0, 512.0 - 200 * 3.0)), P.Ack)  # reads +3 N
     mark = d.mark()
-    assert isinstance(d.command(P.SetForceLimit(2.5)), P.Ack)
+    assert isinstance(d.command(P.SetForceLimitMsg(2.5)), P.Ack)
     fault = d.wait_for(lambda p: isinstance(p.msg, P.Fault), 0.1, since=mark)
-    assert fault is not None and P.FAULTS[fault.msg.code] == "overforce"
+    assert fault is not None and DEVICE_FAULTS[fault.msg.code] == "overforce"
     nak = d.command(P.ClearFaultMsg())
     assert isinstance(nak, P.Nak) and P.ERRORS[nak.error] == "fault_latched"
-    assert isinstance(d.command(P.SetCalibration(200.0, 512.0)), P.Ack)
+    assert isinstance(d.command(P.SetCalibrationMsg(200.0, 512.0)), P.Ack)
     d.settle(0.01)
     assert isinstance(d.command(P.ClearFaultMsg()), P.Ack)
     assert isinstance(d.command(P.MoveToMsg(2, 10, 100.0)), P.Ack)
@@ -176,9 +177,9 @@ def test_clear_fault_refused_while_the_force_is_above_the_limit(device) -> None:
 def test_the_default_limit_is_10_n(device) -> None:
     d = v2(device, "--no-stem", "--noise", "0")
     mark = d.mark()
-    assert isinstance(d.command(P.SetCalibration(200.0, 512.0 - 200 * 9.9)), P.Ack)
+    assert isinstance(d.command(P.SetCalibrationMsg(200.0, 512.0 - 200 * 9.9)), P.Ack)
     d.settle(0.05)
     assert not d.since(mark, P.Fault)
-    assert isinstance(d.command(P.SetCalibration(200.0, 512.0 - 200 * 10.1)), P.Ack)
+    assert isinstance(d.command(P.SetCalibrationMsg(200.0, 512.0 - 200 * 10.1)), P.Ack)
     fault = d.wait_for(lambda p: isinstance(p.msg, P.Fault), 0.1, since=mark)
-    assert fault is not None and P.FAULTS[fault.msg.code] == "overforce"
+    assert fault is not None and DEVICE_FAULTS[fault.msg.code] == "overforce"

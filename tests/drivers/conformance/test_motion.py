@@ -7,6 +7,7 @@ from __future__ import annotations
 import pytest
 
 from teapluck.drivers import protocol as P
+from teapluck.vocab.faults import DEVICE_FAULTS
 
 from .test_session import SPM, session
 
@@ -27,13 +28,13 @@ def test_garbage_does_not_feed_the_watchdog(device) -> None:
             break
     faults = d.since(mark, P.Fault)
     assert faults, "a flood of garbage kept the watchdog fed"
-    assert P.FAULTS[faults[0].code] == "watchdog"
+    assert DEVICE_FAULTS[faults[0].code] == "watchdog"
 
 
 @pytest.mark.parametrize("force_hz", [10, 15])
 def test_force_rates_below_16_hz_cap_period_us_and_keep_running(device, force_hz) -> None:
     d = session(device, "--no-stem", "--noise", "0")
-    assert d.command(P.SetRate(force_hz, 50)) == P.Ack(d.last_seq, P.SetRate.TYPE)
+    assert d.command(P.SetRateMsg(force_hz, 50)) == P.Ack(d.last_seq, P.SetRateMsg.TYPE)
     mark = d.mark()
     d.settle(0.35)
     frames = [p for p in d.received[mark:] if isinstance(p.msg, P.Force)]
@@ -45,7 +46,7 @@ def test_force_rates_below_16_hz_cap_period_us_and_keep_running(device, force_hz
     mark = d.mark()  # the device still answers: nothing died on the valid SET_RATE
     d.send(P.Ping(99))
     assert d.wait_for(lambda p: p.msg == P.Pong(99), 0.05, since=mark) is not None
-    assert d.command(P.SetRate(1000, 100)) == P.Ack(d.last_seq, P.SetRate.TYPE)
+    assert d.command(P.SetRateMsg(1000, 100)) == P.Ack(d.last_seq, P.SetRateMsg.TYPE)
 
 
 def test_velocity_into_a_hard_limit_stops_there(device) -> None:

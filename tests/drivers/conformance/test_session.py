@@ -11,6 +11,7 @@ import math
 import pytest
 
 from teapluck.drivers import protocol as P
+from teapluck.vocab.faults import DEVICE_FAULTS
 
 HOST_TYPES = {c for c in P.MESSAGES.values() if c.TYPE < 0x80}
 SPM = 200  # steps per mm of the physics defaults (FingerParams)
@@ -114,7 +115,7 @@ def test_hello_reply_and_streams_at_their_rates(device) -> None:
     assert len(st) >= 5 and all(b - a == 10_000 for a, b in zip(st, st[1:]))
     seqs = [p.seq for p in frames]
     assert all((b - a) & 0xFFFF == 1 for a, b in zip(seqs, seqs[1:]))  # nothing lost on the way
-    assert d.command(P.SetRate(2000, 50)) == P.Ack(d.last_seq, P.SetRate.TYPE)
+    assert d.command(P.SetRateMsg(2000, 50)) == P.Ack(d.last_seq, P.SetRateMsg.TYPE)
     d.settle(0.02)
     mark = d.mark()
     d.settle(0.1)
@@ -129,8 +130,8 @@ def test_naks(device) -> None:
     cases = [(P.MoveToMsg(5, 0, 1.0), "bad_motor"), (P.MoveToMsg(0, -5, 1.0), "position_range"),
              (P.MoveToMsg(0, 31 * SPM + 1, 1.0), "position_range"),
              (P.VelocityMsg(1, 1e6), "speed_range"), (P.VelocityMsg(0b1000, 1.0), "bad_motor"),
-             (P.SetRate(5000, 100), "rate_range"), (P.SetRate(1000, 0), "rate_range"),
-             (P.HomeMsg(math.nan), "bad_value"), (P.SetCalibration(0.0, 1.0), "bad_value"),
+             (P.SetRateMsg(5000, 100), "rate_range"), (P.SetRateMsg(1000, 0), "rate_range"),
+             (P.HomeMsg(math.nan), "bad_value"), (P.SetCalibrationMsg(0.0, 1.0), "bad_value"),
              (P.StopMsg(0b1000), "bad_motor")]
     for msg, err in cases:
         nak = d.command(msg)
@@ -180,7 +181,7 @@ def test_watchdog_stops_opens_reports_and_latches(device) -> None:
     d.heartbeat = False
     mark = d.mark()
     fault = d.wait_for(lambda p: isinstance(p.msg, P.Fault), 0.4, since=mark)
-    assert fault is not None and P.FAULTS[fault.msg.code] == "watchdog"
+    assert fault is not None and DEVICE_FAULTS[fault.msg.code] == "watchdog"
     if not d.realtime:  # device time: within the documented 250 ms (+ one ADC tick)
         quiet_from = max(p.time_us for p in d.received[:mark]) if mark else 0
         assert fault.time_us - quiet_from <= 251_000 + 25_000

@@ -14,7 +14,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from teapluck.vision.targets import Target
+from teapluck.vocab.targets import Target
+from teapluck.vocab.errors import LogError
 
 MOTORS = ("a_switch", "a_pull", "b_switch")
 """The three steppers, named as in the paper: point-A switching (upper pair),
@@ -169,7 +170,7 @@ EVENT_TYPES: dict[str, type[Event]] = {
 }
 
 
-class EventFormatError(ValueError):
+class EventFormatError(LogError, ValueError):
     """A logged event could not be read back."""
 
 

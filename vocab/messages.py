@@ -1,11 +1,11 @@
 """The output messages of a run, as dataclasses: what each output channel
 of the log carries (``docs/log-format.md``).
 
-Inputs are the events of :mod:`teapluck.runtime.events` and commands the
-dataclasses of :mod:`teapluck.drivers.finger`; the outputs the machine and
+Inputs are the events of :mod:`teapluck.vocab.events` and commands the
+dataclasses of :mod:`teapluck.vocab.commands`; the outputs the machine and
 the core build as plain dicts are described here, so that every logged
 message has one dataclass the JSON schemas are generated from
-(:mod:`teapluck.runtime.schemas`). A field with a default may be absent from
+(:mod:`teapluck.vocab.schemas`). A field with a default may be absent from
 a message (an attempt that never found a target has no ``frame_index``).
 """
 from __future__ import annotations
@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from teapluck.vision.targets import Target
+from teapluck.vocab.targets import Target
 
 
 @dataclass(frozen=True, slots=True)

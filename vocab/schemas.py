@@ -6,9 +6,9 @@ One place for the writer and the reader: the recorder registers
 decoded message with :func:`validator` before using it, and
 ``docs/log-format.md``'s field tables are generated from here
 (``python -m teapluck.runtime.schemadoc --write docs/log-format.md``; a test
-fails when they differ). Inputs come from :mod:`teapluck.runtime.events`,
-commands from :mod:`teapluck.drivers.finger`, outputs from
-:mod:`teapluck.runtime.messages`; adding a field to one of them changes its
+fails when they differ). Inputs come from :mod:`teapluck.vocab.events`,
+commands from :mod:`teapluck.vocab.commands`, outputs from
+:mod:`teapluck.vocab.messages`; adding a field to one of them changes its
 schema, and the documentation check fails until the field is described.
 
 The schemas are JSON Schema 2020-12. Integers are 64-bit (what MCAP
@@ -26,12 +26,13 @@ import typing
 from functools import lru_cache
 from typing import Any, Callable
 
-from teapluck.drivers import finger as _finger
-from teapluck.runtime import messages as _msgs
-from teapluck.runtime.events import EVENT_TYPES, NONFINITE_TEXT, Event
-from teapluck.runtime.topics import (
+from teapluck.vocab import messages as _msgs
+from teapluck.vocab.commands import COMMAND_TYPES
+from teapluck.vocab.events import EVENT_TYPES, NONFINITE_TEXT, Event
+from teapluck.vocab.topics import (
     DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS, SUMMARY_TOPIC,
 )
+from teapluck.vocab.errors import LogError
 
 DRAFT = "https://json-schema.org/draft/2020-12/schema"
 INT64 = {"type": "integer", "minimum": -(1 << 63), "maximum": (1 << 63) - 1}
@@ -39,11 +40,8 @@ NUMBER = {"type": "number", "minimum": -1.7976931348623157e308, "maximum": 1.797
 
 
 def _commands() -> list[type]:
-    """The finger's commands: every :class:`~teapluck.drivers.finger.Command`
-    the drivers module defines, by name."""
-    found = {c.name: c for c in vars(_finger).values()
-             if isinstance(c, type) and issubclass(c, _finger.Command) and c is not _finger.Command}
-    return [found[k] for k in sorted(found)]
+    """The finger's commands, by name."""
+    return [COMMAND_TYPES[k] for k in sorted(COMMAND_TYPES)]
 
 
 def _type_schema(tp: Any, strict: bool) -> dict[str, Any]:
@@ -159,7 +157,7 @@ def channel_schema_bytes(topic: str) -> bytes:
 
 
 # -- the fast validator ---------------------------------------------------------
-class Invalid(ValueError):
+class Invalid(LogError, ValueError):
     """A message that does not fit its channel's schema; the text names the field."""
 
 
