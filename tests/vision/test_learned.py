@@ -15,7 +15,7 @@ from teapluck.vision.model import ModelFileError, load_model
 from teapluck.vision.stage import VisionStage
 
 DATA = Path(__file__).parent / "data"
-F1_FLOOR = 0.10  # the shipped model on one tile per camera (tiles it was trained on): a regression floor
+F1_FLOOR = 0.20  # the shipped model on one tile per camera (tiles it was trained on): a regression floor
 
 
 def _logit(p: np.ndarray) -> np.ndarray:
