@@ -4,7 +4,9 @@ Runs ``teapluck-run --sim --scene DATASET`` for several seeds with each given
 vision model and tallies, per model, the attempts by outcome, the share of
 attempts whose jaws closed on a shoot (the rest fault with "closed on
 nothing": the target's picking point was not on a shoot's stem), and how
-often the camera's after-pluck check agreed with the simulated truth.
+often the camera's after-pluck check agreed with the simulated truth, and
+which runs ended before their attempts (for example no target left in view:
+the simulated world moves to the next tile only when few shoots are left).
 
     python benchmarks/sim_tiles.py [--models default,linear] [--seeds 1-6] [--plucks 20]
                                    [--dataset ../shared/data/tea_shoot]
@@ -73,16 +75,19 @@ def main() -> None:
     if not Path(a.dataset).is_dir():
         raise SystemExit(f"{a.dataset}: no such dataset folder")
     print(f"{'model':<28} {'attempts':>8} {'on shoot':>9} {'success':>8} {'incompl.':>8} {'fault':>6} "
-          f"{'camera verdict':>14}")
+          f"{'camera verdict':>14}  runs ended early")
     with tempfile.TemporaryDirectory() as scratch:
         tmp = a.keep or scratch
         Path(tmp).mkdir(parents=True, exist_ok=True)
         for model in a.models.split(","):
             counts: Counter = Counter()
             closed_empty = agree = verified = 0
+            early: Counter = Counter()
             for seed in _seeds(a.seeds):
                 attempts, summary = run_one(model, seed, a.plucks, a.dataset, Path(tmp))
                 counts.update(t["outcome"] for t in attempts)
+                if not str(summary.get("exit_reason", "")).startswith("completed"):
+                    early[summary.get("exit_reason", "?")] += 1
                 closed_empty += sum(1 for t in attempts if "closed on nothing" in t.get("detail", ""))
                 # the world's history has one entry per attempt that had a shoot at the finger
                 engaged = [t["outcome"] for t in attempts
@@ -95,7 +100,8 @@ def main() -> None:
             on = n - closed_empty - counts["no_target"]
             print(f"{Path(model).name:<28} {n:>8} {on / max(n, 1):>9.2f} {counts['success'] / max(n, 1):>8.2f} "
                   f"{counts['incomplete'] / max(n, 1):>8.2f} {counts['fault'] / max(n, 1):>6.2f} "
-                  f"{(f'{agree}/{verified}' if verified else '-'):>14}")
+                  f"{(f'{agree}/{verified}' if verified else '-'):>14}  "
+                  + (", ".join(f"{n} x {why}" for why, n in sorted(early.items())) or "none"))
 
 
 if __name__ == "__main__":
