@@ -16,7 +16,7 @@ import argparse
 import statistics
 from collections import Counter
 
-from teapluck.runtime.study.trial import TrialParams, _result, build_trial
+from teapluck.study.trial import TrialParams, _result, build_trial
 
 
 def trial(seed: int, params: TrialParams) -> tuple[float, float, str]:

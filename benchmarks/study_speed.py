@@ -14,8 +14,8 @@ import os
 import sys
 import time
 
-from teapluck.runtime.study import TrialParams
-from teapluck.runtime.study.runner import default_jobs, run_study
+from teapluck.study import TrialParams
+from teapluck.study.runner import default_jobs, run_study
 
 
 def main() -> int:

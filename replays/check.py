@@ -38,10 +38,11 @@ from teapluck.vocab.source import EventSource, SourceExhausted
 from teapluck.vocab.events import Event, EventFormatError, Timeout, event_from_dict
 from teapluck.runtime.foxglove import VIEWER_TOPICS
 from teapluck.runtime.machine import Plucker
-from teapluck.runtime.recorder import Recorder
+from teapluck.runtime.recorder import McapRecorder, Recorder
 from teapluck.vocab.topics import DEFAULT_INPUT_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS, SUMMARY_TOPIC, IMAGE_TOPIC
 from teapluck.replays.logfile import LogMessage, LogReader, open_log
 from teapluck.vocab.errors import LogError
+from teapluck.vocab.clock import ms
 
 INPUT_TOPIC_SET = set(INPUT_TOPICS.values()) | {DEFAULT_INPUT_TOPIC}
 NOT_COMPARED = {"error"}  # host I/O, not the machine
@@ -383,6 +384,7 @@ def check_model(meta: dict[str, Any], cfg: Config, path: Path) -> None:
     """Refuse (:class:`ModelChanged`, one line naming both) a log whose
     recorded vision model differs from the one its configuration builds here.
     A log that records none (older versions) is not refused."""
+    # imported when a log records its model: OpenCV and the models load only then
     from teapluck.vision.stage import identity_of
 
     logged = meta.get("vision_model")
@@ -410,8 +412,6 @@ def check_log(path: str | Path, config_overrides: dict[str, Any] | None = None, 
     :class:`ModelChanged` when the log's vision model is not the one this
     installation builds from its configuration, unless ``allow_model_change``
     (the machine replays from the logged detections either way)."""
-    from teapluck.vocab.clock import ms
-
     reader = open_log(path)
     parts, part_problems = split_parts(Path(path), reader.metadata)
     readers = [reader] if parts == [Path(path)] else [open_log(p) for p in parts]
@@ -456,8 +456,6 @@ def split_parts(path: Path, meta: dict[str, Any]) -> tuple[list[Path], list[str]
     log that was not split), and what is missing. A split log's parts are
     one run: the machine's state runs on from part to part, so ``--check``
     replays them together, whichever part it is given."""
-    from teapluck.runtime.recorder import McapRecorder
-
     if "part" not in meta:
         return [path], []
     first = meta.get("first_part")

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from teapluck.vocab.exits import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
+from teapluck.vocab.errors import LogError
 
 
 
@@ -108,7 +109,6 @@ class ProgressBar:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from teapluck.vocab.errors import LogError
 
     if args.what_if:  # `--what-if K=V LOG` reads LOG as a value: give it back
         args.logs += [w for w in args.what_if if "=" not in w]
@@ -165,8 +165,6 @@ def main(argv: list[str] | None = None) -> int:
 
 def expand_logs(items: list[str]) -> list[Path]:
     """Files as given; a folder becomes its ``*.mcap`` files in name order."""
-    from teapluck.vocab.errors import LogError
-
     out: list[Path] = []
     for item in items:
         p = Path(item)
@@ -192,6 +190,7 @@ def _warn(log: Path, problems: list[str]) -> None:
 
 # -- --check ------------------------------------------------------------------
 def _check(args: argparse.Namespace, logs: list[Path]) -> int:
+    # imported when used: --help and bad options answer before pyarrow and rerun load
     from teapluck.replays.check import check_many, summary_table
 
     results = []
@@ -217,6 +216,7 @@ def _check(args: argparse.Namespace, logs: list[Path]) -> int:
 
 # -- --summary ----------------------------------------------------------------
 def _summary(args: argparse.Namespace, logs: list[Path]) -> int:
+    # imported when used: --help and bad options answer before pyarrow and rerun load
     from teapluck.replays.summary import format_summary, summarize_log, summary_json
 
     sums = []
@@ -236,6 +236,7 @@ def _summary(args: argparse.Namespace, logs: list[Path]) -> int:
 
 # -- --what-if ----------------------------------------------------------------
 def _what_if(args: argparse.Namespace, logs: list[Path]) -> int:
+    # imported when used: --help and bad options answer before pyarrow and rerun load
     from teapluck.replays.whatif import WhatIfError, format_report, parse_overrides, what_if
 
     try:
@@ -264,6 +265,7 @@ def _what_if(args: argparse.Namespace, logs: list[Path]) -> int:
 
 # -- viewing ------------------------------------------------------------------
 def _view(args: argparse.Namespace, logs: list[Path]) -> int:
+    # imported when used: --help and bad options answer before pyarrow and rerun load
     from teapluck.replays.logfile import open_log
     from teapluck.replays import viewer
 
@@ -272,8 +274,10 @@ def _view(args: argparse.Namespace, logs: list[Path]) -> int:
     first_meta = open_log(logs[0]).metadata
     if args.save and not args.footer:
         viewer.quiet_footer_warning()  # before rerun is imported
+    # imported when used: --help and bad options answer before pyarrow and rerun load
     import rerun as rr
 
+    # imported when used: --help and bad options answer before pyarrow and rerun load
     from teapluck.replays.rerun_layout import force_axis_top, send_properties
     from teapluck.replays.rerun_view import FooterIndex, blueprint, log_to_rerun
 
@@ -340,6 +344,7 @@ def _view(args: argparse.Namespace, logs: list[Path]) -> int:
 def _finish_file(direct: Any, save: str | None) -> bool:
     """Close the ``--save`` file's writer (the file is complete only now);
     False, with the reason on stderr, if it could not be written."""
+    # imported when used: --help and bad options answer before pyarrow and rerun load
     from teapluck.replays.rrdfile import RrdWriteError
 
     if direct is None:

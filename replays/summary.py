@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from teapluck.replays.logfile import Progress, open_log
+from teapluck.runtime.machine import PHASES
 
 ATTEMPT, TRANSITION, SUMMARY = "/machine/attempt", "/machine/transition", "/run/summary"
 TABLE5 = (("clamp_broken", "clips broken"), ("slipping", "slipping"), ("incomplete", "incomplete"),
@@ -137,10 +138,6 @@ def format_summary(summaries: list[LogSummary]) -> str:
 
 
 def _ordered(stats: dict[str, Any]) -> list[str]:
-    try:
-        from teapluck.runtime.machine import PHASES
-    except ImportError:  # pragma: no cover
-        PHASES = []
     order = {f"cycle_{p}": i for i, p in enumerate(PHASES)}
     return sorted(stats, key=lambda k: (order.get(k, len(order)), list(stats).index(k)))
 

@@ -37,6 +37,8 @@ from teapluck.vocab.errors import LogError
 from teapluck.runtime.config import Config
 from teapluck.vocab.errors import ConfigError
 from teapluck.vocab.errors import ConfigError
+from teapluck.runtime.machine import choose_target
+from teapluck.vocab.targets import Target
 
 # key -> (states in which its detector is armed, how it fires)
 FORCE_KEYS: dict[str, tuple[tuple[str, ...], str]] = {
@@ -139,20 +141,17 @@ class WhatIfReport:
 
 
 def _targets(ts: Any) -> tuple:
-    from teapluck.vocab.targets import Target
-
     return tuple(t if isinstance(t, Target) else Target.from_dict(t) for t in ts)
 
 
 def _choice(ts: tuple) -> Any:
-    from teapluck.runtime.machine import choose_target
-
     return choose_target(ts) if ts else None
 
 
 def what_if(path: str | Path, overrides: dict[str, dict[str, Any]],
             progress: Progress | None = None) -> WhatIfReport:
     """Stream ``path`` once and answer for every override."""
+    # OpenCV and the vision models load only for a vision what-if
     import cv2
 
     from teapluck.vision.stage import VisionStage

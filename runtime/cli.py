@@ -19,6 +19,7 @@ from typing import Any
 from teapluck.runtime.config import REAL_FRAMES_MODEL, load_config
 from teapluck.vocab.errors import ConfigError
 from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, EXIT_USAGE, SIGNAL_EXIT
+from teapluck.vocab.events import StopRequest
 
 
 
@@ -69,6 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
 def parse_value(text: str) -> Any:
     """A --set value: TOML syntax for one value (numbers, true/false,
     quoted strings); a bare word is taken as a string."""
+    # imported when used: --help and bad options answer before cv2, numpy, mcap, rerun load
     from teapluck.runtime.config import tomllib
 
     try:
@@ -172,6 +174,7 @@ class _Status:
     def __call__(self, core: Any, machine: Any, camera: Any = None) -> None:
         if not self.on:
             return
+        # imported when used: --help and bad options answer before cv2, numpy, mcap, rerun load
         from teapluck.runtime.status import status_line
 
         line = status_line(core, machine, self.plucks, core.finger, camera)
@@ -187,6 +190,7 @@ class _Status:
 def _viewer_wrap(args: argparse.Namespace):
     if not args.view:
         return None
+    # imported when used: --help and bad options answer before cv2, numpy, mcap, rerun load
     from teapluck.runtime.live_view import LiveViewer, TeeRecorder, spawn_viewer
 
     rec = spawn_viewer()
@@ -205,8 +209,8 @@ def _report(result: Any, log: Path | None, args: argparse.Namespace) -> None:
 
 
 def _run_sim(cfg, log: Path | None, args: argparse.Namespace, early: list[int]) -> int:
-    from teapluck.drivers.tiles import SceneError
-    from teapluck.vocab.events import StopRequest
+    # imported when used: --help and bad options answer before cv2, numpy, mcap, rerun load
+    from teapluck.runtime.tiles import SceneError
     from teapluck.runtime.recorder import LogWriteError, RecorderError
     from teapluck.runtime.run import run_sim
 
@@ -247,8 +251,6 @@ def _run_sim(cfg, log: Path | None, args: argparse.Namespace, early: list[int]) 
 
 def _ask_operator(x_mm: float, y_mm: float, confirm: Any) -> None:
     """Manual positioner: the operator places the finger and presses Enter."""
-    import threading
-
     def wait() -> None:
         sys.stderr.write(f"\nplace the finger at x={x_mm:.1f} mm, y={y_mm:.1f} mm, then press Enter: ")
         sys.stderr.flush()
@@ -259,6 +261,7 @@ def _ask_operator(x_mm: float, y_mm: float, confirm: Any) -> None:
 
 
 def _run_port(cfg, log: Path | None, args: argparse.Namespace, early: list[int]) -> int:
+    # imported when used: --help and bad options answer before cv2, numpy, mcap, rerun load
     from teapluck.runtime.live import LiveError, run_live
     from teapluck.runtime.recorder import LogWriteError
 
@@ -291,6 +294,7 @@ def _run_port(cfg, log: Path | None, args: argparse.Namespace, early: list[int])
 
 
 def _list_ports() -> int:
+    # imported when used: --help and bad options answer before cv2, numpy, mcap, rerun load
     from teapluck.drivers.serial_finger import list_ports
 
     ports = list_ports()

@@ -29,6 +29,7 @@ from teapluck.vocab.events import (
     DeviceFault, Event, ForceSample, LinkLost, MotorStatus, Timeout,
 )
 from teapluck.vocab.source import EventSource, SourceExhausted
+from teapluck.drivers.finger import FingerError
 
 if TYPE_CHECKING:
     from teapluck.drivers.finger import Finger
@@ -173,8 +174,6 @@ class Core:
     def command(self, cmd: "Command") -> bool:
         """Record and send one finger command; False (and a ``link_lost``
         event for the machine) if it could not be sent."""
-        from teapluck.drivers.finger import FingerError
-
         self.record("command", cmd.to_dict())
         try:
             self.finger.send(cmd)

@@ -25,6 +25,8 @@ from __future__ import annotations
 from typing import Any, Iterator
 
 from teapluck.vocab.events import MOTORS, Detections, Event, ForceSample, MotorStatus
+from teapluck.vocab.topics import OUTPUT_TOPICS, SUMMARY_TOPIC
+from teapluck.runtime.geometry import CalibrationError, Homography
 
 ANNOTATIONS_TOPIC = "/camera/annotations"
 TARGET_TOPIC = "/camera/target"
@@ -87,8 +89,6 @@ class ViewerChannels:
     def __init__(self, metadata: dict[str, Any], offset_ns: int) -> None:
         from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
         from foxglove_schemas_protobuf.Log_pb2 import Log
-
-        from teapluck.vocab.topics import OUTPUT_TOPICS, SUMMARY_TOPIC# the recorder's module is loaded
 
         self._kinds = {v: k for k, v in OUTPUT_TOPICS.items()}
         self._summary_topic = SUMMARY_TOPIC
@@ -226,8 +226,6 @@ class ViewerChannels:
 
 def homography_from_config(cfg: dict[str, Any]) -> Any:
     """The configuration's camera-to-positioner homography, or ``None``."""
-    from teapluck.runtime.geometry import CalibrationError, Homography
-
     try:
         return Homography(cfg["positioner"]["homography"])
     except (KeyError, TypeError, ValueError, CalibrationError):

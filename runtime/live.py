@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-from teapluck.drivers.camera import Camera, CameraError
+from teapluck.drivers.camera import Camera, CameraError, ImageFolderCamera, OpenCVCamera, SyntheticCamera
 from teapluck.drivers.finger import Finger, FingerError
 from teapluck.drivers.positioner import Positioner
 from teapluck.vocab.clock import Clock, MonotonicClock, ms
@@ -37,6 +37,10 @@ from teapluck.runtime.vision_worker import VisionWorker
 from teapluck.vision.stage import VisionStage
 from teapluck.vocab.errors import TeapluckError
 from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, SIGNAL_EXIT
+from teapluck.drivers.scenes import Scene
+from teapluck.drivers.serial_finger import SerialFinger
+from teapluck.vocab.commands import SetCalibration
+import numpy as np
 
 class LiveError(TeapluckError):
     """A live run could not start (port, camera, log). ``signum``: the stop
@@ -127,10 +131,6 @@ class ManualPositioner(Positioner):
 
 
 def open_camera(cfg: Config, clock: Clock) -> Camera:
-    from teapluck.drivers.camera import ImageFolderCamera, OpenCVCamera, SyntheticCamera
-    from teapluck.drivers.scenes import Scene
-    import numpy as np
-
     c = cfg.camera
     if c.kind == "opencv":
         return OpenCVCamera(c.source or 0, clock, c.width, c.height, c.fps)
@@ -221,8 +221,6 @@ def _run_live(cfg: Config, log: Path | None, clock: MonotonicClock, source: Queu
         # camera cannot verify outcomes (recorded in the log's config)
         cfg.control.verify_with_camera = False
     if finger is None:
-        from teapluck.drivers.serial_finger import SerialFinger
-
         finger = SerialFinger(cfg.finger.port, clock, force_limit_n=cfg.control.overforce_n,
                               **cfg.finger.serial_options())
     try:
@@ -233,8 +231,6 @@ def _run_live(cfg: Config, log: Path | None, clock: MonotonicClock, source: Queu
             raise FingerError(str(e)) from e
         cal = cfg.calibration
         if cal.counts_per_newton > 0:  # the configuration's calibration wins over the device's
-            from teapluck.vocab.commands import SetCalibration
-
             finger.send(SetCalibration(cal.counts_per_newton, cal.zero_counts))
     except FingerError as e:
         finger.close()

@@ -15,7 +15,7 @@ from typing import Any, Callable
 import cv2
 import numpy as np
 
-from teapluck.drivers.camera import Frame
+from teapluck.drivers.camera import Frame, SyntheticCamera
 from teapluck.vocab.clock import VirtualClock, ms
 from teapluck.runtime.config import REAL_FRAMES_MODEL, Config, settle_clamp_stop
 from teapluck.runtime.core import Core
@@ -26,6 +26,13 @@ from teapluck.runtime.recorder import McapRecorder, NullRecorder, Recorder
 from teapluck.runtime.vision_worker import SimVision
 from teapluck.vision.stage import VisionStage
 from teapluck.vocab.targets import Target
+from teapluck.drivers.physics import FingerParams, StemDistribution
+from teapluck.drivers.scenes import Scene
+from teapluck.drivers.sim import PacedSource
+from teapluck.drivers.sim import SimFinger, SimPositioner, SimSource, SimWorld
+from teapluck.drivers.sim_faults import LINK_FAULTS, FaultyLink, fault_params
+from teapluck.runtime.tiles import TileSet
+import time
 
 
 def software_version() -> str:
@@ -115,18 +122,10 @@ def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None
     (for interrupts); the core may see it through a fault wrapper.
     ``stage``: the vision stage, if the caller built it already (default:
     from ``cfg.vision``, ``auto`` resolved for the scene). ``tiles``: the real tiles of ``sim.scene``, if the
-    caller loaded them (a :class:`~teapluck.drivers.tiles.TileSet`)."""
-    from teapluck.drivers.camera import SyntheticCamera
-    from teapluck.drivers.physics import FingerParams, StemDistribution
-    from teapluck.drivers.scenes import Scene
-    from teapluck.drivers.sim import SimFinger, SimPositioner, SimSource, SimWorld
-    from teapluck.drivers.sim_faults import LINK_FAULTS, FaultyLink, fault_params
-
+    caller loaded them (a :class:`~teapluck.runtime.tiles.TileSet`)."""
     rng = np.random.default_rng(cfg.sim.seed)
     cam, sim = cfg.camera, cfg.sim
     if sim.scene:  # real labelled tiles, the first one chosen by the seed
-        from teapluck.drivers.tiles import TileSet
-
         tiles = tiles or TileSet.load(sim.scene)
         scene: Any = tiles.scene(int(rng.integers(len(tiles))))
     else:
@@ -171,17 +170,11 @@ def run_sim(cfg: Config, log_path: str | Path | None, *, realtime: bool = False,
 
     ``on_status(core, machine)`` is called at most every ``status_period_s``
     of wall time (display only: it must not change anything)."""
-    import time
-
-    from teapluck.drivers.sim import PacedSource
-
     resolve_vision_model(cfg, real_frames=bool(cfg.sim.scene))
     stage = VisionStage.from_config(cfg.vision)  # before the log starts: it may import and compile (numba)
     settle_clamp_stop(cfg.control, cfg.sim.protocol)  # what "auto" becomes is part of the logged config
     tiles = None
     if cfg.sim.scene:  # before the log starts too: a bad scene is refused, and the frames' size logged
-        from teapluck.drivers.tiles import TileSet
-
         tiles = TileSet.load(cfg.sim.scene)
         cfg.camera.width, cfg.camera.height = tiles.size
     recorder: Recorder = (McapRecorder(log_path, run_metadata(cfg, "sim", metadata, stage), threaded=realtime,

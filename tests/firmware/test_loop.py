@@ -9,7 +9,7 @@ import sys
 
 from fwproc import FirmwareProcess
 from teapluck.replays.logfile import LogReader
-from teapluck.runtime.rig import cli as rig_cli
+from teapluck.rig import cli as rig_cli
 
 
 def test_teapluck_run_completes_plucks(firmware_exe, tmp_path) -> None:

@@ -12,7 +12,7 @@ from teapluck.runtime.config import settle_clamp_stop
 from teapluck.vocab.errors import ConfigError
 from teapluck.runtime.recorder import MemoryRecorder
 from teapluck.runtime.run import build_sim, run_sim
-from teapluck.runtime.study.trial import TrialParams, run_trial
+from teapluck.study.trial import TrialParams, run_trial
 
 
 def run(recorder=None, **sections):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from simhelpers import small_config
-from teapluck.drivers.tiles import SceneError, TileSet
+from teapluck.runtime.tiles import SceneError, TileSet
 from teapluck.vision.dataset import default_root, read_polygons
 
 DATA = default_root()

@@ -10,14 +10,14 @@ import pytest
 from teapluck.replays.check import check_log
 from teapluck.runtime.config import Config
 from teapluck.vocab.errors import ConfigError
-from teapluck.runtime.study import TrialParams, run_trial
-from teapluck.runtime.study import report
-from teapluck.runtime.study.cli import main as sim_main
-from teapluck.runtime.study.compare import run_comparison
-from teapluck.runtime.study.distributions import params_from_toml
-from teapluck.runtime.study.runner import run_conditions, run_study, trial_seeds
-from teapluck.runtime.study.stats import wilson
-from teapluck.runtime.study.trial import write_trial_log
+from teapluck.study import TrialParams, run_trial
+from teapluck.study import report
+from teapluck.study.cli import main as sim_main
+from teapluck.study.compare import run_comparison
+from teapluck.study.distributions import params_from_toml
+from teapluck.study.runner import run_conditions, run_study, trial_seeds
+from teapluck.study.stats import wilson
+from teapluck.study.trial import write_trial_log
 
 
 def test_wilson_matches_known_values():

@@ -32,7 +32,7 @@ from typing import Any
 from teapluck.drivers.physics import FingerParams, StemDistribution
 from teapluck.runtime.config import Config, read_toml
 from teapluck.vocab.errors import ConfigError
-from teapluck.runtime.study.trial import TrialParams
+from teapluck.study.trial import TrialParams
 
 RANGE_FIELDS = ("diameter_mm", "stiffness", "friction", "strength_per_mm", "crush_base")
 _TRIAL_FIELDS = {f.name for f in dataclasses.fields(TrialParams)} - {"stems", "overrides", "finger"}

@@ -22,7 +22,7 @@ from typing import Any, Callable, TextIO
 from teapluck.drivers.finger import FingerConnectError, FingerError
 from teapluck.runtime.config import Config, load_config
 from teapluck.vocab.errors import ConfigError
-from teapluck.runtime.rig.link import G, RigError
+from teapluck.rig.link import G, RigError
 from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, EXIT_USAGE
 
 PROG = "teapluck-rig"
@@ -134,9 +134,10 @@ def _say(out: TextIO) -> Callable[[str], None]:
 
 def _calibrate_force(args: argparse.Namespace, cfg: Config, out: TextIO, inp: TextIO,
                      hooks: dict[str, Any]) -> int:
-    from teapluck.runtime.rig.calibrate import (apply_calibration, format_result, parse_weights,
+    # imported when used: --help and bad options answer before numpy, OpenCV and pyserial load
+    from teapluck.rig.calibrate import (apply_calibration, format_result, parse_weights,
                                                  run_calibration, store_calibration)
-    from teapluck.runtime.rig.link import open_link
+    from teapluck.rig.link import open_link
 
     masses = parse_weights(args.weights)
     if args.samples < 2:
@@ -184,8 +185,9 @@ def _calibrate_force(args: argparse.Namespace, cfg: Config, out: TextIO, inp: Te
 # -- jog ----------------------------------------------------------------------------
 
 def _jog(args: argparse.Namespace, cfg: Config, out: TextIO, inp: TextIO) -> int:
-    from teapluck.runtime.rig.jog import Jogger, run_interactive
-    from teapluck.runtime.rig.link import SoftLimits, open_link
+    # imported when used: --help and bad options answer before numpy, OpenCV and pyserial load
+    from teapluck.rig.jog import Jogger, run_interactive
+    from teapluck.rig.link import SoftLimits, open_link
 
     if (args.mm is not None or args.steps is not None) and not args.motor:
         raise RigError("--mm/--steps need --motor (a_switch, a_pull, b_switch or lift)")
@@ -235,7 +237,8 @@ def _jog(args: argparse.Namespace, cfg: Config, out: TextIO, inp: TextIO) -> int
 # -- calibrate-camera -------------------------------------------------------------------
 
 def _calibrate_camera(args: argparse.Namespace, cfg: Config, out: TextIO) -> int:
-    from teapluck.runtime.rig.camera_cal import (fit_camera, format_result, read_pairs,
+    # imported when used: --help and bad options answer before numpy, OpenCV and pyserial load
+    from teapluck.rig.camera_cal import (fit_camera, format_result, read_pairs,
                                                   store_homography, write_markers)
 
     if not args.pairs and not args.frame:
@@ -272,8 +275,9 @@ def _calibrate_camera(args: argparse.Namespace, cfg: Config, out: TextIO) -> int
 def _selftest(args: argparse.Namespace, cfg: Config, out: TextIO) -> int:
     import time
 
+    # imported when used: --help and bad options answer before numpy, OpenCV and pyserial load
     from teapluck.runtime.recorder import RecorderError
-    from teapluck.runtime.rig.selftest import SelftestLimits, format_table, selftest_port
+    from teapluck.rig.selftest import SelftestLimits, format_table, selftest_port
 
     if args.seconds <= 0:
         raise RigError(f"--seconds: must be > 0, got {args.seconds}")

@@ -13,10 +13,10 @@ import json
 from pathlib import Path
 from typing import Any, Sequence
 
-from teapluck.runtime.study.compare import Comparison
-from teapluck.runtime.study.runner import TABLE5, ConditionResult
-from teapluck.runtime.study.stats import fmt_rate
-from teapluck.runtime.study.trial import TRUTH_OUTCOMES, TrialResult
+from teapluck.study.compare import Comparison
+from teapluck.study.runner import TABLE5, ConditionResult
+from teapluck.study.stats import fmt_rate
+from teapluck.study.trial import TRUTH_OUTCOMES, TrialResult
 
 CSV_FIELDS = ["condition"] + [f.name for f in dataclasses.fields(TrialResult)]
 COLUMN = {"success": "successful", "clamp_broken": "clips broken", "slipping": "slipping",

@@ -31,7 +31,7 @@ import numpy as np
 
 from teapluck.vocab.commands import SetCalibration, Tare
 from teapluck.runtime.config import Config, save_config
-from teapluck.runtime.rig.link import G, Link, RigError
+from teapluck.rig.link import G, Link, RigError
 
 PlaceWeight = Callable[[float, int, int], None]
 """``place_weight(mass_kg, index, count)``: return once ``mass_kg`` hangs on

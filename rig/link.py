@@ -15,12 +15,13 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from teapluck.drivers.finger import Finger
-from teapluck.vocab.commands import Command
-from teapluck.vocab.clock import Clock
+from teapluck.vocab.commands import Command, SetCalibration
+from teapluck.vocab.clock import Clock, MonotonicClock
 from teapluck.runtime.config import Config
 from teapluck.vocab.events import MOTORS, DeviceFault, Event, ForceSample, LinkLost, MotorStatus
 from teapluck.runtime.recorder import Recorder
 from teapluck.vocab.errors import DeviceError
+from teapluck.drivers.serial_finger import SerialFinger
 
 G = 9.80665  # standard gravity, m/s^2: a reference mass's weight in newtons
 
@@ -211,10 +212,6 @@ def open_link(port: str, cfg: Config, *, recorder: Recorder | None = None,
     ``port`` as a live run does (rates from ``cfg.finger``; the configured
     calibration sent when there is one). Raises
     :class:`~teapluck.drivers.finger.FingerConnectError` with what to do."""
-    from teapluck.vocab.commands import SetCalibration
-    from teapluck.drivers.serial_finger import SerialFinger
-    from teapluck.vocab.clock import MonotonicClock
-
     clock = clock or MonotonicClock()
     sink = RigSink(recorder)
     finger = SerialFinger(port, clock, **cfg.finger.serial_options())

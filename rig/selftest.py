@@ -35,7 +35,10 @@ import numpy as np
 from teapluck.drivers.finger import FingerError
 from teapluck.vocab.commands import EmergencyStop, Home, MoveTo
 from teapluck.vocab.events import MOTORS
-from teapluck.runtime.rig.link import Link, RigError, RigSink, SoftLimits, firmware_line, open_link
+from teapluck.rig.link import Link, RigError, RigSink, SoftLimits, firmware_line, open_link
+from teapluck.runtime.recorder import McapRecorder, Recorder
+from teapluck.runtime.run import run_metadata
+from teapluck.vocab.clock import MonotonicClock
 
 if TYPE_CHECKING:
     from teapluck.runtime.config import Config
@@ -310,10 +313,6 @@ def selftest_port(port: str, cfg: "Config", *, log: Path | None = None, seconds:
     """Connect, run the self-test, log it to MCAP (``log``), leave the finger
     safe (ESTOP on close). Raises FingerConnectError when it cannot connect,
     RecorderError when the log cannot be written."""
-    from teapluck.vocab.clock import MonotonicClock
-    from teapluck.runtime.recorder import McapRecorder, Recorder
-    from teapluck.runtime.run import run_metadata
-
     clock = MonotonicClock()
     recorder: Recorder | None = None
     if log is not None:

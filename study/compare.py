@@ -15,9 +15,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
-from teapluck.runtime.study.runner import ConditionResult, RunStats, run_conditions, trial_seeds
-from teapluck.runtime.study.stats import proportions, wilson
-from teapluck.runtime.study.trial import TRUTH_OUTCOMES, TrialParams
+from teapluck.study.runner import ConditionResult, RunStats, run_conditions, trial_seeds
+from teapluck.study.stats import proportions, wilson
+from teapluck.study.trial import TRUTH_OUTCOMES, TrialParams
 
 
 @dataclass(frozen=True)

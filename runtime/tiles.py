@@ -1,6 +1,6 @@
 """Scenes from labelled real canopy tiles, for the simulated rig.
 
-The synthetic cartoons of :mod:`.scenes` mean nothing to a learned model; a
+The synthetic cartoons of :mod:`teapluck.drivers.scenes` mean nothing to a learned model; a
 :class:`TileScene` shows the simulated camera a real tile instead. Each
 labelled shoot outline becomes a :class:`~teapluck.drivers.scenes.Shoot` of
 the world (the simulation draws its stem's physical properties as for any
@@ -28,6 +28,9 @@ import numpy as np
 
 from teapluck.drivers.camera import _quiet_opencv, _restore_opencv
 from teapluck.drivers.scenes import Shoot
+from teapluck.vision.dataset import (
+    IMAGE_EXT, DatasetError, Item, instance_masks, load_dataset, read_image, read_polygons,
+)
 from teapluck.vocab.errors import DataError
 
 STEM_OFFSET_PX = 2.0  # the picking point sits this far beyond the outline's stem end
@@ -61,8 +64,6 @@ class TileSet:
         """A folder of labelled tiles, or one tile; :class:`SceneError` for a
         missing path, a folder without labelled images, an unreadable image or
         label file."""
-        from teapluck.vision.dataset import DatasetError, IMAGE_EXT, load_dataset, read_polygons
-
         p = Path(path)
         if p.is_dir():
             try:
@@ -104,8 +105,6 @@ class TileSet:
     def scene(self, index: int, tries: int | None = None) -> "TileScene":
         """The scene of tile ``index`` (modulo the count); a tile without
         shoots is passed over for the next."""
-        from teapluck.vision.dataset import DatasetError, Item, instance_masks, read_image
-
         w, h = self.size
         for k in range(tries or len(self.tiles)):
             i = (index + k) % len(self.tiles)

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from teapluck.vocab.exits import EXIT_OK, EXIT_USAGE
+from teapluck.vocab.errors import ConfigError
 
 
 
@@ -51,7 +52,8 @@ def _add_run(p: argparse.ArgumentParser, trials: int) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from teapluck.runtime.study.compare import SWEEPS
+    # imported when used: --help and bad options answer before the simulation loads
+    from teapluck.study.compare import SWEEPS
 
     ap = argparse.ArgumentParser(prog="teapluck-sim", description=(
         "Monte Carlo runs of the real controller (core + plucking machine) against the simulated "
@@ -76,9 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def params_from_args(args: argparse.Namespace) -> Any:
     """Defaults <- study file <- flags."""
-    from teapluck.vocab.errors import ConfigError
-    from teapluck.runtime.study.distributions import check_stems, params_from_toml, parse_range
-    from teapluck.runtime.study.trial import TrialParams
+    # imported when used: --help and bad options answer before the simulation loads
+    from teapluck.study.distributions import check_stems, params_from_toml, parse_range
+    from teapluck.study.trial import TrialParams
 
     params = params_from_toml(args.stems) if args.stems else TrialParams()
     st: dict[str, Any] = {}
@@ -127,7 +129,6 @@ def _value(text: str) -> Any:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from teapluck.vocab.errors import ConfigError
 
     try:
         params = params_from_args(args)
@@ -151,8 +152,9 @@ def _progress(args: argparse.Namespace):
 
 
 def _study(args: argparse.Namespace, params: Any) -> int:
-    from teapluck.runtime.study import report
-    from teapluck.runtime.study.runner import run_study
+    # imported when used: --help and bad options answer before the simulation loads
+    from teapluck.study import report
+    from teapluck.study.runner import run_study
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -174,14 +176,14 @@ def _study(args: argparse.Namespace, params: Any) -> int:
 
 
 def _compare(args: argparse.Namespace, params: Any) -> int:
-    from teapluck.runtime.study import report
-    from teapluck.runtime.study.compare import SWEEPS, run_comparison
+    # imported when used: --help and bad options answer before the simulation loads
+    from teapluck.study import report
+    from teapluck.study.compare import SWEEPS, run_comparison
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     names = sorted(SWEEPS) if args.what == "all" else [args.what]
     if args.values and len(names) > 1:
-        from teapluck.vocab.errors import ConfigError
         raise ConfigError("--values: give one comparison, not 'all'")
     comps = []
     for name in names:
@@ -213,7 +215,8 @@ def _compare(args: argparse.Namespace, params: Any) -> int:
 
 
 def _plots(args: argparse.Namespace, out: Path, make) -> list[str]:
-    from teapluck.runtime.study import report
+    # imported when used: --help and bad options answer before the simulation loads
+    from teapluck.study import report
 
     if args.no_plots:
         return []
@@ -225,7 +228,8 @@ def _plots(args: argparse.Namespace, out: Path, make) -> list[str]:
 
 
 def _trial(args: argparse.Namespace, params: Any) -> int:
-    from teapluck.runtime.study.trial import run_trial, write_trial_log
+    # imported when used: --help and bad options answer before the simulation loads
+    from teapluck.study.trial import run_trial, write_trial_log
 
     res = write_trial_log(args.seed, params, args.log) if args.log else run_trial(args.seed, params)
     if args.json:

@@ -31,8 +31,11 @@ from teapluck.runtime.config import Config, settle_clamp_stop
 from teapluck.runtime.core import Core
 from teapluck.vocab.events import Detections, Start
 from teapluck.runtime.machine import Plucker
-from teapluck.runtime.recorder import NullRecorder, Recorder
+from teapluck.runtime.recorder import McapRecorder, NullRecorder, Recorder
 from teapluck.vocab.targets import Target
+from teapluck.drivers.scenes import Scene, Shoot
+from teapluck.drivers.sim import SimFinger, SimPositioner, SimSource, SimWorld
+from teapluck.runtime.run import run_metadata
 
 TRUTH_OUTCOMES = ("success", "clamp_broken", "slipping", "incomplete", "not_plucked", "no_stem")
 """The physical model's outcomes (:attr:`StemState.outcome`): Table 5's four
@@ -175,9 +178,6 @@ def build_trial(seed: int, params: TrialParams,
     by :func:`run_trial` and by :func:`write_trial_log`, so the logged trial
     is the same trial.
     """
-    from teapluck.drivers.scenes import Scene, Shoot
-    from teapluck.drivers.sim import SimFinger, SimPositioner, SimSource, SimWorld
-
     cfg = params.config()
     rng = np.random.default_rng(seed)
     px, py = _PICK_PX
@@ -232,9 +232,6 @@ def _result(seed: int, core: Core, machine: Plucker, world: Any, reason: str) ->
 def write_trial_log(seed: int, params: TrialParams, path: str | Path) -> TrialResult:
     """Re-run one trial with the real :class:`McapRecorder`; the log replays
     with ``teapluck-replay --check`` like any run's."""
-    from teapluck.runtime.recorder import McapRecorder
-    from teapluck.runtime.run import run_metadata
-
     cfg = params.config()
     cfg.sim.seed = seed  # for the metadata only: a trial draws everything from its seed
     extra = {"trial_seed": seed, "trial_params": params.to_dict()}

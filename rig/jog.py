@@ -9,7 +9,7 @@ little, checks the device's STATUS moved the same sign by about the same
 amount, and (with a ``confirm`` callback) asks the operator whether the
 gripper did what it should.
 
-Every move is checked against :class:`~teapluck.runtime.rig.link.SoftLimits`
+Every move is checked against :class:`~teapluck.rig.link.SoftLimits`
 first and refused with the limit named: a jog must never press the jaws
 together or run the mandrel off its travel.
 
@@ -34,8 +34,8 @@ from typing import Callable, Iterable
 from teapluck.drivers.finger import FingerError
 from teapluck.vocab.commands import EmergencyStop, Home, MoveTo, SyncPull, Tare
 from teapluck.vocab.events import MOTORS
-from teapluck.runtime.rig.link import Link, RigError, SoftLimits
-from teapluck.runtime.rig.selftest import wait_fresh_status, wait_position
+from teapluck.rig.link import Link, RigError, SoftLimits
+from teapluck.rig.selftest import wait_fresh_status, wait_position
 
 ALIASES = {"a": "a_switch", "p": "a_pull", "b": "b_switch", "l": "lift", "a_switch": "a_switch",
            "a_pull": "a_pull", "b_switch": "b_switch", "lift": "lift"}

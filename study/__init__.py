@@ -8,12 +8,12 @@ design parameter over the same stems; ``teapluck-sim`` (:mod:`.cli`) is the
 command line. ``docs/study.md`` has the model, the results and how to hand a
 larger study to Ray or Dask.
 """
-from teapluck.runtime.study.compare import SWEEPS, Comparison, run_comparison
-from teapluck.runtime.study.runner import (
+from teapluck.study.compare import SWEEPS, Comparison, run_comparison
+from teapluck.study.runner import (
     ConditionResult, run_conditions, run_study, run_trials, trial_seeds,
 )
-from teapluck.runtime.study.stats import wilson
-from teapluck.runtime.study.trial import (
+from teapluck.study.stats import wilson
+from teapluck.study.trial import (
     TRUTH_OUTCOMES, TrialParams, TrialResult, run_trial, write_trial_log,
 )
 
