@@ -17,10 +17,10 @@ from pathlib import Path
 from typing import Any
 
 from teapluck.runtime.config import REAL_FRAMES_MODEL, load_config
+from teapluck.runtime.signals import on_stop_signals, signal_name
 from teapluck.vocab.errors import ConfigError
-from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, EXIT_USAGE, SIGNAL_EXIT
 from teapluck.vocab.events import StopRequest
-
+from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, EXIT_USAGE, SIGNAL_EXIT
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -117,23 +117,12 @@ def format_table(attempts: list[dict[str, Any]], summary: dict[str, Any]) -> str
     return "\n".join(rows)
 
 
-def _catch_early_signals() -> tuple[list[int], dict[int, Any]]:
-    """Note stop signals from the very start, before the run's own handlers
-    are in place (imports, vision compile, connecting); the run honours them."""
-    early: list[int] = []
-    old: dict[int, Any] = {}
-    if threading.current_thread() is threading.main_thread():
-        old = {s: signal.signal(s, lambda signum, frame: early.append(signum)) for s in SIGNAL_EXIT}
-    return early, old
-
-
 def main(argv: list[str] | None = None) -> int:
-    early, old = _catch_early_signals()
-    try:
+    # stop signals are noted from the very start, before the run's own handlers are in
+    # place (imports, vision compile, connecting); the run honours them
+    early: list[int] = []
+    with on_stop_signals(early.append):
         return _main(argv, early)
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
 
 
 def _main(argv: list[str] | None, early: list[int]) -> int:
@@ -210,29 +199,29 @@ def _report(result: Any, log: Path | None, args: argparse.Namespace) -> None:
 
 def _run_sim(cfg, log: Path | None, args: argparse.Namespace, early: list[int]) -> int:
     # imported when used: --help and bad options answer before cv2, numpy, mcap, rerun load
-    from teapluck.runtime.tiles import SceneError
     from teapluck.runtime.recorder import LogWriteError, RecorderError
     from teapluck.runtime.run import run_sim
+    from teapluck.runtime.tiles import SceneError
 
     got_signal: list[int] = early  # caught since main() began
     holder: dict[str, Any] = {}
 
-    def on_signal(signum: int, frame: Any) -> None:
+    def on_signal(signum: int) -> None:
         got_signal.append(signum)
         src = holder.get("source")
         if src is not None:
-            src.interrupt = StopRequest(src.t_ns, signal.Signals(signum).name)
+            src.interrupt = StopRequest(src.t_ns, signal_name(signum))
 
     def on_source(src: Any) -> None:
         holder["source"] = src
         if got_signal:  # came while the run was being built: its first step is the stop
-            src.interrupt = StopRequest(src.t_ns, signal.Signals(got_signal[0]).name)
+            src.interrupt = StopRequest(src.t_ns, signal_name(got_signal[0]))
 
     status = _Status(args, cfg.run.plucks)
-    old = {s: signal.signal(s, on_signal) for s in SIGNAL_EXIT}
     try:
-        result = run_sim(cfg, log, realtime=args.realtime, recorder_wrap=_viewer_wrap(args),
-                         on_source=on_source, on_status=status, overwrite=args.overwrite)
+        with on_stop_signals(on_signal):
+            result = run_sim(cfg, log, realtime=args.realtime, recorder_wrap=_viewer_wrap(args),
+                             on_source=on_source, on_status=status, overwrite=args.overwrite)
     except LogWriteError as e:  # the run was stopped safely when the log could not be written
         print(f"teapluck-run: {e}", file=sys.stderr)
         return EXIT_FAIL
@@ -240,8 +229,6 @@ def _run_sim(cfg, log: Path | None, args: argparse.Namespace, early: list[int]) 
         print(f"teapluck-run: {e}", file=sys.stderr)
         return EXIT_USAGE
     finally:
-        for s, h in old.items():
-            signal.signal(s, h)
         status.done()
     _report(result, log, args)
     if got_signal:

@@ -21,21 +21,40 @@ from __future__ import annotations
 
 import math
 import queue
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING, Any, Callable, Protocol
 
-from teapluck.vocab.clock import Clock
+from teapluck.drivers.finger import FingerError
 from teapluck.runtime.detectors import Detector
+from teapluck.vocab.clock import Clock
 from teapluck.vocab.events import (
-    DeviceFault, Event, ForceSample, LinkLost, MotorStatus, Timeout,
+    Event,
+    ForceSample,
+    LinkLost,
+    MotorStatus,
+    Timeout,
 )
 from teapluck.vocab.source import EventSource, SourceExhausted
-from teapluck.drivers.finger import FingerError
 
 if TYPE_CHECKING:
     from teapluck.drivers.finger import Finger
-    from teapluck.vocab.commands import Command
     from teapluck.drivers.positioner import Positioner
     from teapluck.runtime.recorder import Recorder
+    from teapluck.vocab.commands import Command
+
+
+class Machine(Protocol):
+    """What the core drives: the plucking machine
+    (:class:`teapluck.runtime.machine.Plucker`) or anything that reacts to
+    the same three calls."""
+
+    def on_event(self, ev: Event) -> None:
+        """An input event that is not a reading for the detectors."""
+
+    def on_timeout(self, name: str) -> None:
+        """The deadline ``name`` armed by the machine has passed."""
+
+    def on_detector(self, name: str, trigger: str) -> None:
+        """Detector ``name`` raised machine trigger ``trigger``."""
 
 
 class QueueSource(EventSource):
@@ -89,11 +108,11 @@ class Core:
         self.last_motors: MotorStatus | None = None
         self.finished = False
         self.exit_reason = ""
-        self._machine: Any = None
+        self._machine: Machine | None = None
         self._listeners: list[Callable[[Event], None]] = []
 
     # -- wiring ------------------------------------------------------------
-    def attach(self, machine: Any) -> None:
+    def attach(self, machine: Machine) -> None:
         self._machine = machine
 
     def add_listener(self, fn: Callable[[Event], None]) -> None:
@@ -125,6 +144,7 @@ class Core:
         for fn in self._listeners:
             fn(ev)
         m = self._machine
+        assert m is not None, "no machine attached"
         if isinstance(ev, ForceSample):
             if not math.isfinite(ev.newtons):  # NaN/inf from the device: a device fault, never a reading
                 m.on_event(ev)
@@ -132,10 +152,10 @@ class Core:
             self.last_force = ev
             if self.stale_after_ns is not None and "sensor_stale" in self.deadlines:
                 self.deadlines["sensor_stale"] = ev.t_ns + self.stale_after_ns
-            self._run_detectors(ev)
+            self._run_detectors(ev, m)
         elif isinstance(ev, MotorStatus):
             self.last_motors = ev
-            self._run_detectors(ev)
+            self._run_detectors(ev, m)
         elif isinstance(ev, Timeout):
             due = self.deadlines.get(ev.name)
             if due is not None and due <= ev.t_ns:
@@ -144,7 +164,7 @@ class Core:
         else:
             m.on_event(ev)
 
-    def _run_detectors(self, ev: Event) -> None:
+    def _run_detectors(self, ev: Event, m: Machine) -> None:
         if not self.detectors:
             return
         if self._det_items is None:  # snapshot, rebuilt only when the set changes
@@ -156,7 +176,7 @@ class Core:
                     self._det_items = None
                 self.record("detector", {"detector": name, "trigger": det.trigger,
                                          "value": round(det.value, 9)})
-                self._machine.on_detector(name, det.trigger)
+                m.on_detector(name, det.trigger)
                 if self._det_items is None:
                     return  # the machine re-armed: the old set no longer applies to this event
 
@@ -219,4 +239,4 @@ class Core:
         self.exit_reason = reason
 
 
-__all__ = ["Core", "QueueSource"]
+__all__ = ["Core", "Machine", "QueueSource"]

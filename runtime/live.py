@@ -15,32 +15,34 @@ from __future__ import annotations
 
 import gc
 import math
-import signal
 import sys
 import threading
 import time
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any, Callable
+
+import numpy as np
 
 from teapluck.drivers.camera import Camera, CameraError, ImageFolderCamera, OpenCVCamera, SyntheticCamera
 from teapluck.drivers.finger import Finger, FingerError
 from teapluck.drivers.positioner import Positioner
-from teapluck.vocab.clock import Clock, MonotonicClock, ms
-from teapluck.runtime.config import Config, settle_clamp_stop
-from teapluck.vocab.errors import ConfigError
-from teapluck.runtime.core import Core, QueueSource
-from teapluck.vocab.events import PositionerArrived, Start, StopRequest
-from teapluck.runtime.machine import Plucker
-from teapluck.runtime.recorder import McapRecorder, NullRecorder, Recorder
-from teapluck.runtime.run import FramePipeline, RunResult, looking, resolve_vision_model, run_metadata
-from teapluck.runtime.vision_worker import VisionWorker
-from teapluck.vision.stage import VisionStage
-from teapluck.vocab.errors import TeapluckError
-from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, SIGNAL_EXIT
 from teapluck.drivers.scenes import Scene
 from teapluck.drivers.serial_finger import SerialFinger
+from teapluck.runtime.assemble import assemble
+from teapluck.runtime.config import Config, settle_clamp_stop
+from teapluck.runtime.core import QueueSource
+from teapluck.runtime.recorder import McapRecorder, NullRecorder, Recorder
+from teapluck.runtime.run import FramePipeline, RunResult, looking, resolve_vision_model, run_metadata
+from teapluck.runtime.signals import on_stop_signals, signal_name
+from teapluck.runtime.vision_worker import VisionWorker
+from teapluck.vision.stage import VisionStage
+from teapluck.vocab.clock import Clock, MonotonicClock
 from teapluck.vocab.commands import SetCalibration
-import numpy as np
+from teapluck.vocab.errors import ConfigError, TeapluckError
+from teapluck.vocab.events import PositionerArrived, Start, StopRequest
+from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, SIGNAL_EXIT
+
 
 class LiveError(TeapluckError):
     """A live run could not start (port, camera, log). ``signum``: the stop
@@ -184,27 +186,22 @@ def run_live(cfg: Config, log: Path | None, *, finger: Finger | None = None,
     clock = clock or MonotonicClock()
     source = QueueSource(clock)
     got: list[int] = []
-    old_handlers: dict[int, Any] = {}
 
-    def on_signal(signum: int, frame: Any = None) -> None:
+    def on_signal(signum: int) -> None:
         got.append(signum)
-        source.put(StopRequest(clock.now_ns(), signal.Signals(signum).name))
+        source.put(StopRequest(clock.now_ns(), signal_name(signum)))
 
-    if install_signals and threading.current_thread() is threading.main_thread():
-        old_handlers = {sg: signal.signal(sg, on_signal) for sg in SIGNAL_EXIT}
-    for sg in pending_signals:
-        on_signal(sg)
-    try:
-        return _run_live(cfg, log, clock, source, got, finger=finger, camera=camera,
-                         positioner_ask=positioner_ask, on_status=on_status,
-                         status_period_s=status_period_s, stop_event=stop_event,
-                         recorder_wrap=recorder_wrap, stage=stage, overwrite=overwrite)
-    except LiveError as e:
-        e.signum = got[0] if got else None
-        raise
-    finally:
-        for sg, h in old_handlers.items():
-            signal.signal(sg, h)
+    with on_stop_signals(on_signal) if install_signals else nullcontext():
+        for sg in pending_signals:
+            on_signal(sg)
+        try:
+            return _run_live(cfg, log, clock, source, got, finger=finger, camera=camera,
+                             positioner_ask=positioner_ask, on_status=on_status,
+                             status_period_s=status_period_s, stop_event=stop_event,
+                             recorder_wrap=recorder_wrap, stage=stage, overwrite=overwrite)
+        except LiveError as e:
+            e.signum = got[0] if got else None
+            raise
 
 
 def _run_live(cfg: Config, log: Path | None, clock: MonotonicClock, source: QueueSource, got: list[int], *,
@@ -262,8 +259,7 @@ def _run_live(cfg: Config, log: Path | None, clock: MonotonicClock, source: Queu
             positioner = ManualPositioner(source, clock, positioner_ask)
         else:
             positioner = TravelPositioner(source, clock, cfg.positioner.speed_mm_s)
-        core = Core(source, finger, positioner, recorder, stale_after_ns=ms(cfg.timeouts.sensor_stale_ms))
-        machine = Plucker(core, cfg)
+        core, machine = assemble(cfg, source, finger, positioner, recorder)
         pipeline = FramePipeline(stage, recorder, cfg.camera.encoding, cfg.camera.jpeg_quality)
         worker = pipeline.vision = VisionWorker(pipeline.analyse, source.put, clock, looking(machine)).start()
         cam_thread = CameraThread(camera, pipeline).start()

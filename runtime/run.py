@@ -7,6 +7,7 @@ its log and leaves the finger safe, whatever ends it.
 from __future__ import annotations
 
 import platform
+import time
 from dataclasses import dataclass, field
 from importlib import metadata as _md
 from pathlib import Path
@@ -16,23 +17,22 @@ import cv2
 import numpy as np
 
 from teapluck.drivers.camera import Frame, SyntheticCamera
-from teapluck.vocab.clock import VirtualClock, ms
-from teapluck.runtime.config import REAL_FRAMES_MODEL, Config, settle_clamp_stop
-from teapluck.runtime.core import Core
-from teapluck.vocab.source import EventSource
-from teapluck.vocab.events import Start, StopRequest
-from teapluck.runtime.machine import Plucker
-from teapluck.runtime.recorder import McapRecorder, NullRecorder, Recorder
-from teapluck.runtime.vision_worker import SimVision
-from teapluck.vision.stage import VisionStage
-from teapluck.vocab.targets import Target
 from teapluck.drivers.physics import FingerParams, StemDistribution
 from teapluck.drivers.scenes import Scene
-from teapluck.drivers.sim import PacedSource
-from teapluck.drivers.sim import SimFinger, SimPositioner, SimSource, SimWorld
+from teapluck.drivers.sim import PacedSource, SimSource, SimWorld
 from teapluck.drivers.sim_faults import LINK_FAULTS, FaultyLink, fault_params
+from teapluck.runtime.assemble import assemble, sim_hardware
+from teapluck.runtime.config import REAL_FRAMES_MODEL, Config, settle_clamp_stop
+from teapluck.runtime.core import Core
+from teapluck.runtime.machine import Plucker
+from teapluck.runtime.recorder import McapRecorder, NullRecorder, Recorder
 from teapluck.runtime.tiles import TileSet
-import time
+from teapluck.runtime.vision_worker import SimVision
+from teapluck.vision.stage import VisionStage
+from teapluck.vocab.clock import VirtualClock, ms
+from teapluck.vocab.events import Start, StopRequest
+from teapluck.vocab.source import EventSource
+from teapluck.vocab.targets import Target
 
 
 def software_version() -> str:
@@ -135,9 +135,7 @@ def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None
     params, stems, tol = fault_params(sim.fault, sim.fault_at_s, params, StemDistribution())
     world = SimWorld(rng, scene, params, stems, grip_tolerance_mm=tol, new_bush_below=sim.new_bush_below)
     settle_clamp_stop(cfg.control, sim.protocol)
-    finger = SimFinger(world, cfg.finger.force_rate_hz, protocol=sim.protocol,
-                       force_limit_n=cfg.control.overforce_n)
-    positioner = SimPositioner(world, cfg.positioner.speed_mm_s)
+    finger, positioner = sim_hardware(cfg, world)
     camera = SyntheticCamera(scene, np.random.default_rng(rng.integers(2**63)))
     if stage is None:
         resolve_vision_model(cfg, real_frames=bool(sim.scene))
@@ -151,9 +149,7 @@ def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None
     if sim.fault in LINK_FAULTS:
         link = FaultyLink(sim.fault, sim.fault_at_s)
         core_source, core_finger = link.source(source), link.finger(finger)
-    core = Core(core_source, core_finger, positioner, recorder,
-                stale_after_ns=ms(cfg.timeouts.sensor_stale_ms))
-    machine = Plucker(core, cfg)
+    core, machine = assemble(cfg, core_source, core_finger, positioner, recorder)
     vision.wanted = looking(machine)
     finger.connect(None)
     return core, machine, source, world

@@ -26,16 +26,17 @@ from typing import Any
 import numpy as np
 
 from teapluck.drivers.physics import FingerParams, StemDistribution
-from teapluck.vocab.clock import ms
-from teapluck.runtime.config import Config, settle_clamp_stop
+from teapluck.drivers.scenes import Scene, Shoot
+from teapluck.drivers.sim import SimSource, SimWorld
+from teapluck.runtime.assemble import assemble, sim_hardware
+from teapluck.runtime.config import Config, ControlConfig, SimConfig, settle_clamp_stop
 from teapluck.runtime.core import Core
-from teapluck.vocab.events import Detections, Start
 from teapluck.runtime.machine import Plucker
 from teapluck.runtime.recorder import McapRecorder, NullRecorder, Recorder
-from teapluck.vocab.targets import Target
-from teapluck.drivers.scenes import Scene, Shoot
-from teapluck.drivers.sim import SimFinger, SimPositioner, SimSource, SimWorld
 from teapluck.runtime.run import run_metadata
+from teapluck.vocab.clock import ms
+from teapluck.vocab.events import Detections, Start
+from teapluck.vocab.targets import Target
 
 TRUTH_OUTCOMES = ("success", "clamp_broken", "slipping", "incomplete", "not_plucked", "no_stem")
 """The physical model's outcomes (:attr:`StemState.outcome`): Table 5's four
@@ -59,11 +60,12 @@ class TrialParams:
     """
 
     stems: StemDistribution = field(default_factory=StemDistribution)
-    clamp_mode: str = "force"  # "force" (this paper) | "stroke" (preset stroke, earlier design)
-    stroke_gap_mm: float = 1.2
-    clamp_force_n: float = 4.0
-    slow_close_mm_s: float = 2.0
-    noise_n: float = 0.01  # force-sensor white noise, 1 sigma, N
+    # the controller's defaults are the configuration's
+    clamp_mode: str = ControlConfig.clamp_mode  # "force" (this paper) | "stroke" (preset stroke, earlier design)
+    stroke_gap_mm: float = ControlConfig.stroke_gap_mm
+    clamp_force_n: float = ControlConfig.clamp_force_n
+    slow_close_mm_s: float = ControlConfig.slow_close_mm_s
+    noise_n: float = SimConfig.force_noise_n  # force-sensor white noise, 1 sigma, N
     latency_ms: float = 0.0  # command latency host -> motors
     # the simulated finger's protocol version: 1, the host stops the clamp (the study's
     # figures in docs/study.md); 2, the device does (the guarded close)
@@ -187,16 +189,11 @@ def build_trial(seed: int, params: TrialParams,
     if params.finger:
         fp = dataclasses.replace(fp, **dict(params.finger))
     world = SimWorld(rng, scene, fp, params.stems, mm_per_px=_MM_PER_PX)
-    finger = SimFinger(world, cfg.finger.force_rate_hz,
-                       command_latency_ns=ms(params.latency_ms), protocol=cfg.sim.protocol,
-                       force_limit_n=cfg.control.overforce_n)
-    positioner = SimPositioner(world, cfg.positioner.speed_mm_s)
+    finger, positioner = sim_hardware(cfg, world, command_latency_ns=ms(params.latency_ms))
     positioner.pos = (px * _MM_PER_PX, py * _MM_PER_PX)
     camera = _TrialCamera(scene)
     source = SimSource(world, finger, positioner, camera, cfg.camera.fps, camera.detections)
-    core = Core(source, finger, positioner, recorder or NullRecorder(),
-                stale_after_ns=ms(cfg.timeouts.sensor_stale_ms))
-    machine = Plucker(core, cfg)
+    core, machine = assemble(cfg, source, finger, positioner, recorder or NullRecorder())
     finger.connect(None)
     source.inject(Start(0))
     return core, machine, world

@@ -1,4 +1,4 @@
-"""The plucking study (issue 7): trials, statistics, reproducibility, the
+"""The plucking study: trials, statistics, reproducibility, the
 preset-stroke claim, trial logs and the CLI."""
 from __future__ import annotations
 
@@ -9,15 +9,14 @@ import pytest
 
 from teapluck.replays.check import check_log
 from teapluck.runtime.config import Config
-from teapluck.vocab.errors import ConfigError
-from teapluck.study import TrialParams, run_trial
-from teapluck.study import report
+from teapluck.study import TrialParams, report, run_trial
 from teapluck.study.cli import main as sim_main
 from teapluck.study.compare import run_comparison
 from teapluck.study.distributions import params_from_toml
 from teapluck.study.runner import run_conditions, run_study, trial_seeds
 from teapluck.study.stats import wilson
 from teapluck.study.trial import write_trial_log
+from teapluck.vocab.errors import ConfigError
 
 
 def test_wilson_matches_known_values():
@@ -149,3 +148,12 @@ def test_stroke_mode_is_a_config_option():
     cfg.control.clamp_mode = "preset"
     with pytest.raises(ConfigError, match="clamp_mode"):
         cfg.check()
+
+
+def test_trial_params_take_their_defaults_from_the_config() -> None:
+    from teapluck.runtime.config import ControlConfig, SimConfig
+
+    t, c = TrialParams(), ControlConfig()
+    assert (t.clamp_mode, t.stroke_gap_mm, t.clamp_force_n, t.slow_close_mm_s) == \
+        (c.clamp_mode, c.stroke_gap_mm, c.clamp_force_n, c.slow_close_mm_s)
+    assert t.noise_n == SimConfig().force_noise_n
