@@ -38,7 +38,7 @@ Usage::
     python benchmarks/replay_convert.py --no-footer          # without Rerun's chunk manifest
     python benchmarks/replay_convert.py --cache cold         # each log evicted from the page cache first
 
-Goals (issue 6): >= 100x real time for a 10-minute log; peak RSS < 1 GB, and no
+Goals: >= 100x real time for a 10-minute log; peak RSS < 1 GB, and no
 higher for 60 minutes than for 10.
 """
 from __future__ import annotations
@@ -79,8 +79,8 @@ def _frames(n: int = FPS) -> list[bytes]:
 def synthesise(path: Path, minutes: float) -> dict:
     """Write a ``minutes``-long log to ``path``; returns its vital statistics."""
     from teapluck.runtime.config import Config
-    from teapluck.vocab.events import Detections, ForceSample, MotorState, MotorStatus
     from teapluck.runtime.recorder import McapRecorder
+    from teapluck.vocab.events import Detections, ForceSample, MotorState, MotorStatus
     from teapluck.vocab.targets import Target
 
     cfg = Config()

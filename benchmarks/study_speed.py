@@ -2,8 +2,8 @@
 
 Runs the same 1,000 trials twice in one process: once in-process with one job
 (the baseline), once over all CPUs (process pool, chunked), checks that both
-give identical results, and prints wall time and trials/s for each. Goal
-(issue 7): <= 60 s for 1,000 trials on a 2-core machine.
+give identical results, and prints wall time and trials/s for each. Goal:
+<= 60 s for 1,000 trials on a 2-core machine.
 
     python benchmarks/study_speed.py [--trials 1000] [--jobs J] [--skip-baseline]
 """

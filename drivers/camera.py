@@ -1,7 +1,7 @@
 """Cameras behind one interface.
 
 A camera yields :class:`Frame` objects: BGR uint8 images stamped on the core's
-clock. Live cameras (issue 4 adds OpenCV and image-folder cameras) run on a
+clock. Live cameras (OpenCV and image-folder cameras) run on a
 thread of their own and keep only the newest frame, counting drops; the
 synthetic camera renders a :class:`~teapluck.drivers.scenes.Scene` and is
 stepped by the simulation in virtual time.
@@ -97,7 +97,7 @@ class SyntheticCamera(Camera):
         return f
 
 
-# -- live cameras (issue 4) ------------------------------------------------------
+# -- live cameras ---------------------------------------------------------------
 
 _IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 

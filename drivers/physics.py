@@ -88,7 +88,7 @@ class Stem:
 
 @dataclass(frozen=True)
 class StemDistribution:
-    """Where stems come from: ranges of the uniform draws (issue 4: 0.8-2.5 mm)."""
+    """Where stems come from: ranges of the uniform draws (diameters 0.8-2.5 mm)."""
 
     diameter_mm: tuple[float, float] = (0.8, 2.5)
     stiffness: tuple[float, float] = (18.0, 32.0)

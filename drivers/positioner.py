@@ -12,10 +12,6 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 
 
-class PositionerError(Exception):
-    """The positioner refused a move or lost its position."""
-
-
 class Positioner(ABC):
     @abstractmethod
     def move_to(self, x_mm: float, y_mm: float, t_ns: int) -> None:

@@ -16,8 +16,8 @@ sink, the same command semantics. Threads:
   so a host that hangs makes the device safe on its own. The reader sends
   one too when it finds the link that quiet: in one Python
   process with camera and vision threads, a thread that sleeps 25 ms can wait
-  a long time for the interpreter lock on a loaded machine (host silences of
-  200+ ms were measured with the heartbeat thread alone), while the reader,
+  a long time for the interpreter lock on a loaded machine (measured:
+  ``benchmarks/README.md``), while the reader,
   woken by every force frame, runs all the time -- and a reader that is
   starved too means stale force, which the core already faults on.
 
@@ -47,18 +47,35 @@ import serial
 import serial.tools.list_ports
 
 from teapluck.drivers import protocol as P
+from teapluck.drivers.finger import EventSink, Finger, FingerCommandError, FingerConnectError
 from teapluck.drivers.link_guard import RESTART_BACK_US, TypedDecoder, check_hello_limits, check_url
 from teapluck.drivers.port_lock import PortInUse, PortLock
-from teapluck.vocab.faults import DEVICE_FAULTS
-from teapluck.drivers.finger import EventSink, Finger, FingerCommandError, FingerConnectError
-from teapluck.vocab.commands import (
-    ClearFault, Command, EmergencyStop, GuardedClose, Home, MoveTo, SetCalibration, SetForceLimit, SetRate,
-    Stop, SyncPull, Tare, Velocity,
-)
 from teapluck.vocab.clock import Clock
-from teapluck.vocab.events import (
-    MOTORS, DeviceFault, ForceSample, GuardDone, LinkLost, MotorState, MotorStatus,
+from teapluck.vocab.commands import (
+    ClearFault,
+    Command,
+    EmergencyStop,
+    GuardedClose,
+    Home,
+    MoveTo,
+    SetCalibration,
+    SetForceLimit,
+    SetRate,
+    Stop,
+    SyncPull,
+    Tare,
+    Velocity,
 )
+from teapluck.vocab.events import (
+    MOTORS,
+    DeviceFault,
+    ForceSample,
+    GuardDone,
+    LinkLost,
+    MotorState,
+    MotorStatus,
+)
+from teapluck.vocab.faults import DEVICE_FAULTS
 
 DIALOUT_HINT = ("add your user to the dialout group: `sudo usermod -aG dialout $USER`, "
                 "then log out and in again")

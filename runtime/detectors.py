@@ -26,9 +26,6 @@ class Detector(ABC):
     def update(self, ev: Event) -> bool:
         """Feed one event of type :attr:`watches`; True when it fires."""
 
-    def describe(self) -> dict:
-        return {"type": type(self).__name__, "trigger": self.trigger}
-
 
 class RisingThreshold(Detector):
     """Fires on the first sample with force >= ``level`` (the 4 N clamp stop)."""
@@ -43,9 +40,6 @@ class RisingThreshold(Detector):
             self.value = f
             return True
         return False
-
-    def describe(self) -> dict:
-        return {**super().describe(), "level": self.level}
 
 
 class SettledBelow(Detector):
@@ -63,9 +57,6 @@ class SettledBelow(Detector):
             self.value = f
             return True
         return False
-
-    def describe(self) -> dict:
-        return {**super().describe(), "level": self.level, "count": self.count}
 
 
 class DropFromPeak(Detector):
@@ -107,9 +98,6 @@ class DropFromPeak(Detector):
             return True
         return False
 
-    def describe(self) -> dict:
-        return {**super().describe(), "keep_fraction": self.keep_fraction, "min_rise": self.min_rise}
-
 
 class MotorsAt(Detector):
     """Fires when the named motors are at their positions (± tol) and at rest."""
@@ -129,9 +117,6 @@ class MotorsAt(Detector):
                 return False
         return True
 
-    def describe(self) -> dict:
-        return {**super().describe(), "positions": self.positions}
-
 
 class MotorFlag(Detector):
     """Fires when any of the named motors reports ``flag`` (stalled, limit)."""
@@ -146,9 +131,6 @@ class MotorFlag(Detector):
     def update(self, ev: Event) -> bool:
         ms = ev.motors  # type: ignore[attr-defined]
         return any(getattr(ms[i], self.flag) for i in self._idx)
-
-    def describe(self) -> dict:
-        return {**super().describe(), "flag": self.flag}
 
 
 class FrozenRaw(Detector):
@@ -183,6 +165,3 @@ class FrozenRaw(Detector):
     def samples(self) -> int:
         """How many samples in a row have read the current raw value."""
         return self._n
-
-    def describe(self) -> dict:
-        return {**super().describe(), "window_ns": self.window_ns, "min_samples": self.min_samples}

@@ -1,4 +1,4 @@
-"""Monte Carlo plucking study (issue 7): the real controller against the
+"""Monte Carlo plucking study: the real controller against the
 simulated finger, in virtual time, over many sampled stems.
 
 :func:`run_trial` is the unit of work, a pure function of ``(seed,
@@ -10,11 +10,19 @@ larger study to Ray or Dask.
 """
 from teapluck.study.compare import SWEEPS, Comparison, run_comparison
 from teapluck.study.runner import (
-    ConditionResult, run_conditions, run_study, run_trials, trial_seeds,
+    ConditionResult,
+    run_conditions,
+    run_study,
+    run_trials,
+    trial_seeds,
 )
 from teapluck.study.stats import wilson
 from teapluck.study.trial import (
-    TRUTH_OUTCOMES, TrialParams, TrialResult, run_trial, write_trial_log,
+    TRUTH_OUTCOMES,
+    TrialParams,
+    TrialResult,
+    run_trial,
+    write_trial_log,
 )
 
 __all__ = ["SWEEPS", "TRUTH_OUTCOMES", "Comparison", "ConditionResult", "TrialParams", "TrialResult",

@@ -78,7 +78,7 @@ def feature_sums(lab: np.ndarray, xs: np.ndarray, ys: np.ndarray, at: np.ndarray
     as products) and added in pixel order, so the sums equal
     ``np.bincount`` over those arrays (which adds in pixel order too) bit
     for bit (tested). Why fused: building the 21 per-pixel arrays, stacking
-    and summing them cost ~1 ms of a colour-region frame's ~4."""
+    and summing them was a quarter of a colour-region frame's time."""
     for j in range(lab.size):
         r = lab[j]
         b = at[j]
@@ -123,11 +123,10 @@ def component_stats(m: np.ndarray, m64: np.ndarray, occupied: np.ndarray) -> tup
     the width is a multiple of 8; rows with ``occupied`` false are skipped
     whole), joined by union-find to the runs of the row above that touch
     them (8-connected: overlap widened by one pixel), and the stats are
-    summed per run. A dense 1080p canopy mask (25 % foreground, 300
-    components) takes ~1.7 ms where OpenCV's labelling with stats takes
-    6-7 ms. The run arrays are sized for the worst case (every other pixel)
-    up front: growing them inside the loop made numba keep reference counts
-    per pixel, 50x slower."""
+    summed per run (faster than OpenCV's labelling with stats on dense
+    canopy masks: ``benchmarks/README.md``). The run arrays are sized for
+    the worst case (every other pixel) up front: growing them inside the
+    loop made numba keep reference counts per pixel, many times slower."""
     h, w = m.shape
     words = m64.shape[1] if m64.shape[0] == h else 0
     cap = h * ((w + 1) // 2)

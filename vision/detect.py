@@ -7,7 +7,7 @@ gaps inside a leaf). Components are 8-connected and kept when
 
 Picking point
 -------------
-Two estimates (``pick=``). ``below`` (default, unchanged from issue 2 so
+Two estimates (``pick=``). ``below`` (default, unchanged from the first version so
 recorded logs replay exactly): the centroid's column, ``stem_offset_px``
 below the region's lowest row. ``axis``: the finger grips the stem just below the shoot. The stem is not visible in
 the mask, so it is extrapolated from the region's shape: the shoot's main
@@ -85,10 +85,9 @@ def components(m01: np.ndarray, labels: bool = True
     frame coordinates, row 0 = background (its stats are those of the crop).
 
     Equal to ``cv2.connectedComponentsWithStats(m01, 8, CV_32S)`` on every
-    foreground row (tested). Why it is faster: OpenCV's default labelling
-    with stats at 32 bits costs 7-14 ms per 1080p frame, and its stats pass
-    costs about 1 ns per pixel of the image, foreground or not, while canopy
-    masks are mostly empty. So
+    foreground row (tested). Why it is faster: OpenCV's labelling with stats
+    pays for every pixel of the image, foreground or not, while canopy masks
+    are mostly empty (figures: ``benchmarks/README.md``). So
 
     * with ``labels=False`` the image is cut into *tiles* (:func:`_tiles`)
       separated by at least ``_BAND_GAP`` empty pixel pairs (components
@@ -103,9 +102,8 @@ def components(m01: np.ndarray, labels: bool = True
       same doubles as on the full frame;
     * with ``labels=False`` and numba present, a compiled run-based
       labelling (:func:`~teapluck.vision._kernel.component_stats`) replaces
-      the tiles: the same rows again, 3-4x faster on dense canopy masks
-      (a 1080p mask of 25 % foreground and 300 components: ~1.7 ms against
-      ~6-7 ms), where tiles cannot help because one tile holds everything.
+      the tiles: the same rows again, faster on dense canopy masks, where
+      tiles cannot help because one tile holds everything.
 
     With ``labels=False`` only stats and centroids are computed (the
     runtime's path: the ``below`` picking point needs no label image) and
@@ -202,9 +200,9 @@ def _tiles(m: np.ndarray) -> list[tuple[int, int, int, int]]:
     component crosses a tile border; all start on even coordinates.
 
     Horizontal bands of row pairs, read as 64-bit words when the width
-    allows (0.05 ms per 1080p mask, where ``cv2.reduce`` along rows takes
-    5 ms), then column runs inside each band. (Cutting deeper, XY-cut
-    style, costs more in calls than it saves in labelling.)"""
+    allows (far cheaper than ``cv2.reduce`` along rows), then column runs
+    inside each band. (Cutting deeper, XY-cut style, costs more in calls
+    than it saves in labelling.)"""
     h, w = m.shape
     if h < 2:
         rows = np.array([bool(m.max())] if m.size else [], bool)

@@ -163,11 +163,9 @@ def colour_table(data: Sequence[_Frame]) -> np.ndarray:
 
 def _weights(cands: Sequence[_Cand]) -> np.ndarray:
     """Per candidate: the number of shoots it overlaps (at least 1), then
-    scaled so that every camera (group) has the same total weight. NODE1
-    holds 58 % of the labelled shoots; with every camera counting alike the
-    classifier cannot lean on the one most shoots come from (nested
-    out-of-fold R_i 76.7 % against 76.5 % with the shoot counts alone, both
-    with the zoomed copies; ``docs/vision.md``)."""
+    scaled so that every camera (group) has the same total weight: with
+    every camera counting alike the classifier cannot lean on the one most
+    shoots come from (the comparison: ``docs/vision.md``)."""
     out = []
     for c in cands:
         cv = [v for v in c.cover if len(v)]
@@ -206,8 +204,7 @@ def _classifier(cands: Sequence[_Cand], weigh: bool) -> TreeEnsemble | None:
     boosted model per camera left out, their logits averaged
     (:meth:`TreeEnsemble.mean_of`) -- each member has not seen one of the
     cameras, so the mean leans less on any one camera's look, which is what
-    an unseen camera needs (nested out-of-fold R_i 74.2 % against 72.9 % for
-    one model on all; ``docs/vision.md``). Each of the k members has
+    an unseen camera needs (the comparison: ``docs/vision.md``). Each of the k members has
     ``TREES // k`` trees at k times the learning rate, so the whole has as
     many trees as one model: the same run time. Fewer cameras: one model.
     ``None`` when ``cands`` hold one class only."""
@@ -258,17 +255,15 @@ def fit_colour_region(items: Sequence[Item], min_area: int = 40, max_area: int =
                       blur: int = 1, pixel_llr: float = 0.0, max_rm: float = 0.08, norm: str = "median",
                       open_px: int = 3, min_px: int = 3, weigh: bool = True,
                       zooms: Sequence[float] = ZOOMS, progress: Progress | None = None) -> ColourRegionModel:
-    """Fit the colour table and region classifier on ``items`` (a few
-    minutes for 130 tiles; needs scikit-learn at fit time only).
+    """Fit the colour table and region classifier on ``items`` (needs
+    scikit-learn at fit time only).
     ``weigh``: weight each training region by the shoots it overlaps, every
     camera's regions scaled to the same total (:func:`_weights`).
     ``zooms``: the tiles are also used resized by these factors (1 is
     always included; ``(1,)`` fits on the tiles as taken only). Cameras
-    see the canopy from different distances -- the median shoot is
-    100-135 px long in four cameras' tiles and 253 px in the fifth's --
-    and sizes are among the classifier's features, so copies at other
-    zooms teach it shoots and leaves at sizes the training cameras do not
-    show (nested out-of-fold R_i 76.5 % against 74.2 % for v6;
+    see the canopy from different distances and sizes are among the
+    classifier's features, so copies at other zooms teach it shoots and
+    leaves at sizes the training cameras do not show (the comparison:
     ``docs/vision.md``). Only fitting changes: the model and its run time
     are those of a model without.
 
