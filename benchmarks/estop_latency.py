@@ -22,15 +22,15 @@ from typing import Any
 import numpy as np
 
 from teapluck.drivers.emulator import Emulator, LinkFaults
-from teapluck.vocab.commands import EmergencyStop
 from teapluck.drivers.positioner import Positioner
 from teapluck.drivers.serial_finger import SerialFinger
-from teapluck.vocab.clock import MonotonicClock
 from teapluck.runtime.config import Config
 from teapluck.runtime.core import Core, QueueSource
-from teapluck.vocab.events import Detections, PositionerArrived, Start, Timeout
 from teapluck.runtime.machine import Plucker
 from teapluck.runtime.recorder import NullRecorder
+from teapluck.vocab.clock import MonotonicClock
+from teapluck.vocab.commands import EmergencyStop
+from teapluck.vocab.events import Detections, PositionerArrived, Start, Timeout
 from teapluck.vocab.targets import Target
 
 ESTOP_TYPE = 0x14

@@ -14,9 +14,9 @@ import time
 import numpy as np
 
 from teapluck.drivers.emulator import Emulator
-from teapluck.vocab.commands import Tare
 from teapluck.drivers.serial_finger import SerialFinger
 from teapluck.vocab.clock import MonotonicClock
+from teapluck.vocab.commands import Tare
 
 
 def stats(name: str, xs: list[float]) -> str:

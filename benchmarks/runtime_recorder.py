@@ -17,10 +17,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from teapluck.runtime.config import Config
-from teapluck.vocab.events import ForceSample
-from teapluck.runtime.recorder import McapRecorder
 from teapluck.replays.logfile import LogReader
+from teapluck.runtime.config import Config
+from teapluck.runtime.recorder import McapRecorder
+from teapluck.vocab.events import ForceSample
 
 
 def one_jpeg() -> bytes:

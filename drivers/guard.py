@@ -22,8 +22,10 @@ import math
 from dataclasses import dataclass
 
 from teapluck.drivers.physics import A_SWITCH, B_SWITCH, FingerPhysics
-from teapluck.drivers.protocol import DEFAULT_FORCE_LIMIT_N as DEFAULT_LIMIT_N, GUARD_MAX_SPEED
+from teapluck.drivers.protocol import DEFAULT_FORCE_LIMIT_N as DEFAULT_LIMIT_N
+from teapluck.drivers.protocol import GUARD_MAX_SPEED
 from teapluck.vocab.errors import DeviceError
+
 GUARD_MOTORS = (A_SWITCH, B_SWITCH)
 
 

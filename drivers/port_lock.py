@@ -20,6 +20,7 @@ import os
 import re
 import tempfile
 from pathlib import Path
+
 from teapluck.vocab.errors import LinkError
 
 try:

@@ -13,27 +13,43 @@ Nothing here sleeps or reads the wall clock; a paced run wraps the source in
 from __future__ import annotations
 
 import heapq
-from collections import Counter, deque
 import math
 import time
+from collections import Counter, deque
 from typing import Callable
 
 import numpy as np
 
 from teapluck.drivers.camera import Frame, SyntheticCamera
 from teapluck.drivers.finger import Finger, FingerCommandError
-from teapluck.vocab.commands import (
-    ClearFault, Command, EmergencyStop, GuardedClose, Home, MoveTo, SetForceLimit, Stop, SyncPull, Tare,
-    Velocity,
-)
 from teapluck.drivers.guard import DEFAULT_LIMIT_N, DeviceGuard, GuardEnd, GuardError, Overforce
 from teapluck.drivers.physics import FingerParams, FingerPhysics, Stem, StemDistribution
 from teapluck.drivers.positioner import Positioner
 from teapluck.drivers.scenes import Scene
-from teapluck.vocab.source import EventSource
-from teapluck.vocab.events import (
-    MOTORS, Detections, DeviceFault, Event, ForceSample, GuardDone, MotorStatus, PositionerArrived,
+from teapluck.vocab.commands import (
+    ClearFault,
+    Command,
+    EmergencyStop,
+    GuardedClose,
+    Home,
+    MoveTo,
+    SetForceLimit,
+    Stop,
+    SyncPull,
+    Tare,
+    Velocity,
 )
+from teapluck.vocab.events import (
+    MOTORS,
+    Detections,
+    DeviceFault,
+    Event,
+    ForceSample,
+    GuardDone,
+    MotorStatus,
+    PositionerArrived,
+)
+from teapluck.vocab.source import EventSource
 
 NS_PER_S = 1_000_000_000
 

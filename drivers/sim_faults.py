@@ -13,10 +13,10 @@ from dataclasses import replace
 from typing import Any
 
 from teapluck.drivers.finger import Finger, FingerCommandError
-from teapluck.vocab.commands import Command
 from teapluck.drivers.physics import FingerParams, StemDistribution
-from teapluck.vocab.source import EventSource
+from teapluck.vocab.commands import Command
 from teapluck.vocab.events import Event, ForceSample, LinkLost, MotorStatus
+from teapluck.vocab.source import EventSource
 
 NS_PER_S = 1_000_000_000
 LINK_FAULTS = ("overforce", "sensor_stale", "link_lost")

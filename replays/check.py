@@ -29,20 +29,19 @@ from pathlib import Path
 from typing import Any, Iterator
 
 from teapluck.drivers.finger import Finger
-from teapluck.vocab.commands import Command
 from teapluck.drivers.positioner import Positioner
+from teapluck.replays.logfile import LogMessage, LogReader, open_log
 from teapluck.runtime.config import Config
-from teapluck.vocab.errors import ConfigError
 from teapluck.runtime.core import Core
-from teapluck.vocab.source import EventSource, SourceExhausted
-from teapluck.vocab.events import Event, EventFormatError, Timeout, event_from_dict
 from teapluck.runtime.foxglove import VIEWER_TOPICS
 from teapluck.runtime.machine import Plucker
 from teapluck.runtime.recorder import McapRecorder, Recorder
-from teapluck.vocab.topics import DEFAULT_INPUT_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS, SUMMARY_TOPIC, IMAGE_TOPIC
-from teapluck.replays.logfile import LogMessage, LogReader, open_log
-from teapluck.vocab.errors import LogError
 from teapluck.vocab.clock import ms
+from teapluck.vocab.commands import Command
+from teapluck.vocab.errors import ConfigError, LogError
+from teapluck.vocab.events import Event, EventFormatError, Timeout, event_from_dict
+from teapluck.vocab.source import EventSource, SourceExhausted
+from teapluck.vocab.topics import DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS, SUMMARY_TOPIC
 
 INPUT_TOPIC_SET = set(INPUT_TOPICS.values()) | {DEFAULT_INPUT_TOPIC}
 NOT_COMPARED = {"error"}  # host I/O, not the machine

@@ -19,9 +19,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from teapluck.vocab.exits import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from teapluck.vocab.errors import LogError
-
+from teapluck.vocab.exits import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -266,8 +265,8 @@ def _what_if(args: argparse.Namespace, logs: list[Path]) -> int:
 # -- viewing ------------------------------------------------------------------
 def _view(args: argparse.Namespace, logs: list[Path]) -> int:
     # imported when used: --help and bad options answer before pyarrow and rerun load
-    from teapluck.replays.logfile import open_log
     from teapluck.replays import viewer
+    from teapluck.replays.logfile import open_log
 
     for log in logs:  # fail on a non-log before starting any viewer
         open_log(log)

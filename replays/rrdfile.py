@@ -32,6 +32,7 @@ import queue
 import tempfile
 import threading
 from pathlib import Path
+
 from teapluck.vocab.errors import LogError
 
 try:

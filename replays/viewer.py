@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 from urllib.parse import quote
+
 from teapluck.vocab.errors import TeapluckError
 
 HOST = "127.0.0.1"

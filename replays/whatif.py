@@ -33,11 +33,9 @@ import numpy as np
 
 from teapluck.replays.check import load_config
 from teapluck.replays.logfile import Progress, open_log
-from teapluck.vocab.errors import LogError
 from teapluck.runtime.config import Config
-from teapluck.vocab.errors import ConfigError
-from teapluck.vocab.errors import ConfigError
 from teapluck.runtime.machine import choose_target
+from teapluck.vocab.errors import ConfigError, LogError
 from teapluck.vocab.targets import Target
 
 # key -> (states in which its detector is armed, how it fires)

@@ -29,9 +29,9 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from teapluck.vocab.commands import SetCalibration, Tare
-from teapluck.runtime.config import Config, save_config
 from teapluck.rig.link import G, Link, RigError
+from teapluck.runtime.config import Config, save_config
+from teapluck.vocab.commands import SetCalibration, Tare
 
 PlaceWeight = Callable[[float, int, int], None]
 """``place_weight(mass_kg, index, count)``: return once ``mass_kg`` hangs on

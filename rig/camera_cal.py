@@ -29,9 +29,9 @@ from typing import Sequence
 
 import numpy as np
 
+from teapluck.rig.link import RigError
 from teapluck.runtime.config import Config, save_config
 from teapluck.runtime.geometry import CalibrationError, Homography
-from teapluck.rig.link import RigError
 
 COLUMNS = ("px_x", "px_y", "mm_x", "mm_y")
 MAX_RMS_MM = 2.0  # a fit worse than this is refused: the pairs do not describe one plane

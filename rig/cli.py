@@ -20,9 +20,9 @@ from pathlib import Path
 from typing import Any, Callable, TextIO
 
 from teapluck.drivers.finger import FingerConnectError, FingerError
+from teapluck.rig.link import G, RigError
 from teapluck.runtime.config import Config, load_config
 from teapluck.vocab.errors import ConfigError
-from teapluck.rig.link import G, RigError
 from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, EXIT_USAGE
 
 PROG = "teapluck-rig"
@@ -135,8 +135,13 @@ def _say(out: TextIO) -> Callable[[str], None]:
 def _calibrate_force(args: argparse.Namespace, cfg: Config, out: TextIO, inp: TextIO,
                      hooks: dict[str, Any]) -> int:
     # imported when used: --help and bad options answer before numpy, OpenCV and pyserial load
-    from teapluck.rig.calibrate import (apply_calibration, format_result, parse_weights,
-                                                 run_calibration, store_calibration)
+    from teapluck.rig.calibrate import (
+        apply_calibration,
+        format_result,
+        parse_weights,
+        run_calibration,
+        store_calibration,
+    )
     from teapluck.rig.link import open_link
 
     masses = parse_weights(args.weights)
@@ -238,8 +243,7 @@ def _jog(args: argparse.Namespace, cfg: Config, out: TextIO, inp: TextIO) -> int
 
 def _calibrate_camera(args: argparse.Namespace, cfg: Config, out: TextIO) -> int:
     # imported when used: --help and bad options answer before numpy, OpenCV and pyserial load
-    from teapluck.rig.camera_cal import (fit_camera, format_result, read_pairs,
-                                                  store_homography, write_markers)
+    from teapluck.rig.camera_cal import fit_camera, format_result, read_pairs, store_homography, write_markers
 
     if not args.pairs and not args.frame:
         raise RigError("give --pairs CSV (to fit) and/or --frame IMAGE --markers OUT (to read points off)")
@@ -275,9 +279,10 @@ def _calibrate_camera(args: argparse.Namespace, cfg: Config, out: TextIO) -> int
 def _selftest(args: argparse.Namespace, cfg: Config, out: TextIO) -> int:
     import time
 
+    from teapluck.rig.selftest import SelftestLimits, format_table, selftest_port
+
     # imported when used: --help and bad options answer before numpy, OpenCV and pyserial load
     from teapluck.runtime.recorder import RecorderError
-    from teapluck.rig.selftest import SelftestLimits, format_table, selftest_port
 
     if args.seconds <= 0:
         raise RigError(f"--seconds: must be > 0, got {args.seconds}")

@@ -32,10 +32,10 @@ from dataclasses import dataclass
 from typing import Callable, Iterable
 
 from teapluck.drivers.finger import FingerError
-from teapluck.vocab.commands import EmergencyStop, Home, MoveTo, SyncPull, Tare
-from teapluck.vocab.events import MOTORS
 from teapluck.rig.link import Link, RigError, SoftLimits
 from teapluck.rig.selftest import wait_fresh_status, wait_position
+from teapluck.vocab.commands import EmergencyStop, Home, MoveTo, SyncPull, Tare
+from teapluck.vocab.events import MOTORS
 
 ALIASES = {"a": "a_switch", "p": "a_pull", "b": "b_switch", "l": "lift", "a_switch": "a_switch",
            "a_pull": "a_pull", "b_switch": "b_switch", "lift": "lift"}

@@ -15,13 +15,13 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from teapluck.drivers.finger import Finger
-from teapluck.vocab.commands import Command, SetCalibration
-from teapluck.vocab.clock import Clock, MonotonicClock
-from teapluck.runtime.config import Config
-from teapluck.vocab.events import MOTORS, DeviceFault, Event, ForceSample, LinkLost, MotorStatus
-from teapluck.runtime.recorder import Recorder
-from teapluck.vocab.errors import DeviceError
 from teapluck.drivers.serial_finger import SerialFinger
+from teapluck.runtime.config import Config
+from teapluck.runtime.recorder import Recorder
+from teapluck.vocab.clock import Clock, MonotonicClock
+from teapluck.vocab.commands import Command, SetCalibration
+from teapluck.vocab.errors import DeviceError
+from teapluck.vocab.events import MOTORS, DeviceFault, Event, ForceSample, LinkLost, MotorStatus
 
 G = 9.80665  # standard gravity, m/s^2: a reference mass's weight in newtons
 

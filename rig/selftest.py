@@ -33,12 +33,12 @@ from typing import TYPE_CHECKING, Any, Callable
 import numpy as np
 
 from teapluck.drivers.finger import FingerError
-from teapluck.vocab.commands import EmergencyStop, Home, MoveTo
-from teapluck.vocab.events import MOTORS
 from teapluck.rig.link import Link, RigError, RigSink, SoftLimits, firmware_line, open_link
 from teapluck.runtime.recorder import McapRecorder, Recorder
 from teapluck.runtime.run import run_metadata
 from teapluck.vocab.clock import MonotonicClock
+from teapluck.vocab.commands import EmergencyStop, Home, MoveTo
+from teapluck.vocab.events import MOTORS
 
 if TYPE_CHECKING:
     from teapluck.runtime.config import Config

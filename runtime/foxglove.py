@@ -24,9 +24,9 @@ from __future__ import annotations
 
 from typing import Any, Iterator
 
+from teapluck.runtime.geometry import CalibrationError, Homography
 from teapluck.vocab.events import MOTORS, Detections, Event, ForceSample, MotorStatus
 from teapluck.vocab.topics import OUTPUT_TOPICS, SUMMARY_TOPIC
-from teapluck.runtime.geometry import CalibrationError, Homography
 
 ANNOTATIONS_TOPIC = "/camera/annotations"
 TARGET_TOPIC = "/camera/target"

@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Sequence
 
 import numpy as np
+
 from teapluck.vocab.errors import DataError
 
 

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from teapluck.vocab.events import MOTORS, Event, ForceSample, MotorStatus
 from teapluck.runtime.recorder import Recorder
+from teapluck.vocab.events import MOTORS, Event, ForceSample, MotorStatus
 
 
 class TeeRecorder(Recorder):

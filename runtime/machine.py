@@ -42,19 +42,40 @@ from typing import Any
 
 from transitions.extensions import HierarchicalMachine
 
-from teapluck.vocab.commands import (
-    ClearFault, EmergencyStop, GuardedClose, Home, MoveTo, Stop, SyncPull, Tare, Velocity,
-)
-from teapluck.vocab.clock import ms, s
 from teapluck.runtime.config import Config
 from teapluck.runtime.core import Core
 from teapluck.runtime.detectors import (
-    DropFromPeak, FrozenRaw, MotorFlag, MotorsAt, RisingThreshold, SettledBelow,
-)
-from teapluck.vocab.events import (
-    Detections, DeviceFault, Event, ForceSample, GuardDone, LinkLost, PositionerArrived, Start, StopRequest,
+    DropFromPeak,
+    FrozenRaw,
+    MotorFlag,
+    MotorsAt,
+    RisingThreshold,
+    SettledBelow,
 )
 from teapluck.runtime.geometry import Homography
+from teapluck.vocab.clock import ms, s
+from teapluck.vocab.commands import (
+    ClearFault,
+    EmergencyStop,
+    GuardedClose,
+    Home,
+    MoveTo,
+    Stop,
+    SyncPull,
+    Tare,
+    Velocity,
+)
+from teapluck.vocab.events import (
+    Detections,
+    DeviceFault,
+    Event,
+    ForceSample,
+    GuardDone,
+    LinkLost,
+    PositionerArrived,
+    Start,
+    StopRequest,
+)
 from teapluck.vocab.faults import FAULTS
 from teapluck.vocab.targets import Target
 

@@ -22,17 +22,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO, Callable
 
-from teapluck.vocab.events import Event
 from teapluck.runtime.foxglove import ViewerChannels
+from teapluck.vocab.errors import LogError
+from teapluck.vocab.events import Event
 from teapluck.vocab.schemas import CHANNEL_TITLES, channel_schema_bytes
+from teapluck.vocab.topics import IMAGE_TOPIC, METADATA_NAME, OUTPUT_TOPICS, SUMMARY_TOPIC, input_topic
 
 LOG_FORMAT_VERSION = 1
 """Bumped whenever a channel or field changes meaning (``docs/log-format.md``)."""
-
-from teapluck.vocab.topics import (  # noqa: F401 - re-exported: the log's topic names
-    DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, INPUT_TOPICS, METADATA_NAME, OUTPUT_TOPICS, SUMMARY_TOPIC, input_topic,
-)
-from teapluck.vocab.errors import LogError
 
 
 class RecorderError(LogError):

@@ -29,7 +29,13 @@ import numpy as np
 from teapluck.drivers.camera import _quiet_opencv, _restore_opencv
 from teapluck.drivers.scenes import Shoot
 from teapluck.vision.dataset import (
-    IMAGE_EXT, DatasetError, Item, instance_masks, load_dataset, read_image, read_polygons,
+    IMAGE_EXT,
+    DatasetError,
+    Item,
+    instance_masks,
+    load_dataset,
+    read_image,
+    read_polygons,
 )
 from teapluck.vocab.errors import DataError
 

@@ -16,9 +16,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from teapluck.vocab.exits import EXIT_OK, EXIT_USAGE
 from teapluck.vocab.errors import ConfigError
-
+from teapluck.vocab.exits import EXIT_OK, EXIT_USAGE
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:

@@ -31,8 +31,8 @@ from typing import Any
 
 from teapluck.drivers.physics import FingerParams, StemDistribution
 from teapluck.runtime.config import Config, read_toml
-from teapluck.vocab.errors import ConfigError
 from teapluck.study.trial import TrialParams
+from teapluck.vocab.errors import ConfigError
 
 RANGE_FIELDS = ("diameter_mm", "stiffness", "friction", "strength_per_mm", "crush_base")
 _TRIAL_FIELDS = {f.name for f in dataclasses.fields(TrialParams)} - {"stems", "overrides", "finger"}

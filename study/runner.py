@@ -18,9 +18,9 @@ from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
+from teapluck.runtime.machine import OUTCOMES
 from teapluck.study.stats import proportions
 from teapluck.study.trial import TRUTH_OUTCOMES, TrialParams, TrialResult, run_trial
-from teapluck.runtime.machine import OUTCOMES
 
 TABLE5 = ("success", "clamp_broken", "slipping", "incomplete")
 """Table 5's columns, in the paper's order (success first here)."""

@@ -31,12 +31,23 @@ from typing import TYPE_CHECKING, Any, Protocol
 import cv2
 import numpy as np
 
-from teapluck.vision.detect import (Region, build_regions, clean_mask, components, find_targets, full_labels, kept,
-                                    regions, shape_confidence, sort_targets, to_target)
+from teapluck.vision.detect import (
+    Region,
+    build_regions,
+    clean_mask,
+    components,
+    find_targets,
+    full_labels,
+    kept,
+    regions,
+    shape_confidence,
+    sort_targets,
+    to_target,
+)
 from teapluck.vision.regionfeat import FEATURES, TreeEnsemble, region_features
 from teapluck.vision.segment import LinearColorRule, check_frame
-from teapluck.vocab.targets import Target
 from teapluck.vocab.errors import VisionModelError
+from teapluck.vocab.targets import Target
 
 if TYPE_CHECKING:
     from teapluck.vision.learned.model import LearnedModel

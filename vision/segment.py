@@ -47,6 +47,7 @@ from typing import Any, Iterator
 
 import cv2
 import numpy as np
+
 from teapluck.vocab.errors import DataError
 
 PAPER_RULE = (0.764, 0.392, -1.157, 90.3)

@@ -14,8 +14,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from teapluck.vocab.targets import Target
 from teapluck.vocab.errors import LogError
+from teapluck.vocab.targets import Target
 
 MOTORS = ("a_switch", "a_pull", "b_switch")
 """The three steppers, named as in the paper: point-A switching (upper pair),

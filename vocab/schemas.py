@@ -28,11 +28,15 @@ from typing import Any, Callable
 
 from teapluck.vocab import messages as _msgs
 from teapluck.vocab.commands import COMMAND_TYPES
+from teapluck.vocab.errors import LogError
 from teapluck.vocab.events import EVENT_TYPES, NONFINITE_TEXT, Event
 from teapluck.vocab.topics import (
-    DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS, SUMMARY_TOPIC,
+    DEFAULT_INPUT_TOPIC,
+    IMAGE_TOPIC,
+    INPUT_TOPICS,
+    OUTPUT_TOPICS,
+    SUMMARY_TOPIC,
 )
-from teapluck.vocab.errors import LogError
 
 DRAFT = "https://json-schema.org/draft/2020-12/schema"
 INT64 = {"type": "integer", "minimum": -(1 << 63), "maximum": (1 << 63) - 1}

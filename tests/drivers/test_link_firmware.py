@@ -4,9 +4,9 @@ from __future__ import annotations
 import numpy as np
 
 from teapluck.drivers import protocol as P
-from teapluck.vocab.faults import DEVICE_FAULTS
 from teapluck.drivers.emulator import WATCHDOG_US, Firmware
 from teapluck.drivers.physics import FingerParams, Stem
+from teapluck.vocab.faults import DEVICE_FAULTS
 
 
 def fw_session(**kw) -> Firmware:

@@ -9,15 +9,22 @@ import pytest
 import serial
 
 from teapluck.drivers import protocol as P
+from teapluck.drivers import serial_finger as sf
 from teapluck.drivers.emulator import Emulator, LinkFaults
 from teapluck.drivers.finger import FingerCommandError, FingerConnectError
-from teapluck.vocab.commands import (
-    EmergencyStop, Home, MoveTo, SetCalibration, Stop, SyncPull, Tare, Velocity,
-)
 from teapluck.drivers.physics import FingerParams, Stem
-from teapluck.drivers import serial_finger as sf
 from teapluck.drivers.serial_finger import SerialFinger, list_ports
 from teapluck.vocab.clock import MonotonicClock
+from teapluck.vocab.commands import (
+    EmergencyStop,
+    Home,
+    MoveTo,
+    SetCalibration,
+    Stop,
+    SyncPull,
+    Tare,
+    Velocity,
+)
 from teapluck.vocab.events import DeviceFault, ForceSample, LinkLost, MotorStatus
 
 SPM = FingerParams().steps_per_mm

@@ -8,10 +8,10 @@ import pytest
 from teapluck.drivers import protocol as P
 from teapluck.drivers.emulator import Emulator
 from teapluck.drivers.finger import FingerCommandError
-from teapluck.vocab.commands import ClearFault, GuardedClose, MoveTo, SetCalibration, Tare
 from teapluck.drivers.physics import FingerParams, Stem
 from teapluck.drivers.serial_finger import SerialFinger
 from teapluck.vocab.clock import MonotonicClock
+from teapluck.vocab.commands import ClearFault, GuardedClose, MoveTo, SetCalibration, Tare
 from teapluck.vocab.events import DeviceFault, GuardDone
 
 SPM = FingerParams().steps_per_mm

@@ -8,8 +8,8 @@ import select
 import time
 
 import numpy as np
-
 from fwproc import FirmwareProcess
+
 from teapluck.drivers import protocol as P
 from teapluck.vocab.faults import DEVICE_FAULTS
 

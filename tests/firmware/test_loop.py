@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 from fwproc import FirmwareProcess
+
 from teapluck.replays.logfile import LogReader
 from teapluck.rig import cli as rig_cli
 

@@ -11,9 +11,8 @@ import pytest
 from teapluck.replays.check import check_log
 from teapluck.replays.cli import main as replay_main
 from teapluck.replays.logfile import LogReader
-from teapluck.vocab.errors import LogError
 from teapluck.replays.summary import summarize_log
-
+from teapluck.vocab.errors import LogError
 
 
 def _chunks(path: Path):

@@ -7,10 +7,10 @@ import shutil
 from pathlib import Path
 
 from simhelpers import rewrite_log
+
 from teapluck.replays.check import check_log
 from teapluck.replays.cli import main as replay_main
 from teapluck.replays.logfile import LogReader
-
 
 
 def _first(path: Path, topic: str, pred=lambda d: True) -> dict:

@@ -8,13 +8,13 @@ import json
 import shutil
 
 import pytest
-
 from logmutate import mutate
 from simhelpers import small_config
+
 from teapluck.replays.check import check_log
 from teapluck.replays.cli import main as replay_main
-from teapluck.vocab.errors import LogError
 from teapluck.runtime.run import run_sim
+from teapluck.vocab.errors import LogError
 
 
 @pytest.fixture(scope="module")

@@ -8,8 +8,8 @@ import pytest
 
 from teapluck.drivers.emulator import Emulator
 from teapluck.drivers.physics import FingerParams
-from teapluck.runtime.config import Config
 from teapluck.rig.link import Link, open_link
+from teapluck.runtime.config import Config
 
 
 @contextmanager

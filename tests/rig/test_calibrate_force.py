@@ -9,11 +9,17 @@ import pytest
 
 from teapluck.drivers.emulator import Emulator
 from teapluck.drivers.physics import FingerParams
-from teapluck.runtime.config import load_config
 from teapluck.rig import cli
-from teapluck.rig.calibrate import (CalPoint, fit_calibration, parse_weights, run_calibration,
-                                             apply_calibration, store_calibration)
+from teapluck.rig.calibrate import (
+    CalPoint,
+    apply_calibration,
+    fit_calibration,
+    parse_weights,
+    run_calibration,
+    store_calibration,
+)
 from teapluck.rig.link import G, RigError
+from teapluck.runtime.config import load_config
 
 
 def _hang(emu: Emulator, log: list | None = None):

@@ -8,10 +8,10 @@ import cv2
 import numpy as np
 import pytest
 
-from teapluck.runtime.config import load_config
 from teapluck.rig import cli
 from teapluck.rig.camera_cal import fit_camera, read_pairs
 from teapluck.rig.link import RigError
+from teapluck.runtime.config import load_config
 
 TRUE_H = np.array([[0.24, 0.01, -20.0], [-0.008, 0.26, -5.0], [1e-5, 2e-5, 1.0]])
 

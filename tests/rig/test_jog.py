@@ -7,10 +7,10 @@ import io
 import pytest
 
 from teapluck.drivers.emulator import Emulator
-from teapluck.runtime.config import Config
 from teapluck.rig import cli
 from teapluck.rig.jog import Jogger, parse_move, run_interactive
 from teapluck.rig.link import RigError, SoftLimits
+from teapluck.runtime.config import Config
 
 SOFT = SoftLimits(steps_per_mm=200.0, gap_open_mm=6.0, min_gap_mm=0.0, max_lift_mm=25.0)
 

@@ -8,9 +8,9 @@ import io
 from teapluck.drivers.emulator import Emulator
 from teapluck.drivers.physics import FingerParams
 from teapluck.replays.logfile import LogReader
-from teapluck.runtime.config import Config
 from teapluck.rig import cli
 from teapluck.rig.selftest import SelftestLimits, selftest_port
+from teapluck.runtime.config import Config
 
 # a 1 s force window; motor deadlines with room for a loaded 2-core machine
 LIM = SelftestLimits(move_timeout_s=2.0)

@@ -4,15 +4,15 @@ host-side stop (protocol 1), on the simulated rig: the same machine, chosen by
 from __future__ import annotations
 
 import pytest
-
 from simhelpers import small_config
-from teapluck.vocab.commands import ClearFault, GuardedClose, Home
+
 from teapluck.replays.check import check_log
 from teapluck.runtime.config import settle_clamp_stop
-from teapluck.vocab.errors import ConfigError
 from teapluck.runtime.recorder import MemoryRecorder
 from teapluck.runtime.run import build_sim, run_sim
 from teapluck.study.trial import TrialParams, run_trial
+from teapluck.vocab.commands import ClearFault, GuardedClose, Home
+from teapluck.vocab.errors import ConfigError
 
 
 def run(recorder=None, **sections):

@@ -5,8 +5,8 @@ follows its recovery policy, and the log replays exactly."""
 from __future__ import annotations
 
 import pytest
-
 from simhelpers import small_config
+
 from teapluck.replays.check import check_log
 from teapluck.replays.logfile import LogReader
 from teapluck.runtime.run import run_sim
@@ -86,9 +86,9 @@ def test_crushed_stems_are_clamp_broken(tmp_path):
 def test_stop_request_from_every_state(state):
     """A stop in any state ends the run: estop in that very step when the
     finger may be moving, and the machine says why."""
-    from teapluck.vocab.events import Start, StopRequest, Timeout
     from teapluck.runtime.recorder import MemoryRecorder
     from teapluck.runtime.run import build_sim
+    from teapluck.vocab.events import Start, StopRequest, Timeout
 
     cfg = small_config(sim={"fault": "slip"} if state.startswith("fault") else {})
     rec = MemoryRecorder()

@@ -11,17 +11,17 @@ import threading
 import time
 
 import pytest
-
 from hostile_device import ESTOP, HEARTBEAT, Behaviour, HostileDevice, WriteLog
 from simhelpers import small_config
+
 from teapluck.drivers.finger import FingerConnectError
 from teapluck.drivers.serial_finger import SerialFinger
 from teapluck.replays.check import check_log
 from teapluck.replays.logfile import LogReader
 from teapluck.runtime import cli
-from teapluck.vocab.clock import MonotonicClock
 from teapluck.runtime.live import run_live
 from teapluck.runtime.recorder import Recorder
+from teapluck.vocab.clock import MonotonicClock
 
 
 def _config(dev: HostileDevice, **sections):

@@ -6,13 +6,13 @@ from collections import Counter
 
 import numpy as np
 import pytest
-
 from simhelpers import small_config
-from teapluck.vocab.clock import MonotonicClock
+
 from teapluck.runtime.core import QueueSource
-from teapluck.vocab.events import PositionerArrived
 from teapluck.runtime.geometry import CalibrationError, Homography
 from teapluck.runtime.live import ManualPositioner, TravelPositioner
+from teapluck.vocab.clock import MonotonicClock
+from teapluck.vocab.events import PositionerArrived
 
 
 def test_manual_positioner_confirmation_becomes_an_event():

@@ -6,11 +6,12 @@ import re
 from pathlib import Path
 
 from simhelpers import rewrite_log, small_config
+
 from teapluck.replays.check import check_log
 from teapluck.replays.logfile import LogReader
 from teapluck.runtime.foxglove import VIEWER_TOPICS
-from teapluck.vocab.topics import IMAGE_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS, SUMMARY_TOPIC
 from teapluck.runtime.run import run_sim
+from teapluck.vocab.topics import IMAGE_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS, SUMMARY_TOPIC
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "log-format.md"
 

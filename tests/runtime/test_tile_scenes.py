@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from simhelpers import small_config
+
 from teapluck.runtime.tiles import SceneError, TileSet
 from teapluck.vision.dataset import default_root, read_polygons
 
@@ -123,11 +123,11 @@ class _Oracle:
 def test_sim_on_tiles_plucks_and_the_shoots_leave_the_frame(tiles_dir, tmp_path):
     from teapluck.replays.check import check_log
     from teapluck.replays.logfile import LogReader
-    from teapluck.vocab.clock import VirtualClock
     from teapluck.runtime.config import settle_clamp_stop
-    from teapluck.vocab.events import Start
     from teapluck.runtime.recorder import McapRecorder
     from teapluck.runtime.run import build_sim, run_metadata
+    from teapluck.vocab.clock import VirtualClock
+    from teapluck.vocab.events import Start
 
     cfg = small_config(run={"plucks": 3}, sim={"scene": str(tiles_dir)},
                        camera={"width": 1280, "height": 1280, "fps": 2.0})

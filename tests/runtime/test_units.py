@@ -5,12 +5,18 @@ from pathlib import Path
 
 import pytest
 
-from teapluck.vocab.clock import VirtualClock, ms
 from teapluck.runtime.config import Config, load_config
-from teapluck.vocab.errors import ConfigError
 from teapluck.runtime.detectors import DropFromPeak, RisingThreshold, SettledBelow
+from teapluck.vocab.clock import VirtualClock, ms
+from teapluck.vocab.errors import ConfigError
 from teapluck.vocab.events import (
-    Detections, ForceSample, MotorState, MotorStatus, StopRequest, Timeout, event_from_dict,
+    Detections,
+    ForceSample,
+    MotorState,
+    MotorStatus,
+    StopRequest,
+    Timeout,
+    event_from_dict,
 )
 from teapluck.vocab.targets import Target
 

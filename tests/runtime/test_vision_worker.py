@@ -6,14 +6,14 @@ import queue
 import threading
 
 import numpy as np
-
 from simhelpers import small_config
+
 from teapluck.drivers.camera import Frame
 from teapluck.replays.check import check_log
 from teapluck.replays.logfile import LogReader
-from teapluck.vocab.clock import VirtualClock
 from teapluck.runtime.run import run_sim
 from teapluck.runtime.vision_worker import SimVision, VisionWorker
+from teapluck.vocab.clock import VirtualClock
 
 IMG = np.zeros((4, 4, 3), np.uint8)
 

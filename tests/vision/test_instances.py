@@ -3,8 +3,13 @@ import numpy as np
 import pytest
 
 from teapluck.vision.evaluate import Counts, score_image
-from teapluck.vision.instances import (average_precision, greedy_match, match_iou, overlap_table,
-                                       target_index_image)
+from teapluck.vision.instances import (
+    average_precision,
+    greedy_match,
+    match_iou,
+    overlap_table,
+    target_index_image,
+)
 from teapluck.vision.stage import Analysis
 from teapluck.vocab.targets import Target
 
