@@ -52,7 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="FILE", help="teapluck.toml with any settings")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one setting, e.g. --set control.clamp_force_n=3.5 (repeatable)")
-    p.add_argument("--print-config", action="store_true", help="print the effective configuration and exit")
+    p.add_argument("--print-config", action="store_true", help="print the effective configuration as TOML, each key with its unit and allowed values "
+                        "as a comment, and exit (a starting teapluck.toml)")
     p.epilog = (f"vision: vision.model = \"auto\" (the default) runs {REAL_FRAMES_MODEL!r} on real frames "
                 "(--port with a camera, --sim --scene) and the paper rule ('linear') on the synthetic scenes "
                 "it was designed for; --set vision.model=linear (or 'file' with vision.model_file) chooses; "
@@ -145,7 +146,7 @@ def _main(argv: list[str] | None, early: list[int]) -> int:
         print(f"teapluck-run: configuration error: {e}", file=err)
         return EXIT_USAGE
     if args.print_config:
-        print(cfg.to_toml())
+        print(cfg.to_toml(comments=True))
         return EXIT_OK
     if not args.sim and not args.port:
         print("teapluck-run: say where to run: --sim (simulated rig) or --port PORT (real finger); "

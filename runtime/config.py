@@ -8,12 +8,13 @@ Bad input names the key: ``control.clamp_force_n: must be within 3.0..4.0 N
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -40,60 +41,129 @@ def settle_clamp_stop(control: "ControlConfig", protocol: int) -> None:
                           f"this one speaks {protocol} (use 'host' or 'auto')")
 
 
-@dataclass
-class ControlConfig:
-    """The control law (paper, 2.2.3) and what a real rig adds to it."""
+def key(default: Any = None, doc: str = "", unit: str = "", lo: float | None = None, hi: float | None = None,
+        *, gt: float | None = None, choices: tuple[Any, ...] | None = None, why: str = "",
+        rule: str = "", factory: Any = None) -> Any:
+    """A configuration key: its default, what it is (``doc``), its unit, and
+    the values allowed (``choices``, or ``gt`` < value and ``lo`` <= value <=
+    ``hi``; ``why`` says why the range ends there; ``rule`` states a check
+    that involves other keys). :meth:`Section.check` enforces the bounds and
+    ``--print-config`` writes them beside each key, from this one place."""
+    md = {"doc": doc, "unit": unit, "lo": lo, "hi": hi, "gt": gt, "choices": choices, "why": why, "rule": rule}
+    if factory is not None:
+        return field(default_factory=factory, metadata=md)
+    return field(default=default, metadata=md)
 
-    clamp_mode: str = "force"  # "force": stop at clamp_force_n (this paper); "stroke": close to
-    # stroke_gap_mm whatever the force (the preset-stroke clamp of the authors' earlier design)
-    stroke_gap_mm: float = 1.2
-    # who stops the clamp at clamp_force_n: "device" (protocol 2's guarded close, in the device's
-    # ADC tick), "host" (a STOP sent when the host sees the force), "auto" (device where the
-    # finger speaks protocol 2); a run records what "auto" became
-    clamp_stop: str = "auto"
-    clamp_force_n: float = 4.0  # stop closing here; the paper's 3..4 N window
-    contact_force_n: float = 0.3  # switch from fast travel to slow closing
-    release_force_n: float = 0.1  # |F| at or below this is "0 N"
-    release_samples: int = 20  # ... for this many consecutive samples
-    overforce_n: float = 7.0  # fault above this, any phase
-    separation_keep_fraction: float = 0.35  # separated once the pull's force rise shrinks to this
-    separation_min_rise_n: float = 0.15  # ... of a rise at least this large
-    gap_open_mm: float = 6.0  # jaw gap at home (the finger's geometry)
-    slow_gap_mm: float = 3.0  # close fast down to this gap, then slowly (> thickest stem)
-    fast_close_mm_s: float = 20.0
-    slow_close_mm_s: float = 2.0
-    pull_mm: float = 8.0
-    pull_mm_s: float = 10.0
-    open_mm_s: float = 20.0
-    home_mm_s: float = 20.0
-    steps_per_mm: float = 200.0
-    verify_with_camera: bool = True  # tell success from incomplete by looking after the pluck
-    tare_when_idle: bool = True  # zero the gauge at start and after every reset (jaws open)
+
+def allowed(f: dataclasses.Field) -> str:
+    """The values ``f`` may take, in words (for comments and help)."""
+    m = f.metadata
+    if m.get("choices"):
+        return "one of " + ", ".join(str(c) for c in m["choices"])
+    gt, lo, hi = m.get("gt"), m.get("lo"), m.get("hi")
+    if lo is not None and hi is not None:
+        return f"> {gt} and <= {hi}" if gt is not None and lo <= gt else f"{lo}..{hi}"
+    return f"> {gt}" if gt is not None else ""
+
+
+class Section:
+    """One ``[section]`` of the configuration, validated on construction and
+    on every change: ``cfg.control.clamp_force_n = 12`` raises a
+    :class:`ConfigError` naming the key, the value and the allowed range, and
+    leaves the section as it was. Several keys that only fit together change
+    at once with :meth:`Config.update`."""
+
+    section: ClassVar[str] = ""
+
+    def __post_init__(self) -> None:
+        self.check()
+        object.__setattr__(self, "_validated", True)
+
+    def __setattr__(self, attr: str, value: Any) -> None:
+        if not self.__dict__.get("_validated"):  # the dataclass __init__ filling it in
+            object.__setattr__(self, attr, value)
+            return
+        self.apply({attr: value})
+
+    def apply(self, values: dict[str, Any], where: str = "") -> None:
+        """Change several keys together: coerced, checked as a whole, and
+        applied only if the section with all of them is valid."""
+        fields = {f.name: f for f in dataclasses.fields(self)}
+        new = {}
+        for k, v in values.items():
+            if k not in fields:
+                raise ConfigError(f"{where + ': ' if where else ''}unknown key {self.section}.{k} "
+                                  f"(known: {', '.join(fields)})")
+            new[k] = _coerce(f"{self.section}.{k}", getattr(self, k), v)
+        trial = copy.copy(self)
+        trial.__dict__.update(new)
+        trial.check()
+        self.__dict__.update(new)
 
     def check(self) -> None:
-        if self.clamp_mode not in ("force", "stroke"):
-            raise ConfigError(f"control.clamp_mode: must be 'force' or 'stroke', got {self.clamp_mode!r}")
-        _range("control.stroke_gap_mm", self.stroke_gap_mm, 0.0, self.gap_open_mm, "mm")
-        if self.clamp_stop not in CLAMP_STOPS:
-            raise ConfigError(f"control.clamp_stop: must be one of {', '.join(CLAMP_STOPS)}, "
-                              f"got {self.clamp_stop!r}")
-        _range("control.clamp_force_n", self.clamp_force_n, 3.0, 4.0, "N (the paper's window)")
-        _positive("control.contact_force_n", self.contact_force_n)
+        """Every key within its bounds; sections add the rules that tie keys
+        together."""
+        for f in dataclasses.fields(self):
+            m, v, name = f.metadata, getattr(self, f.name), f"{self.section}.{f.name}"
+            if m.get("choices") is not None and v not in m["choices"]:
+                c = m["choices"]
+                opts = f"{c[0]!r} or {c[1]!r}" if len(c) == 2 else "one of " + ", ".join(map(str, c))
+                raise ConfigError(f"{name}: must be {opts}, got {v!r}")
+            if m.get("gt") is not None and not v > m["gt"]:
+                raise ConfigError(f"{name}: must be > {m['gt']}, got {v}")
+            if m.get("lo") is not None and not m["lo"] <= v <= m["hi"]:
+                unit = " ".join(x for x in (m["unit"], f"({m['why']})" if m["why"] else "") if x)
+                raise ConfigError(f"{name}: must be within {m['lo']}..{m['hi']}{' ' + unit if unit else ''}, "
+                                  f"got {v}")
+
+
+@dataclass
+class ControlConfig(Section):
+    """The control law (paper, 2.2.3) and what a real rig adds to it."""
+
+    section: ClassVar[str] = "control"
+    clamp_mode: str = key("force", "force: stop at clamp_force_n (this paper); stroke: close to stroke_gap_mm "
+                          "whatever the force (the authors' earlier preset-stroke clamp)", choices=("force", "stroke"))
+    stroke_gap_mm: float = key(1.2, "the jaw gap a stroke clamp closes to", "mm", rule="<= gap_open_mm")
+    clamp_stop: str = key("auto", "who stops the clamp at clamp_force_n: device (protocol 2's guarded close), "
+                          "host (a STOP sent when the host sees the force), auto (device where the finger "
+                          "speaks protocol 2); a run records what auto became", choices=CLAMP_STOPS)
+    clamp_force_n: float = key(4.0, "stop closing here", "N", 3.0, 4.0, why="the paper's window")
+    contact_force_n: float = key(0.3, "switch from fast travel to slow closing", "N", gt=0,
+                                 rule="< clamp_force_n")
+    release_force_n: float = key(0.1, "|F| at or below this is 0 N", "N", 0.0, 1.0, gt=0,
+                                 why="the force read as 0 N")
+    release_samples: int = key(20, "... for this many consecutive samples", "samples", 1, 10_000)
+    overforce_n: float = key(7.0, "fault above this, any phase", "N", 0.0, 15.0,
+                             why="beyond it the overforce guard is off", rule="> clamp_force_n")
+    separation_keep_fraction: float = key(0.35, "separated once the pull's force rise shrinks to this fraction",
+                                          "", 0.0, 0.95)
+    separation_min_rise_n: float = key(0.15, "... of a rise at least this large", "N", gt=0)
+    gap_open_mm: float = key(6.0, "jaw gap at home (the finger's geometry)", "mm")
+    slow_gap_mm: float = key(3.0, "close fast down to this gap, then slowly (> thickest stem)", "mm",
+                             rule="> 0 and < gap_open_mm")
+    fast_close_mm_s: float = key(20.0, "closing speed down to slow_gap_mm", "mm/s", gt=0)
+    slow_close_mm_s: float = key(2.0, "closing speed below slow_gap_mm", "mm/s", gt=0,
+                                 rule="<= fast_close_mm_s")
+    pull_mm: float = key(8.0, "how far the upper pair pulls", "mm", gt=0)
+    pull_mm_s: float = key(10.0, "pull speed", "mm/s", gt=0)
+    open_mm_s: float = key(20.0, "opening speed", "mm/s", gt=0)
+    home_mm_s: float = key(20.0, "homing speed", "mm/s", gt=0)
+    steps_per_mm: float = key(200.0, "stepper steps per millimetre", "steps/mm", gt=0)
+    verify_with_camera: bool = key(True, "tell success from incomplete by looking after the pluck")
+    tare_when_idle: bool = key(True, "zero the gauge at start and after every reset (jaws open)")
+
+    def check(self) -> None:
+        super().check()
+        if not 0.0 <= self.stroke_gap_mm <= self.gap_open_mm:
+            raise ConfigError(f"control.stroke_gap_mm: must be within 0.0..{self.gap_open_mm} mm "
+                              f"(control.gap_open_mm), got {self.stroke_gap_mm}")
         if self.contact_force_n >= self.clamp_force_n:
             raise ConfigError("control.contact_force_n: must be below control.clamp_force_n")
-        _positive("control.release_force_n", self.release_force_n)
-        _range("control.release_samples", self.release_samples, 1, 10_000, "samples")
         if self.overforce_n <= self.clamp_force_n:
             raise ConfigError("control.overforce_n: must be above control.clamp_force_n")
-        _range("control.overforce_n", self.overforce_n, 0.0, 15.0, "N (beyond it the overforce guard is off)")
-        _range("control.release_force_n", self.release_force_n, 0.0, 1.0, "N (the force read as 0 N)")
         if not 0 < self.slow_gap_mm < self.gap_open_mm:
             raise ConfigError("control.slow_gap_mm: must be between 0 and control.gap_open_mm")
-        _range("control.separation_keep_fraction", self.separation_keep_fraction, 0.0, 0.95, "")
-        for k in ("separation_min_rise_n", "fast_close_mm_s",
-                  "slow_close_mm_s", "pull_mm", "pull_mm_s", "open_mm_s", "home_mm_s",
-                  "steps_per_mm"):
-            _positive(f"control.{k}", getattr(self, k))
         if self.slow_close_mm_s > self.fast_close_mm_s:
             raise ConfigError("control.slow_close_mm_s: must not exceed control.fast_close_mm_s")
 
@@ -103,39 +173,43 @@ TIMEOUT_MAX = {"detect_s": 600.0, "approach_s": 600.0, "clamp_s": 60.0, "pull_s"
 """The longest each deadline may be set to: beyond it the watch it keeps
 (a stuck clamp, a silent sensor) would in effect be off."""
 MAX_CONFIG_BYTES = 1 << 20  # a configuration file is a few kB; a bigger "file" (/dev/zero) is refused
+_OFF = "a longer deadline would switch the safety off"
 
 
 @dataclass
-class TimeoutConfig:
+class TimeoutConfig(Section):
     """Per-phase deadlines, seconds (sensor_stale in milliseconds)."""
 
-    detect_s: float = 5.0
-    approach_s: float = 10.0
-    clamp_s: float = 3.0
-    pull_s: float = 3.0
-    open_s: float = 2.0
-    reset_s: float = 3.0
-    sensor_stale_ms: float = 20.0
-    # a raw reading repeated to the count this long while the gauge matters is a stuck sensor
-    # (a live bridge amplifier's noise never repeats one value for 50 samples)
-    sensor_stuck_ms: float = 50.0
-
-    def check(self) -> None:
-        for f in dataclasses.fields(self):
-            _positive(f"timeouts.{f.name}", getattr(self, f.name))
-            unit = "ms" if f.name.endswith("_ms") else "s"
-            _range(f"timeouts.{f.name}", getattr(self, f.name), 0, TIMEOUT_MAX[f.name],
-                   f"{unit} (a longer deadline would switch the safety off)")
-        _range("timeouts.sensor_stuck_ms", self.sensor_stuck_ms, 5.0, 1000.0, "ms")
+    section: ClassVar[str] = "timeouts"
+    detect_s: float = key(5.0, "to find a target", "s", 0, TIMEOUT_MAX["detect_s"], gt=0, why=_OFF)
+    approach_s: float = key(10.0, "to reach the target", "s", 0, TIMEOUT_MAX["approach_s"], gt=0, why=_OFF)
+    clamp_s: float = key(3.0, "to reach the clamping force", "s", 0, TIMEOUT_MAX["clamp_s"], gt=0, why=_OFF)
+    pull_s: float = key(3.0, "for the shoot to separate", "s", 0, TIMEOUT_MAX["pull_s"], gt=0, why=_OFF)
+    open_s: float = key(2.0, "to open the grippers", "s", 0, TIMEOUT_MAX["open_s"], gt=0, why=_OFF)
+    reset_s: float = key(3.0, "to read 0 N and home", "s", 0, TIMEOUT_MAX["reset_s"], gt=0, why=_OFF)
+    sensor_stale_ms: float = key(20.0, "no force sample for this long is a stale sensor", "ms", 0,
+                                 TIMEOUT_MAX["sensor_stale_ms"], gt=0, why=_OFF)
+    sensor_stuck_ms: float = key(50.0, "a raw reading repeated this long while the gauge matters is a stuck "
+                                 "sensor (a live bridge amplifier's noise never repeats one value for 50 "
+                                 "samples)", "ms", 5.0, TIMEOUT_MAX["sensor_stuck_ms"], gt=0, why=_OFF)
 
 
 FAULTS = ("overforce", "slip", "stem_lost", "link_lost", "sensor_stale", "sensor_stuck", "timeout",
           "motor_stall", "device")
 POLICIES = ("retry", "next", "halt")
+_HALT = "only 'halt' is safe: the finger's state is unknown"
+
+
+SAFE_ONLY = ("link_lost", "sensor_stale", "sensor_stuck", "motor_stall", "device")
+
+
+def _policy(default: str, safe_only: bool = False) -> Any:
+    return key(default, "after this fault: retry, next or halt", choices=POLICIES,
+               rule=_HALT if safe_only else "")
 
 
 @dataclass
-class RecoveryConfig:
+class RecoveryConfig(Section):
     """What the machine does after each fault, once the finger is safe.
 
     ``retry``: home, then try the same target again (at most ``max_retries``
@@ -143,34 +217,28 @@ class RecoveryConfig:
     ``halt``: stay safe and end the run for the operator.
     """
 
-    max_retries: int = 2
-    # faults in a row without the finger homing between them before the run halts
-    # (a device that never homes would otherwise loop reset -> timeout -> recover forever)
-    max_faults_unhomed: int = 3
-    overforce: str = "next"
-    slip: str = "retry"
-    stem_lost: str = "retry"
-    timeout: str = "retry"
-    link_lost: str = "halt"
-    sensor_stale: str = "halt"
-    sensor_stuck: str = "halt"
-    motor_stall: str = "halt"
-    device: str = "halt"
-    verify_radius_px: float = 12.0  # a target this close to a plucked one means "still there"
-    forget_after: int = 10  # attempts after which a target given up on may be tried again
+    section: ClassVar[str] = "recovery"
+    max_retries: int = key(2, "retries of one target before moving on", "", 0, 100)
+    max_faults_unhomed: int = key(3, "faults in a row without the finger homing between them before the run "
+                                  "halts", "faults", 1, 20)
+    overforce: str = _policy("next")
+    slip: str = _policy("retry")
+    stem_lost: str = _policy("retry")
+    timeout: str = _policy("retry")
+    link_lost: str = _policy("halt", True)
+    sensor_stale: str = _policy("halt", True)
+    sensor_stuck: str = _policy("halt", True)
+    motor_stall: str = _policy("halt", True)
+    device: str = _policy("halt", True)
+    verify_radius_px: float = key(12.0, "a target this close to a plucked one means still there", "px", gt=0)
+    forget_after: int = key(10, "attempts after which a target given up on may be tried again", "attempts",
+                            1, 1_000_000)
 
     def check(self) -> None:
-        _range("recovery.max_retries", self.max_retries, 0, 100, "")
-        _range("recovery.max_faults_unhomed", self.max_faults_unhomed, 1, 20, "faults")
-        for f in FAULTS:
-            v = getattr(self, f)
-            if v not in POLICIES:
-                raise ConfigError(f"recovery.{f}: must be one of {', '.join(POLICIES)}, got {v!r}")
-        for f in ("link_lost", "sensor_stale", "sensor_stuck", "motor_stall", "device"):
+        super().check()
+        for f in SAFE_ONLY:
             if getattr(self, f) != "halt":
-                raise ConfigError(f"recovery.{f}: only 'halt' is safe: the finger's state is unknown")
-        _positive("recovery.verify_radius_px", self.verify_radius_px)
-        _range("recovery.forget_after", self.forget_after, 1, 1_000_000, "attempts")
+                raise ConfigError(f"recovery.{f}: {_HALT}")
 
 
 REAL_FRAMES_MODEL = "default"
@@ -179,21 +247,23 @@ tiles): the learned shoot-instance model shipped with the package."""
 
 
 @dataclass
-class VisionConfig:
+class VisionConfig(Section):
     """Segmentation (Eq. 4 by default) and detection."""
 
-    model: str = "auto"  # auto: the learned model on real frames, the paper rule on synthetic scenes
-    x: float = 0.764
-    y: float = 0.392
-    z: float = -1.157
-    t: float = 90.3
-    min_area: int = 40
-    max_area: int = 200_000
-    model_file: str = ""
+    section: ClassVar[str] = "vision"
+    model: str = key("auto", "auto: the learned model on real frames, the paper rule (linear) on synthetic "
+                     "scenes; default: the learned model; file: vision.model_file",
+                     choices=("auto", "linear", "file", "default"))
+    x: float = key(0.764, "Eq. 4 weight of R")
+    y: float = key(0.392, "Eq. 4 weight of G")
+    z: float = key(-1.157, "Eq. 4 weight of B")
+    t: float = key(90.3, "Eq. 4 threshold: x R + y G + z B >= t is tender")
+    min_area: int = key(40, "smallest shoot kept", "px", rule=">= 1")
+    max_area: int = key(200_000, "largest shoot kept", "px", rule=">= min_area")
+    model_file: str = key("", "the model file for vision.model = file", rule="required with model = file")
 
     def check(self) -> None:
-        if self.model not in ("auto", "linear", "file", "default"):
-            raise ConfigError(f"vision.model: must be 'auto', 'linear', 'file' or 'default', got {self.model!r}")
+        super().check()
         if self.model == "file" and not self.model_file:
             raise ConfigError("vision.model_file: required when vision.model = 'file'")
         if self.min_area < 1 or self.max_area < self.min_area:
@@ -201,40 +271,29 @@ class VisionConfig:
 
 
 @dataclass
-class CameraConfig:
-    kind: str = "synthetic"  # synthetic | opencv | folder
-    source: str = ""  # device index, file, URL or folder
-    width: int = 640
-    height: int = 480
-    fps: float = 10.0
-    encoding: str = "jpeg"  # how frames are logged: jpeg | png (lossless)
-    jpeg_quality: int = 90
+class CameraConfig(Section):
+    """The camera and how its frames are logged."""
 
-    def check(self) -> None:
-        if self.kind not in ("synthetic", "opencv", "folder"):
-            raise ConfigError(f"camera.kind: must be synthetic, opencv or folder, got {self.kind!r}")
-        _range("camera.width", self.width, 16, 8192, "px")
-        _range("camera.height", self.height, 16, 8192, "px")
-        _range("camera.fps", self.fps, 0.1, 240, "frames/s")
-        if self.encoding not in ("jpeg", "png"):
-            raise ConfigError(f"camera.encoding: must be jpeg or png, got {self.encoding!r}")
-        _range("camera.jpeg_quality", self.jpeg_quality, 1, 100, "")
+    section: ClassVar[str] = "camera"
+    kind: str = key("synthetic", "synthetic | opencv | folder", choices=("synthetic", "opencv", "folder"))
+    source: str = key("", "device index, file, URL or folder")
+    width: int = key(640, "frame width", "px", 16, 8192)
+    height: int = key(480, "frame height", "px", 16, 8192)
+    fps: float = key(10.0, "frame rate", "frames/s", 0.1, 240)
+    encoding: str = key("jpeg", "how frames are logged: jpeg, or png (lossless)", choices=("jpeg", "png"))
+    jpeg_quality: int = key(90, "JPEG quality of logged frames", "", 1, 100)
 
 
 @dataclass
-class FingerConfig:
-    port: str = ""  # device path or pyserial URL; empty = simulated finger
-    baudrate: int = 921_600
-    force_rate_hz: int = 1000
-    # a command unacknowledged after ack_timeout_ms is sent again, at most
-    # `retries` times; then it fails (and the machine faults safe)
-    ack_timeout_ms: float = 50.0
-    retries: int = 5
+class FingerConfig(Section):
+    """The finger's serial link."""
 
-    def check(self) -> None:
-        _range("finger.force_rate_hz", self.force_rate_hz, 10, 2000, "Hz")
-        _range("finger.ack_timeout_ms", self.ack_timeout_ms, 1.0, 2000.0, "ms")
-        _range("finger.retries", self.retries, 0, 20, "")
+    section: ClassVar[str] = "finger"
+    port: str = key("", "device path or pyserial URL; empty = simulated finger")
+    baudrate: int = key(921_600, "serial speed", "baud")
+    force_rate_hz: int = key(1000, "force samples per second", "Hz", 10, 2000)
+    ack_timeout_ms: float = key(50.0, "a command unacknowledged this long is sent again", "ms", 1.0, 2000.0)
+    retries: int = key(5, "... at most this many times; then it fails (and the machine faults safe)", "", 0, 20)
 
     def serial_options(self) -> dict[str, float | int]:
         """The :class:`~teapluck.drivers.serial_finger.SerialFinger` keyword
@@ -244,18 +303,21 @@ class FingerConfig:
 
 
 @dataclass
-class CalibrationConfig:
+class CalibrationConfig(Section):
     """The force sensor's calibration, as fitted by ``teapluck-rig
     calibrate-force`` and stored on the device too (set-calibration)."""
 
-    counts_per_newton: float = 0.0  # 0: use the device's own calibration
-    zero_counts: float = 0.0
-    residual_n: float = 0.0  # RMS residual of the fit
-    raw_min: int = 0  # raw ADC range seen during calibration
-    raw_max: int = 0
-    date: str = ""  # ISO 8601
+    section: ClassVar[str] = "calibration"
+    counts_per_newton: float = key(0.0, "gauge gain; 0: use the device's own calibration", "counts/N",
+                                   rule=">= 0")
+    zero_counts: float = key(0.0, "raw reading at 0 N", "counts")
+    residual_n: float = key(0.0, "RMS residual of the fit", "N")
+    raw_min: int = key(0, "smallest raw ADC reading seen during calibration", "counts")
+    raw_max: int = key(0, "largest raw ADC reading seen during calibration", "counts", rule=">= raw_min")
+    date: str = key("", "when it was calibrated (ISO 8601)")
 
     def check(self) -> None:
+        super().check()
         if self.counts_per_newton < 0:
             raise ConfigError("calibration.counts_per_newton: must be >= 0 (0 = device default)")
         if self.raw_max < self.raw_min:
@@ -263,17 +325,18 @@ class CalibrationConfig:
 
 
 @dataclass
-class PositionerConfig:
-    kind: str = "sim"  # sim | manual
-    speed_mm_s: float = 100.0
-    # camera pixel -> positioner mm, a planar homography (row-major 3x3)
-    homography: list[list[float]] = field(
-        default_factory=lambda: [[0.25, 0.0, 0.0], [0.0, 0.25, 0.0], [0.0, 0.0, 1.0]])
+class PositionerConfig(Section):
+    """What brings the finger to a target."""
+
+    section: ClassVar[str] = "positioner"
+    kind: str = key("sim", "sim | manual (the operator places the finger)", choices=("sim", "manual"))
+    speed_mm_s: float = key(100.0, "travel speed", "mm/s", gt=0)
+    homography: list[list[float]] = key(
+        doc="camera pixel -> positioner mm, a planar homography (row-major 3x3, teapluck-rig calibrate-camera)",
+        rule="3x3, not singular", factory=lambda: [[0.25, 0.0, 0.0], [0.0, 0.25, 0.0], [0.0, 0.0, 1.0]])
 
     def check(self) -> None:
-        if self.kind not in ("sim", "manual"):
-            raise ConfigError(f"positioner.kind: must be sim or manual, got {self.kind!r}")
-        _positive("positioner.speed_mm_s", self.speed_mm_s)
+        super().check()
         h = self.homography
         if len(h) != 3 or any(not isinstance(r, list) or len(r) != 3 for r in h):
             raise ConfigError("positioner.homography: must be a 3x3 list of lists")
@@ -290,44 +353,42 @@ SIM_FAULTS = ("none", "overforce", "slip", "stem_lost", "link_lost", "sensor_sta
 
 
 @dataclass
-class SimConfig:
+class SimConfig(Section):
     """The simulated world, and faults to inject into it."""
 
-    seed: int = 1
-    shoots: int = 12  # tender shoots in the synthetic scene
-    new_bush_below: int = 2  # draw a new scene when fewer shoots than this remain
-    force_noise_n: float = 0.01
-    lighting: str = "normal"  # normal | strong | shade
-    fault: str = "none"  # one of SIM_FAULTS
-    fault_at_s: float = 0.0  # when the fault starts (device time)
-    vision_latency_ms: float = 0.0  # a frame's detections come this long after it (the model's cost)
-    protocol: int = 2  # the simulated finger's protocol version (1: the host stops the clamp)
-    scene: str = ""  # labelled real tiles (a folder, or one tile) for the camera; "" = synthetic scenes
+    section: ClassVar[str] = "sim"
+    seed: int = key(1, "seed of the simulated world", "", 0, (1 << 63) - 1, why="a non-negative integer")
+    shoots: int = key(12, "tender shoots in the synthetic scene", "", 1, 500)
+    new_bush_below: int = key(2, "draw a new scene when fewer shoots than this remain")
+    force_noise_n: float = key(0.01, "the gauge's noise, 1 sigma", "N", rule=">= 0")
+    lighting: str = key("normal", "the synthetic scene's light", choices=("normal", "strong", "shade"))
+    fault: str = key("none", "a fault to inject", choices=SIM_FAULTS)
+    fault_at_s: float = key(0.0, "when the fault starts (device time)", "s", rule=">= 0")
+    vision_latency_ms: float = key(0.0, "a frame's detections come this long after it (the model's cost)",
+                                   "ms", 0.0, 5000.0)
+    protocol: int = key(2, "the simulated finger's protocol version (1: the host stops the clamp)",
+                        choices=(1, 2))
+    scene: str = key("", "labelled real tiles (a folder, or one tile) for the camera; empty = synthetic scenes")
 
     def check(self) -> None:
-        if self.protocol not in (1, 2):
-            raise ConfigError(f"sim.protocol: must be 1 or 2, got {self.protocol!r}")
-        if self.fault not in SIM_FAULTS:
-            raise ConfigError(f"sim.fault: must be one of {', '.join(SIM_FAULTS)}, got {self.fault!r}")
+        super().check()
         if self.fault_at_s < 0:
             raise ConfigError("sim.fault_at_s: must be >= 0")
-        _range("sim.vision_latency_ms", self.vision_latency_ms, 0.0, 5000.0, "ms")
-        _range("sim.shoots", self.shoots, 1, 500, "")
-        _range("sim.seed", self.seed, 0, (1 << 63) - 1, "(a non-negative integer)")
         if self.force_noise_n < 0:
             raise ConfigError("sim.force_noise_n: must be >= 0")
-        if self.lighting not in ("normal", "strong", "shade"):
-            raise ConfigError(f"sim.lighting: must be normal, strong or shade, got {self.lighting!r}")
 
 
 @dataclass
-class RunConfig:
-    plucks: int = 5
-    split_mb: float = 0.0  # continue the log in a new part file at this size (0: never)
-    split_s: float = 0.0  # ... or after this much run time (0: never)
+class RunConfig(Section):
+    """How long a run is and how its log is cut."""
+
+    section: ClassVar[str] = "run"
+    plucks: int = key(5, "attempts to make", "", 1, 10_000_000)
+    split_mb: float = key(0.0, "continue the log in a new part file at this size (0: never)", "MB", rule=">= 0")
+    split_s: float = key(0.0, "... or after this much run time (0: never)", "s", rule=">= 0")
 
     def check(self) -> None:
-        _range("run.plucks", self.plucks, 1, 10_000_000, "")
+        super().check()
         if self.split_mb < 0 or self.split_s < 0:
             raise ConfigError("run.split_mb / run.split_s: must be >= 0 (0 = do not split)")
 
@@ -338,6 +399,8 @@ class RunConfig:
 
 @dataclass
 class Config:
+    """The whole configuration: one validated :class:`Section` per table."""
+
     control: ControlConfig = field(default_factory=ControlConfig)
     timeouts: TimeoutConfig = field(default_factory=TimeoutConfig)
     vision: VisionConfig = field(default_factory=VisionConfig)
@@ -348,6 +411,14 @@ class Config:
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     run: RunConfig = field(default_factory=RunConfig)
+
+    def __setattr__(self, attr: str, value: Any) -> None:
+        want = self.__dataclass_fields__.get(attr)
+        if want is None:
+            raise ConfigError(f"unknown section [{attr}] (known: {', '.join(self.__dataclass_fields__)})")
+        if type(value).__name__ != want.type:
+            raise ConfigError(f"[{attr}]: must be a {want.type}, got {type(value).__name__}")
+        object.__setattr__(self, attr, value)
 
     def check(self) -> "Config":
         for f in dataclasses.fields(self):
@@ -364,7 +435,8 @@ class Config:
         return cfg.check()
 
     def update(self, d: dict[str, Any], where: str = "config") -> None:
-        """Merge a (partial) nested dict in, checking names and types."""
+        """Merge a (partial) nested dict in, checking names, types and
+        ranges; a section's keys change together (or not at all)."""
         sections = {f.name: f for f in dataclasses.fields(self)}
         for sec, values in d.items():
             if sec not in sections:
@@ -372,35 +444,18 @@ class Config:
                                   f"(known: {', '.join(sections)})")
             if not isinstance(values, dict):
                 raise ConfigError(f"{where}: [{sec}] must be a table")
-            obj = getattr(self, sec)
-            fields = {f.name: f for f in dataclasses.fields(obj)}
-            for key, v in values.items():
-                if key not in fields:
-                    raise ConfigError(f"{where}: unknown key {sec}.{key} "
-                                      f"(known: {', '.join(fields)})")
-                setattr(obj, key, _coerce(f"{sec}.{key}", getattr(obj, key), v))
+            getattr(self, sec).apply(values, where)
 
     def set(self, dotted: str, value: Any) -> None:
         sec, _, key = dotted.partition(".")
         self.update({sec: {key: value}}, "command line")
 
-    def to_toml(self) -> str:
-        lines: list[str] = []
-        for sec, values in self.to_dict().items():
-            lines.append(f"[{sec}]")
-            for k, v in values.items():
-                lines.append(f"{k} = {_toml_value(v)}")
-            lines.append("")
-        return "\n".join(lines)
+    def to_toml(self, comments: bool = False) -> str:
+        """The whole configuration as TOML; with ``comments``, each key with
+        what it is, its unit and its allowed values."""
+        from teapluck.runtime.config_toml import to_toml
 
-
-def save_config(cfg: Config, path: str | Path) -> None:
-    """Write the whole configuration as TOML (atomically: a crash never leaves
-    half a file)."""
-    p = Path(path)
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(cfg.to_toml(), encoding="utf-8")
-    tmp.replace(p)
+        return to_toml(self, comments)
 
 
 def read_toml(path: str | Path, what: str = "configuration file") -> dict[str, Any]:
@@ -462,25 +517,5 @@ def _coerce(key: str, current: Any, v: Any) -> Any:
     if isinstance(current, list):
         if not isinstance(v, list):
             raise ConfigError(f"{key}: must be a list, got {v!r}")
-        return v
+        return copy.deepcopy(v)  # the section's own, not an alias of the caller's list
     return v
-
-
-def _positive(key: str, v: float) -> None:
-    if not v > 0:
-        raise ConfigError(f"{key}: must be > 0, got {v}")
-
-
-def _range(key: str, v: float, lo: float, hi: float, unit: str) -> None:
-    if not lo <= v <= hi:
-        raise ConfigError(f"{key}: must be within {lo}..{hi}{' ' + unit if unit else ''}, got {v}")
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    return repr(v)

@@ -30,7 +30,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from teapluck.drivers.finger import SetCalibration, Tare
-from teapluck.runtime.config import Config, save_config
+from teapluck.runtime.config import Config
+from teapluck.runtime.config_toml import update_config_file
 from teapluck.runtime.rig.link import G, Link, RigError
 
 PlaceWeight = Callable[[float, int, int], None]
@@ -236,15 +237,13 @@ def store_calibration(cfg: Config, result: CalibrationResult, path: str | Path |
     """Write the fit into ``cfg.calibration`` (and, with ``path``, the file)."""
     if not result.ok:
         raise RigError("refusing to store a rejected calibration: " + "; ".join(result.problems))
-    c = cfg.calibration
-    c.counts_per_newton = float(result.counts_per_newton)
-    c.zero_counts = float(result.zero_counts)
-    c.residual_n = float(result.residual_n)
-    c.raw_min, c.raw_max = int(result.raw_min), int(result.raw_max)
-    c.date = (now or _dt.datetime.now(_dt.timezone.utc)).isoformat(timespec="seconds")
-    cfg.check()
-    if path is not None:
-        save_config(cfg, path)
+    values = {"counts_per_newton": float(result.counts_per_newton), "zero_counts": float(result.zero_counts),
+              "residual_n": float(result.residual_n), "raw_min": int(result.raw_min),
+              "raw_max": int(result.raw_max),
+              "date": (now or _dt.datetime.now(_dt.timezone.utc)).isoformat(timespec="seconds")}
+    cfg.update({"calibration": values}, "calibration")
+    if path is not None:  # only [calibration] changes in the file: the user's comments and order stay
+        update_config_file(path, {"calibration": values})
     return cfg
 
 

@@ -29,7 +29,8 @@ from typing import Sequence
 
 import numpy as np
 
-from teapluck.runtime.config import Config, save_config
+from teapluck.runtime.config import Config
+from teapluck.runtime.config_toml import update_config_file
 from teapluck.runtime.geometry import CalibrationError, Homography
 from teapluck.runtime.rig.link import RigError
 
@@ -120,9 +121,8 @@ def store_homography(cfg: Config, res: CameraCalibration, path: str | Path | Non
     if not res.ok:
         raise RigError("refusing to store a rejected camera calibration: " + "; ".join(res.problems))
     cfg.positioner.homography = res.homography.to_list()
-    cfg.check()
-    if path is not None:
-        save_config(cfg, path)
+    if path is not None:  # only this key changes in the file: the user's comments and order stay
+        update_config_file(path, {"positioner": {"homography": cfg.positioner.homography}})
     return cfg
 
 

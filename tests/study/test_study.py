@@ -145,6 +145,5 @@ def test_stroke_mode_is_a_config_option():
     cfg = Config()
     cfg.update({"control": {"clamp_mode": "stroke", "stroke_gap_mm": 1.3}})
     cfg.check()
-    cfg.control.clamp_mode = "preset"
     with pytest.raises(ConfigError, match="clamp_mode"):
-        cfg.check()
+        cfg.control.clamp_mode = "preset"
