@@ -21,10 +21,8 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-
-class ConfigError(ValueError):
-    """A configuration value is missing, unknown or out of range."""
-
+from teapluck.vocab.errors import ConfigError
+from teapluck.vocab.faults import HALT_ONLY
 
 CLAMP_STOPS = ("auto", "device", "host")
 
@@ -194,13 +192,8 @@ class TimeoutConfig(Section):
                                  "samples)", "ms", 5.0, TIMEOUT_MAX["sensor_stuck_ms"], gt=0, why=_OFF)
 
 
-FAULTS = ("overforce", "slip", "stem_lost", "link_lost", "sensor_stale", "sensor_stuck", "timeout",
-          "motor_stall", "device")
 POLICIES = ("retry", "next", "halt")
 _HALT = "only 'halt' is safe: the finger's state is unknown"
-
-
-SAFE_ONLY = ("link_lost", "sensor_stale", "sensor_stuck", "motor_stall", "device")
 
 
 def _policy(default: str, safe_only: bool = False) -> Any:
@@ -236,7 +229,7 @@ class RecoveryConfig(Section):
 
     def check(self) -> None:
         super().check()
-        for f in SAFE_ONLY:
+        for f in HALT_ONLY:
             if getattr(self, f) != "halt":
                 raise ConfigError(f"recovery.{f}: {_HALT}")
 
