@@ -35,7 +35,8 @@ from typing import Callable
 import numpy as np
 
 from teapluck.drivers import protocol as P
-from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, STOP_SIGNALS, signal_exit
+from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, EXIT_USAGE, STOP_SIGNALS, signal_exit
+from teapluck.vocab.terminal import add_conventions, exit_epilog, setup_logging
 from teapluck.drivers.guard import DeviceGuard, GuardEnd, GuardError, Overforce
 from teapluck.drivers.physics import FingerParams, FingerPhysics, Stem, StemDistribution
 from teapluck.vocab.events import MOTORS
@@ -572,23 +573,27 @@ def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="teapluck-device-sim",
         description="Emulate the finger's firmware on a pseudo-terminal; connect with "
-                    "teapluck-run --port <printed path>.")
-    ap.add_argument("--seed", type=int, default=0)
+                    "teapluck-run --port <printed path>.",
+        epilog=exit_epilog({EXIT_OK: "stopped by a signal or Ctrl-C", EXIT_FAIL: "the emulator failed",
+                            EXIT_USAGE: "bad input (an option)"}))
+    add_conventions(ap)
+    ap.add_argument("--seed", type=int, default=0, help="seed of the simulated stems and noise (default 0)")
     ap.add_argument("--link", metavar="PATH", help="also make a symlink PATH -> the pty")
     ap.add_argument("--no-stem", action="store_true", help="nothing between the jaws")
     ap.add_argument("--stem-diameter", type=float, metavar="MM", help="always this stem diameter")
     g = ap.add_argument_group("link faults")
     g.add_argument("--corrupt", type=float, default=0.0, metavar="P", help="per-byte corruption probability")
     g.add_argument("--drop", type=float, default=0.0, metavar="P", help="per-frame drop probability")
-    g.add_argument("--latency-ms", type=float, default=0.0)
-    g.add_argument("--jitter-ms", type=float, default=0.0)
+    g.add_argument("--latency-ms", type=float, default=0.0, metavar="MS", help="delay of every frame, ms")
+    g.add_argument("--jitter-ms", type=float, default=0.0, metavar="MS", help="random extra delay, ms")
     g.add_argument("--disconnect-at", type=float, metavar="S", help="pull the cable at S seconds")
     g = ap.add_argument_group("device faults")
-    g.add_argument("--stuck-sensor-at", type=float, metavar="S")
-    g.add_argument("--stall-motor", choices=MOTORS)
-    g.add_argument("--stall-at", type=float, default=0.0, metavar="S")
+    g.add_argument("--stuck-sensor-at", type=float, metavar="S", help="the gauge freezes at S seconds")
+    g.add_argument("--stall-motor", choices=MOTORS, help="this motor stalls (from --stall-at on)")
+    g.add_argument("--stall-at", type=float, default=0.0, metavar="S", help="when --stall-motor stalls, s (0)")
     g.add_argument("--drift", type=float, default=0.0, metavar="COUNTS_PER_S", help="sensor offset drift")
-    g.add_argument("--noise", type=float, default=FingerParams.noise_counts, metavar="COUNTS")
+    g.add_argument("--noise", type=float, default=FingerParams.noise_counts, metavar="COUNTS",
+                   help=f"gauge noise, raw counts 1 sigma (default {FingerParams.noise_counts:g})")
     ap.add_argument("--protocol", type=int, choices=P.PROTOCOL_VERSIONS, default=P.PROTOCOL_VERSION,
                     help="the highest protocol version the device speaks (1: a version 1 device)")
     return ap
@@ -606,6 +611,7 @@ def emulator_from_args(args: argparse.Namespace) -> Emulator:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    setup_logging(args, "teapluck-device-sim")
     emu = emulator_from_args(args)
     port = emu.open_pty()
     if args.link:

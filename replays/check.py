@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from collections import deque
+from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
@@ -484,24 +485,37 @@ def _parts_messages(readers: list[LogReader]) -> Iterator[LogMessage]:
         yield from r.messages()
 
 
-def check_many(paths: list[Path], allow_model_change: bool = False) -> Iterator[CheckResult]:
-    """:func:`check_log` over many logs; a log that cannot be read at all (or
-    whose replay raises, or whose vision model changed) is an ``ERROR`` row,
-    not an exception, so one bad file does not hide the rest."""
+def check_one(path: str | Path, allow_model_change: bool = False) -> CheckResult:
+    """:func:`check_log` of one log as a result row: a log that cannot be
+    read at all (or whose replay raises, or whose vision model changed) is
+    an ``ERROR`` row, not an exception. Pure and picklable, so it runs on a
+    cluster's workers as well as here."""
+    try:
+        return check_log(path, allow_model_change=allow_model_change)
+    except LogError as e:
+        return CheckResult(Path(path), False, error=str(e))
+    except Exception as e:  # the replay itself broke: report it, go on with the next log
+        return CheckResult(Path(path), False, error=f"{path}: the replay raised {type(e).__name__}: {e}")
+
+
+def check_many(paths: list[Path], allow_model_change: bool = False,
+               executor: Executor | None = None) -> Iterator[CheckResult]:
+    """:func:`check_one` over many logs, in order, so one bad file does not
+    hide the rest; a split log's parts are one run, reported once for each
+    part given. With ``executor`` (a cluster's) the logs are checked there,
+    all at once, and the rows are the same as here."""
+    mapped = iter(executor.map(check_one, paths, [allow_model_change] * len(paths))) if executor else None
     covered: dict[Path, CheckResult] = {}  # a split log's parts, checked once as one run
     for p in paths:
+        r = next(mapped) if mapped is not None else None
         done = covered.get(Path(p).resolve())
         if done is not None:
             yield dataclasses.replace(done, path=Path(p))
             continue
-        try:
-            r = check_log(p, allow_model_change=allow_model_change)
+        r = r if r is not None else check_one(p, allow_model_change)
+        if not r.error:
             covered.update({q.resolve(): r for q in r.parts})
-            yield r
-        except LogError as e:
-            yield CheckResult(Path(p), False, error=str(e))
-        except Exception as e:  # the replay itself broke: report it, go on with the next log
-            yield CheckResult(Path(p), False, error=f"{p}: the replay raised {type(e).__name__}: {e}")
+        yield r
 
 
 def summary_table(results: list[CheckResult]) -> str:

@@ -20,16 +20,22 @@ from pathlib import Path
 from typing import Any
 
 from teapluck.vocab.exits import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
+from teapluck.vocab.terminal import ByteProgress, add_conventions, exit_epilog, progress, setup_logging
 
-
+PROG = "teapluck-replay"
+EXITS = {EXIT_OK: "everything asked for succeeded",
+         EXIT_FAIL: "--check found a divergence, or data in a log was lost or skipped (truncated, damaged, "
+                    "newer format)",
+         EXIT_USAGE: "bad input (not a log, a missing file, a bad option)",
+         EXIT_INTERRUPTED: "interrupted by Ctrl-C (a --save file keeps what was converted)"}
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="teapluck-replay",
+        prog=PROG,
         description="Replay teapluck MCAP logs: show them in the Rerun viewer (default: spawn it), save "
                     "them as .rrd, serve them to a web viewer, --check that the same machine reproduces "
                     "every output, --summary their outcomes, or --what-if other parameters.",
-        epilog="exit status: 0 ok; 1 divergence, or data lost/skipped in a log; 2 bad input")
+        epilog=exit_epilog(EXITS))
     p.add_argument("logs", nargs="*", metavar="LOG", help="MCAP log(s) written by teapluck-run, or folders of them")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--check", action="store_true",
@@ -68,46 +74,29 @@ def build_parser() -> argparse.ArgumentParser:
                         "not the one this teapluck builds from its configuration (refused by default; "
                         "--what-if vision.model=... compares two models on the logged frames)")
     p.add_argument("--json", action="store_true", help="with --summary/--what-if: JSON on stdout")
-    p.add_argument("--quiet", action="store_true", help="print only problems")
+    add_conventions(p, quiet="print only problems")
     p.add_argument("--progress", choices=("auto", "always", "never"), default="auto",
-                   help="progress bar on stderr for logs taking over a second (auto: when a terminal)")
+                   help="progress bar on stderr (count, rate, ETA) for logs taking over a second and for "
+                        "--check over several logs (auto: when stderr is a terminal and not --quiet)")
+    p.add_argument("--executor", choices=("local", "dask"), default="local",
+                   help="--check/--summary: where the logs are worked on: local (here, one after another; "
+                        "default) or dask (spread over a dask.distributed cluster: a LocalCluster on "
+                        "127.0.0.1 without dashboard, or --scheduler's; needs pip install 'teapluck[cluster]'). "
+                        "The output is the same, byte for byte")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="--executor dask: use the running scheduler at this address instead of starting a "
+                        "LocalCluster (its workers must see the log paths as given here)")
     p.add_argument("--web-seconds", type=float, default=None, help=argparse.SUPPRESS)  # tests: stop serving
     return p
 
 
-class ProgressBar:
-    """``progress(done, total)`` callback drawing a bar on stderr, but only
-    once a log has taken over a second (short logs print nothing)."""
-
-    def __init__(self, label: str, enabled: bool, delay_s: float = 1.0) -> None:
-        self.label, self.enabled, self.delay = label, enabled, delay_s
-        self.t0 = time.monotonic()
-        self.last = 0.0
-        self.drawn = False
-
-    def __call__(self, done: int, total: int) -> None:
-        if not self.enabled:
-            return
-        now = time.monotonic()
-        if now - self.t0 < self.delay or (now - self.last < 0.1 and done < total):
-            return
-        self.last = now
-        frac = done / total if total else 1.0
-        bar = "#" * int(30 * frac)
-        sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}% "
-                         f"{done / 1e6:,.0f}/{total / 1e6:,.0f} MB {now - self.t0:5.1f} s")
-        sys.stderr.flush()
-        self.drawn = True
-
-    def close(self) -> None:
-        if self.drawn:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
+ProgressBar = ByteProgress  # the name callers and tests know
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    setup_logging(args, PROG)
     from teapluck.vocab.errors import LogError
 
     if args.what_if:  # `--what-if K=V LOG` reads LOG as a value: give it back
@@ -143,15 +132,23 @@ def main(argv: list[str] | None = None) -> int:
     if args.json and not (args.summary or args.what_if):
         print("teapluck-replay: --json goes with --summary or --what-if", file=sys.stderr)
         return EXIT_USAGE
+    from teapluck.vocab.cluster import ClusterError, check_options, executor_for
+
     try:
-        if args.check:
-            return _check(args, logs)
-        if args.summary:
-            return _summary(args, logs)
+        check_options(args.executor, args.scheduler)
+        if args.executor != "local" and not (args.check or args.summary):
+            raise ClusterError("--executor dask goes with --check or --summary")
+    except ClusterError as e:
+        print(f"teapluck-replay: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        if args.check or args.summary:
+            with executor_for(args.executor, args.scheduler) as ex:
+                return _check(args, logs, ex) if args.check else _summary(args, logs, ex)
         if args.what_if:
             return _what_if(args, logs)
         return _view(args, logs)
-    except LogError as e:
+    except (LogError, ClusterError) as e:
         print(f"teapluck-replay: {e}", file=sys.stderr)
         return EXIT_USAGE
     except BrokenPipeError:  # `teapluck-replay --summary ... | head`
@@ -180,9 +177,12 @@ def expand_logs(items: list[str]) -> list[Path]:
     return out
 
 
-def _bar(args: argparse.Namespace, log: Path) -> ProgressBar:
-    on = args.progress == "always" or (args.progress == "auto" and sys.stderr.isatty() and not args.quiet)
-    return ProgressBar(log.name, on)
+def _progress_on(args: argparse.Namespace) -> bool:
+    return args.progress == "always" or (args.progress == "auto" and sys.stderr.isatty() and not args.quiet)
+
+
+def _bar(args: argparse.Namespace, log: Path) -> ByteProgress:
+    return ByteProgress(log.name, _progress_on(args))
 
 
 def _warn(log: Path, problems: list[str]) -> None:
@@ -191,23 +191,28 @@ def _warn(log: Path, problems: list[str]) -> None:
 
 
 # -- --check ------------------------------------------------------------------
-def _check(args: argparse.Namespace, logs: list[Path]) -> int:
+def _check(args: argparse.Namespace, logs: list[Path], executor: Any = None) -> int:
     from teapluck.replays.check import check_many, summary_table
 
     results = []
-    for r in check_many(logs, allow_model_change=args.allow_model_change):
+    bar = progress(len(logs), "check", "log", enabled=len(logs) > 1 and _progress_on(args))
+    say = bar.write if not bar.disable else print  # rows above the bar, never through it
+    for r in check_many(logs, allow_model_change=args.allow_model_change, executor=executor):
         results.append(r)
+        bar.update(1)
         if r.error:
-            print(f"teapluck-replay: {r.error}", file=sys.stderr)
+            say(f"teapluck-replay: {r.error}", file=sys.stderr)
             continue
-        _warn(r.path, r.problems)
+        for p in r.problems:
+            say(f"{r.path}: warning: {p}", file=sys.stderr)
         if r.ok:
             if not args.quiet:
-                print(f"{r.path}: {r.status}: {r.inputs} inputs replayed, {r.outputs} outputs match "
-                      f"({r.exit_reason})")
+                say(f"{r.path}: {r.status}: {r.inputs} inputs replayed, {r.outputs} outputs match "
+                    f"({r.exit_reason})", file=sys.stdout)
         else:
             assert r.divergence is not None
-            print(f"{r.path}: DIVERGED\n{r.divergence.describe()}")
+            say(f"{r.path}: DIVERGED\n{r.divergence.describe()}", file=sys.stdout)
+    bar.close()
     if len(results) > 1:
         print(summary_table(results))
     if any(r.error for r in results) and len(results) == 1:
@@ -216,16 +221,20 @@ def _check(args: argparse.Namespace, logs: list[Path]) -> int:
 
 
 # -- --summary ----------------------------------------------------------------
-def _summary(args: argparse.Namespace, logs: list[Path]) -> int:
+def _summary(args: argparse.Namespace, logs: list[Path], executor: Any = None) -> int:
     from teapluck.replays.summary import format_summary, summarize_log, summary_json
 
     sums = []
+    mapped = iter(executor.map(summarize_log, logs)) if executor is not None else None
     for log in logs:
-        bar = _bar(args, log)
-        try:
-            sums.append(summarize_log(log, progress=bar))
-        finally:
-            bar.close()
+        if mapped is not None:  # in order: the first bad log stops the summary, as here
+            sums.append(next(mapped))
+        else:
+            bar = _bar(args, log)
+            try:
+                sums.append(summarize_log(log, progress=bar))
+            finally:
+                bar.close()
         _warn(log, sums[-1].problems)
     if args.json:
         print(json.dumps(summary_json(sums), indent=2))

@@ -19,12 +19,15 @@ from typing import Any
 from teapluck.runtime.config import REAL_FRAMES_MODEL, load_config
 from teapluck.vocab.errors import ConfigError
 from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, EXIT_USAGE, SIGNAL_EXIT
+from teapluck.vocab.terminal import StatusLine, add_conventions, exit_epilog, setup_logging
 
-
+PROG = "teapluck-run"
+EXITS = {EXIT_OK: "the run completed", EXIT_FAIL: "it ended in a fault (or its log could not be written)",
+         EXIT_USAGE: "bad input (an option, the configuration, a port in use, an existing --log)"}
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="teapluck-run",
+        prog=PROG,
         description="Run the tea-plucking machine: detect -> approach -> clamp to 4 N -> pull -> "
                     "open -> 0 N reset, logging every event, command and transition to MCAP.")
     where = p.add_mutually_exclusive_group()
@@ -57,9 +60,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.epilog = (f"vision: vision.model = \"auto\" (the default) runs {REAL_FRAMES_MODEL!r} on real frames "
                 "(--port with a camera, --sim --scene) and the paper rule ('linear') on the synthetic scenes "
                 "it was designed for; --set vision.model=linear (or 'file' with vision.model_file) chooses; "
-                "the log records the model run, its name and SHA-256")
-    p.add_argument("--quiet", action="store_true",
-                   help="no status line and no table; errors and why the run ended still go to stderr")
+                "the log records the model run, its name and SHA-256. "
+                + exit_epilog(EXITS, signals=True))
+    add_conventions(p, quiet="no status line, no attempt rows and no table; errors and why the run ended "
+                             "still go to stderr")
     p.add_argument("--status", action="store_true",
                    help="show the live status line even when stderr is not a terminal")
     p.add_argument("--view", action="store_true",
@@ -96,24 +100,36 @@ def make_config(args: argparse.Namespace):
     return cfg.check()
 
 
-def format_table(attempts: list[dict[str, Any]], summary: dict[str, Any]) -> str:
-    rows = [f"{'#':>3}  {'outcome':<13} {'clamp N':>8} {'peak N':>7} {'pull mm':>8}  detail"]
-    if len(attempts) > 20:
-        rows.append(f"  ... {len(attempts) - 20} earlier attempts in the log")
-        attempts = attempts[-20:]
-    for a in attempts:
-        rows.append(f"{a['attempt']:>3}  {a['outcome']:<13} {a.get('clamp_force_n', 0):>8.3f} "
-                    f"{a.get('peak_force_n', 0):>7.3f} {a.get('pull_mm', 0):>8.2f}  {a.get('detail', '')}")
+ATTEMPT_HEADER = f"{'#':>3}  {'outcome':<13} {'clamp N':>8} {'peak N':>7} {'pull mm':>8}  detail"
+
+
+def attempt_row(a: dict[str, Any]) -> str:
+    """One attempt's row of the outcome table."""
+    return (f"{a['attempt']:>3}  {a['outcome']:<13} {a.get('clamp_force_n', 0):>8.3f} "
+            f"{a.get('peak_force_n', 0):>7.3f} {a.get('pull_mm', 0):>8.2f}  {a.get('detail', '')}")
+
+
+def table5(summary: dict[str, Any]) -> str:
+    """The run's Table 5 line (and the attempts that are not in Table 5)."""
     c = summary["counts"]
     n = summary["attempts"]
-    rows.append("")
-    rows.append("Table 5 | sample size | clips broken | slipping | incomplete | successful | success rate")
-    rows.append(f"  run   | {n:>11} | {c['clamp_broken']:>12} | {c['slipping']:>8} | {c['incomplete']:>10} | "
-                f"{c['success']:>10} | {100 * summary['success_rate']:>11.1f}%")
+    rows = ["Table 5 | sample size | clips broken | slipping | incomplete | successful | success rate",
+            f"  run   | {n:>11} | {c['clamp_broken']:>12} | {c['slipping']:>8} | {c['incomplete']:>10} | "
+            f"{c['success']:>10} | {100 * summary['success_rate']:>11.1f}%"]
     extra = [f"{k.replace('_', ' ')}: {c[k]}" for k in ("no_target", "fault") if c.get(k)]
     if extra:
         rows.append("  also: " + ", ".join(extra))
     return "\n".join(rows)
+
+
+def format_table(attempts: list[dict[str, Any]], summary: dict[str, Any]) -> str:
+    """The outcome table: the (last 20) attempts' rows, then Table 5."""
+    rows = [ATTEMPT_HEADER]
+    if len(attempts) > 20:
+        rows.append(f"  ... {len(attempts) - 20} earlier attempts in the log")
+        attempts = attempts[-20:]
+    rows += [attempt_row(a) for a in attempts]
+    return "\n".join(rows + ["", table5(summary)])
 
 
 def _catch_early_signals() -> tuple[list[int], dict[int, Any]]:
@@ -137,6 +153,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str] | None, early: list[int]) -> int:
     args = build_parser().parse_args(argv)
+    setup_logging(args, PROG)
     err = sys.stderr
     if args.list_ports:
         return _list_ports()
@@ -162,27 +179,48 @@ def _main(argv: list[str] | None, early: list[int]) -> int:
 
 
 class _Status:
-    """The status line on stderr: overwritten in place on a terminal."""
+    """The live status line on stderr (fitted to the terminal's width,
+    overwritten in place; one line per update when not a terminal), and the
+    attempt rows on stdout as each attempt ends."""
 
     def __init__(self, args: argparse.Namespace, plucks: int) -> None:
-        self.on = not args.quiet and (args.status or sys.stderr.isatty())
-        self.tty = sys.stderr.isatty()
+        self.line = StatusLine(not args.quiet and (args.status or sys.stderr.isatty()))
+        self.rows = not args.quiet
         self.plucks = plucks
-        self.shown = False
+        self.printed = 0  # the last attempt number printed as a row
+        self.seen: tuple[Any, ...] | None = None
 
     def __call__(self, core: Any, machine: Any, camera: Any = None) -> None:
-        if not self.on:
-            return
-        from teapluck.runtime.status import status_line
+        self.seen = (core, machine, camera)
+        self.attempt_rows(machine.attempts)
+        if self.line.on:
+            from teapluck.runtime.status import status_line
 
-        line = status_line(core, machine, self.plucks, core.finger, camera)
-        sys.stderr.write(("\r" + line[:200] + "\x1b[K") if self.tty else line + "\n")
-        sys.stderr.flush()
-        self.shown = True
+            self.line.show(status_line(core, machine, self.plucks, core.finger, camera))
+
+    def attempt_rows(self, attempts: list[dict[str, Any]]) -> None:
+        """Print the rows of attempts that ended since the last call."""
+        new = [a for a in attempts if a["attempt"] > self.printed]
+        if not self.rows or not new:
+            return
+        self.line.clear()
+        if self.printed == 0:
+            print(ATTEMPT_HEADER)
+        for a in new:
+            print(attempt_row(a))
+        sys.stdout.flush()
+        self.printed = new[-1]["attempt"]
 
     def done(self) -> None:
-        if self.on and self.tty and self.shown:
-            sys.stderr.write("\n")
+        """The final state on the status line (not the last one drawn,
+        which may be a quarter of a second old)."""
+        final = None
+        if self.line.on and self.seen is not None:
+            from teapluck.runtime.status import status_line
+
+            core, machine, camera = self.seen
+            final = status_line(core, machine, self.plucks, core.finger, camera)
+        self.line.close(final)
 
 
 def _viewer_wrap(args: argparse.Namespace):
@@ -194,12 +232,14 @@ def _viewer_wrap(args: argparse.Namespace):
     return lambda r: TeeRecorder(r, LiveViewer(rec))
 
 
-def _report(result: Any, log: Path | None, args: argparse.Namespace) -> None:
+def _report(result: Any, log: Path | None, args: argparse.Namespace, status: _Status) -> None:
     if args.quiet:  # no table; but a run that did not complete says why
         if result.faulted or not result.exit_reason.startswith("completed"):
             print(f"teapluck-run: ended: {result.exit_reason}", file=sys.stderr)
         return
-    print(format_table(result.attempts, result.summary))
+    status.attempt_rows(result.attempts)  # the rows of the last attempts, not printed yet
+    print()
+    print(table5(result.summary))
     print(f"\nended: {result.exit_reason}")
     if log:
         print(f"log: {log}")
@@ -240,7 +280,7 @@ def _run_sim(cfg, log: Path | None, args: argparse.Namespace, early: list[int]) 
         for s, h in old.items():
             signal.signal(s, h)
         status.done()
-    _report(result, log, args)
+    _report(result, log, args, status)
     if got_signal:
         return SIGNAL_EXIT[got_signal[0]]
     return EXIT_FAIL if result.faulted else EXIT_OK
@@ -284,7 +324,7 @@ def _run_port(cfg, log: Path | None, args: argparse.Namespace, early: list[int])
         print("teapluck-run: interrupted during start-up; the finger was not driven", file=sys.stderr)
         return SIGNAL_EXIT[signal.SIGINT]
     status.done()
-    _report(result, log, args)
+    _report(result, log, args, status)
     c = result.counters
     if not args.quiet and c:
         print("link: " + ", ".join(f"{k} {v}" for k, v in sorted(c.items())))

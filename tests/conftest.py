@@ -19,3 +19,22 @@ def sim_log(tmp_path: Path) -> Callable[..., tuple[Path, RunResult]]:
         path = tmp_path / name
         return path, run_sim(cfg or small_config(sim={"protocol": 1}), path)
     return make
+
+
+@pytest.fixture(scope="session")
+def dask_scheduler() -> str:
+    """The address of one dask LocalCluster on 127.0.0.1 (two single-threaded
+    worker processes, no dashboard) for the whole session; skipped, saying
+    why, without the ``[cluster]`` extra."""
+    from teapluck.vocab.cluster import dask_available
+
+    if not dask_available():
+        pytest.skip("dask.distributed is not installed (pip install 'teapluck[cluster]'): "
+                    "the --executor dask tests did not run")
+    import logging
+
+    from dask.distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None, silence_logs=logging.ERROR) as cluster:
+        yield cluster.scheduler_address

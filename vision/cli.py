@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import logging
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -34,6 +35,11 @@ from teapluck.vision.fit import average, fit_grid
 from teapluck.vision.model import LinearModel, ModelFileError, load_model, save_model
 from teapluck.vision.segment import ImageFormatError, LinearColorRule
 from teapluck.vision.stage import VisionStage
+from teapluck.vocab.exits import EXIT_OK, EXIT_USAGE
+from teapluck.vocab.terminal import add_conventions, exit_epilog, progress, progress_wanted, setup_logging
+
+PROG = "teapluck-vision"
+EPILOG = exit_epilog({EXIT_OK: "done", EXIT_USAGE: "bad input (a file, a folder, an option, a model)"})
 from teapluck.vocab.errors import TeapluckError
 from teapluck.vocab.exits import EXIT_OK, EXIT_USAGE
 
@@ -95,12 +101,25 @@ def _zooms(text: str) -> tuple[float, ...]:
         raise argparse.ArgumentTypeError(f"{text!r}: {why}") from None
 
 
+def _tiles(items: list[Item], a: argparse.Namespace):  # noqa: ANN202 - an iterator of items
+    """``items`` with the shared progress bar (tiles, rate, ETA) on stderr."""
+    from tqdm import tqdm
+
+    return tqdm(items, desc="fit", unit="tile", disable=not progress_wanted(a), file=sys.stderr,
+                dynamic_ncols=True, mininterval=0.25)
+
+
 def cmd_fit(a: argparse.Namespace) -> int:
     ds = load_dataset(a.dataset, a.group_by)
     if a.kind == "colour-region":
         from teapluck.vision.train import ZOOMS, check_zooms, fit_colour_region
         zooms = a.zooms or check_zooms(ZOOMS)
-        model = fit_colour_region(ds.items, a.min_area, a.max_area, zooms=zooms)
+        bar = progress(None, "fit", "step", enabled=progress_wanted(a))
+        try:
+            model = fit_colour_region(ds.items, a.min_area, a.max_area, zooms=zooms, bar=bar,
+                                      progress=logging.getLogger(__name__).info)
+        finally:
+            bar.close()
         save_model(model, a.out, {"trained_on": sorted({i.group for i in ds.items}), "zooms": list(zooms)})
         print(json.dumps({"model": str(a.out), **model.meta()}) if a.json else f"wrote {a.out} ({model.kind})")
         return EXIT_OK
@@ -108,7 +127,7 @@ def cmd_fit(a: argparse.Namespace) -> int:
     boxes = _read_boxes(Path(a.boxes)) if a.boxes else None
     rows, all_t, all_b = [], [], []
     items: list[Item] = ds.items[: a.max_images] if a.max_images else ds.items
-    for it in items:
+    for it in _tiles(items, a):
         img = read_image(it.image_path)
         if boxes is not None:
             if it.name not in boxes:
@@ -227,41 +246,59 @@ def cmd_segment(a: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="teapluck-vision", description="Tender-leaf vision: fit, eval, segment, predict")
-    sub = p.add_subparsers(dest="cmd", required=True)
+    p = argparse.ArgumentParser(prog=PROG, description="Tender-leaf vision: fit, eval, segment, predict, train",
+                                epilog=EPILOG)
+    add_conventions(p, verbosity=False)
+    sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND",
+                           help="fit, eval, segment, train or predict (each has its --help)")
     common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--min-area", type=int, default=40)
-    common.add_argument("--max-area", type=int, default=200_000)
+    add_conventions(common, version=False, quiet="print only results and problems (no progress)")
+    common.add_argument("--min-area", type=int, default=40, metavar="PX",
+                        help="smallest shoot kept, pixels (vision.min_area; default 40)")
+    common.add_argument("--max-area", type=int, default=200_000, metavar="PX",
+                        help="largest shoot kept, pixels (vision.max_area; default 200000)")
     common.add_argument("--json", action="store_true", help="one JSON object on stdout")
     common.add_argument("--group-by", default="prefix", help="prefix | folder | none | CSV file name,group")
-    f = sub.add_parser("fit", parents=[common], help="fit a model file from labelled images")
-    f.add_argument("dataset")
-    f.add_argument("--out", required=True)
-    f.add_argument("--kind", choices=["linear", "colour-region"], default="linear")
+    f = sub.add_parser("fit", parents=[common], help="fit a model file from labelled images", epilog=EPILOG,
+                       description="Fit a vision model file from labelled images: the paper's grid search "
+                                   "(Eq. 2, --kind linear) or the colour-region model")
+    f.add_argument("dataset", help="labelled folder (images/ + labels/ YOLO polygons, or image+mask pairs)")
+    f.add_argument("--out", required=True, help="the model file to write (.npz)")
+    f.add_argument("--kind", choices=["linear", "colour-region"], default="linear",
+                   help="linear: the paper's colour rule (default); colour-region: colour table + region "
+                        "classifier (needs scikit-learn)")
     f.add_argument("--boxes", help="CSV image,x,y,tender|background (10x10 boxes)")
-    f.add_argument("--boxes-per-image", type=int, default=10)
-    f.add_argument("--max-images", type=int, default=0)
-    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--boxes-per-image", type=int, default=10, metavar="N",
+                   help="linear: tender and background boxes sampled per image (default 10)")
+    f.add_argument("--max-images", type=int, default=0, metavar="N",
+                   help="linear: fit on the first N images only (0: all)")
+    f.add_argument("--seed", type=int, default=0, help="seed of the box sampling (default 0)")
     f.add_argument("--zooms", type=_zooms, default=None, metavar="Z,Z,...",
                    help="colour-region: also train on the tiles resized by these factors "
                         "(default 0.7,1,1.4; 1 fits on the tiles as taken only)")
     f.set_defaults(fn=cmd_fit)
     e = sub.add_parser("eval", parents=[common],
-                       help="instance scores (IoU matching, picks, AP50), the paper's R_i/R_m, pixel scores")
-    e.add_argument("dataset")
+                       help="instance scores (IoU matching, picks, AP50), the paper's R_i/R_m, pixel scores",
+                       description="Score a model on a labelled folder: instance scores (IoU matching, "
+                                   "picks, AP50), the paper's R_i/R_m, pixel scores", epilog=EPILOG)
+    e.add_argument("dataset", help="labelled folder (images/ + labels/ YOLO polygons, or image+mask pairs)")
     e.add_argument("--model", help=f"{MODEL_HELP}; default: default")
     e.add_argument("--overlays", help="write overlay images to this folder")
-    e.add_argument("--resize", type=float, default=1.0)
-    e.add_argument("--per-image", action="store_true")
+    e.add_argument("--resize", type=float, default=1.0, metavar="F",
+                   help="score the images and labels resized by this factor (default 1)")
+    e.add_argument("--per-image", action="store_true", help="with --json: the scores of every image too")
     e.set_defaults(fn=cmd_eval)
-    s = sub.add_parser("segment", parents=[common], help="mask and targets of one image")
-    s.add_argument("image")
-    s.add_argument("--out", required=True)
+    s = sub.add_parser("segment", parents=[common], help="mask and targets of one image", epilog=EPILOG,
+                       description="Write the mask of one image and print its targets")
+    s.add_argument("image", help="the image file")
+    s.add_argument("--out", required=True, help="the mask image to write (.png, ...)")
     s.add_argument("--model", help=f"{MODEL_HELP}; default: linear")
     s.set_defaults(fn=cmd_segment)
     from teapluck.vision.learned.cli_train import add_parser as add_train
     add_train(sub, common)
-    pr = sub.add_parser("predict", parents=[common], help="instance label PNG + targets JSON per image")
+    pr = sub.add_parser("predict", parents=[common], help="instance label PNG + targets JSON per image",
+                        description="Instance label PNG + targets JSON per image (no labels needed)",
+                        epilog=EPILOG)
     pr.add_argument("images", nargs="+", help="image files or folders of images (no labels needed)")
     pr.add_argument("--out", required=True, help="output folder: NAME.png (16-bit labels) and NAME.json")
     pr.add_argument("--model", help=f"{MODEL_HELP}; default: default")
@@ -273,6 +310,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
+    setup_logging(a, PROG)
     try:
         return int(a.fn(a))
     except (CliError, DatasetError, ModelFileError, ImageFormatError, ValueError, OSError) as e:

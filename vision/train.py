@@ -30,7 +30,7 @@ labelled tiles.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, NamedTuple, Sequence
+from typing import Any, Callable, NamedTuple, Sequence
 
 import cv2
 import numpy as np
@@ -98,7 +98,8 @@ class _Frame(NamedTuple):
     zoom: float
 
 
-def _load(items: Sequence[Item], proto: ColourRegionModel, zooms: Sequence[float] = (1.0,)) -> list[_Frame]:
+def _load(items: Sequence[Item], proto: ColourRegionModel, zooms: Sequence[float] = (1.0,),
+          tick: Callable[[int], Any] | None = None) -> list[_Frame]:
     """The training frames: every item at every zoom in ``zooms``.
 
     A zoomed copy is the tile (and its shoot masks, nearest neighbour)
@@ -109,6 +110,8 @@ def _load(items: Sequence[Item], proto: ColourRegionModel, zooms: Sequence[float
     overlaps a shoot" here is the evaluation's overlap rule."""
     out = []
     for it in items:
+        if tick is not None:
+            tick(1)
         img0 = read_image(it.image_path)
         shoots0 = instance_masks(it, img0.shape[:2])
         for z in zooms:
@@ -257,7 +260,8 @@ def _stub() -> TreeEnsemble:
 def fit_colour_region(items: Sequence[Item], min_area: int = 40, max_area: int = 200_000, scale: int = 6,
                       blur: int = 1, pixel_llr: float = 0.0, max_rm: float = 0.08, norm: str = "median",
                       open_px: int = 3, min_px: int = 3, weigh: bool = True,
-                      zooms: Sequence[float] = ZOOMS, progress: Progress | None = None) -> ColourRegionModel:
+                      zooms: Sequence[float] = ZOOMS, progress: Progress | None = None,
+                      bar: Any = None) -> ColourRegionModel:
     """Fit the colour table and region classifier on ``items`` (a few
     minutes for 130 tiles; needs scikit-learn at fit time only).
     ``weigh``: weight each training region by the shoots it overlaps, every
@@ -276,13 +280,18 @@ def fit_colour_region(items: Sequence[Item], min_area: int = 40, max_area: int =
     (one camera of the training set held out at a time when it has several;
     else three interleaved folds) in which the colour table, the candidates
     and the classifier are all refitted without the held-out part -- so the
-    out-of-fold scores see an unseen camera the way the final model will."""
+    out-of-fold scores see an unseen camera the way the final model will.
+
+    ``bar`` (a tqdm-like ``update(n)``/``total``) advances by one for each
+    tile loaded and each fold fitted: the fit's rate and ETA."""
     if not items:
         raise ValueError("fit_colour_region: no training images")
     proto = ColourRegionModel(np.zeros((BINS, BINS, BINS), np.float32), _stub(), pixel_llr, 0.5, scale, blur,
                               norm=norm, min_px=min_px)
     zooms = check_zooms(zooms)
-    data = _load(items, proto, zooms)
+    if bar is not None:
+        bar.total = len(items) + 1  # the folds are added once known
+    data = _load(items, proto, zooms, tick=bar.update if bar is not None else None)
     opx = max(1, open_px // scale)  # what ColourRegionModel.candidates uses at the working scale
 
     def _cands(d, t):  # noqa: ANN001, ANN202 - candidates of working frames (already shrunk and normalised)
@@ -318,7 +327,12 @@ def fit_colour_region(items: Sequence[Item], min_area: int = 40, max_area: int =
     fold_of = [fold_by_item[id(d.item)] for d in data]
     oof_c: list[_Cand] = []
     oof_p: list[np.ndarray] = []
+    if bar is not None:
+        bar.total = len(items) + len(set(fold_of)) + 1
+        bar.refresh()
     for f in sorted(set(fold_of)):
+        if bar is not None:
+            bar.update(1)
         tr = [d for k, d in enumerate(data) if fold_of[k] != f]
         te = [d for k, d in enumerate(data) if fold_of[k] == f and d.zoom == 1.0]  # scored as taken
         t2 = colour_table(tr)
@@ -331,6 +345,8 @@ def fit_colour_region(items: Sequence[Item], min_area: int = 40, max_area: int =
     thr = choose_threshold(oof_c, oof_p, max_rm) if oof_c else 0.5
     trees = _classifier(cands_all, weigh)
     assert trees is not None  # both classes were checked above
+    if bar is not None:
+        bar.update(1)
     if progress:
         ri, rm = _score(oof_c, oof_p, thr) if oof_c else (float("nan"), float("nan"))
         progress(f"region classifier on {len(X)} regions ({int(y.sum())} shoot), threshold {thr:.2f} "

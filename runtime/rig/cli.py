@@ -24,24 +24,44 @@ from teapluck.runtime.config import Config, load_config
 from teapluck.vocab.errors import ConfigError
 from teapluck.runtime.rig.link import G, RigError
 from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, EXIT_USAGE
+from teapluck.vocab.terminal import add_conventions, exit_epilog, setup_logging
 
 PROG = "teapluck-rig"
+EPILOG = exit_epilog({EXIT_OK: "ok", EXIT_FAIL: "a check failed (fit rejected, self-test failed, a direction wrong)",
+                      EXIT_USAGE: "bad input (flags, files, port, a move beyond the soft limits)"})
+CONFIG_HELP = {
+    "calibrate-force": "teapluck.toml to read the link settings from; the fitted gain, zero, residual, raw "
+                       "range and date go into its [calibration] (only those keys change: the file's other "
+                       "keys, comments and order stay; created if missing)",
+    "jog": "teapluck.toml to read the link settings and control.steps_per_mm from (never written)",
+    "calibrate-camera": "teapluck.toml whose positioner.homography the fit replaces (only that key changes: the "
+                        "file's other keys, comments and order stay; created if missing)",
+    "selftest": "teapluck.toml to read the link and force settings from (never written)",
+}
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=PROG, description="Bring up a teapluck finger: calibrate the force "
-                                "sensor and the camera, jog and check the motors, run the self-test.")
-    sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
+                                "sensor and the camera, jog and check the motors, run the self-test.",
+                                epilog=EPILOG)
+    add_conventions(p, verbosity=False)
+    sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND",
+                           help="calibrate-force, jog, calibrate-camera or selftest (each has its --help)")
 
     def common(sp: argparse.ArgumentParser, port: bool = True) -> None:
         if port:
             sp.add_argument("--port", required=True, metavar="PORT",
                             help="the finger's serial port (/dev/ttyACM0, the pty teapluck-device-sim printed, "
                                  "or a pyserial URL)")
-        sp.add_argument("--config", metavar="FILE", default=None,
-                        help="teapluck.toml to read (and, for calibrations, to update; created if missing)")
+        sp.add_argument("--config", metavar="FILE", default=None, help=CONFIG_HELP[sp.prog.split()[-1]])
+        add_conventions(sp, version=False)
 
-    c = sub.add_parser("calibrate-force", help="calibrate the strain gauge with reference weights")
+    def parser(name: str, summary: str, description: str) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=summary, description=description, epilog=EPILOG)
+
+    c = parser("calibrate-force", "calibrate the strain gauge with reference weights",
+               "Calibrate the strain gauge: measure the tare and each reference weight, fit gain and zero "
+               "(rejected beyond --max-dev), store them on the device and in --config's [calibration].")
     common(c)
     c.add_argument("--weights", default="0,100g,200g,400g", metavar="LIST",
                    help="reference masses, comma-separated (g, kg; bare numbers are grams); the tare (0) is "
@@ -55,22 +75,27 @@ def build_parser() -> argparse.ArgumentParser:
                    help="largest deviation from the line allowed, %% of full scale (1.0)")
     c.add_argument("--dry-run", action="store_true", help="fit and show, store nothing (device or file)")
 
-    j = sub.add_parser("jog", help="move the motors, home, check directions (interactive without flags)")
+    j = parser("jog", "move the motors, home, check directions (interactive without flags)",
+               "Move one motor by --mm or --steps, home, or check that each motor moves the expected way, "
+               "within the soft limits; without a motion flag, commands are read from stdin.")
     common(j)
     j.add_argument("--motor", choices=("a_switch", "a_pull", "b_switch", "lift"),
                    help="the motor to move (lift: A-pull with A-switch geared to it)")
     amt = j.add_mutually_exclusive_group()
-    amt.add_argument("--mm", type=float, help="relative move in millimetres (signed)")
-    amt.add_argument("--steps", type=int, help="relative move in steps (signed)")
+    amt.add_argument("--mm", type=float, metavar="MM", help="relative move of --motor in millimetres (signed)")
+    amt.add_argument("--steps", type=int, metavar="N", help="relative move of --motor in steps (signed)")
     j.add_argument("--home", action="store_true", help="home all motors (after any move)")
     j.add_argument("--check-directions", action="store_true",
                    help="move each motor +1 mm and back and check it went the expected way")
     j.add_argument("--yes", action="store_true", help="with --check-directions: do not ask the operator to confirm")
     j.add_argument("--speed", type=float, default=5.0, metavar="MM_S", help="jog speed, mm/s (5)")
-    j.add_argument("--min-gap-mm", type=float, default=0.0, help="soft limit: smallest jaw gap (0)")
-    j.add_argument("--max-lift-mm", type=float, default=25.0, help="soft limit: largest lift (25)")
+    j.add_argument("--min-gap-mm", type=float, default=0.0, metavar="MM", help="soft limit: smallest jaw gap (0)")
+    j.add_argument("--max-lift-mm", type=float, default=25.0, metavar="MM", help="soft limit: largest lift (25)")
 
-    k = sub.add_parser("calibrate-camera", help="fit the camera-to-positioner homography from point pairs")
+    k = parser("calibrate-camera", "fit the camera-to-positioner homography from point pairs",
+               "Fit the camera pixel -> positioner mm homography from measured point pairs (--pairs), and/or "
+               "draw a pixel grid on a saved frame to read pairs from (--frame, --markers); the fit replaces "
+               "positioner.homography in --config.")
     common(k, port=False)
     k.add_argument("--pairs", metavar="CSV", help="point pairs, columns px_x,px_y,mm_x,mm_y (optional label)")
     k.add_argument("--frame", metavar="IMAGE", help="a saved camera frame to draw on")
@@ -78,14 +103,16 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--max-rms", type=float, default=2.0, metavar="MM", help="largest RMS error accepted (2 mm)")
     k.add_argument("--dry-run", action="store_true", help="fit and show, do not write the configuration")
 
-    s = sub.add_parser("selftest", help="check the finger: sensor, link, motors, watchdog, e-stop")
+    s = parser("selftest", "check the finger: sensor, link, motors, watchdog, e-stop",
+               "Check the finger: force noise and drift, the link, each motor, the watchdog and the e-stop; a "
+               "pass/fail table, exit 1 on any failure, and an MCAP log of the test.")
     common(s)
     s.add_argument("--log", metavar="PATH", help="MCAP log of the self-test (default selftest-<date>-<time>.mcap)")
     s.add_argument("--no-log", action="store_true", help="do not write a log")
     s.add_argument("--seconds", type=float, default=10.0, metavar="S",
                    help="force noise/drift window (10 s)")
-    s.add_argument("--noise-max-mn", type=float, default=50.0, help="noise floor limit, mN 1 sigma (50)")
-    s.add_argument("--drift-max-mn", type=float, default=50.0, help="drift limit over the window, mN (50)")
+    s.add_argument("--noise-max-mn", type=float, default=50.0, metavar="MN", help="noise floor limit, mN 1 sigma (50)")
+    s.add_argument("--drift-max-mn", type=float, default=50.0, metavar="MN", help="drift limit over the window, mN (50)")
     s.add_argument("--move-timeout", type=float, default=3.0, metavar="S",
                    help="time a motor has to reach its position (3 s)")
     return p
@@ -99,6 +126,7 @@ def main(argv: list[str] | None = None, *, stdin: TextIO | None = None, stdout: 
     inp = stdin or sys.stdin
     hooks = hooks or {}
     args = build_parser().parse_args(argv)
+    setup_logging(args, PROG)
     try:
         cfg = _load(args.config)
         if args.cmd == "calibrate-force":

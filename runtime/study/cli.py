@@ -16,9 +16,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from teapluck.vocab.cluster import EXECUTORS, ClusterError, check_options, executor_for
 from teapluck.vocab.exits import EXIT_OK, EXIT_USAGE
+from teapluck.vocab.terminal import add_conventions, exit_epilog, progress, progress_wanted, setup_logging
 
-
+PROG = "teapluck-sim"
+EPILOG = exit_epilog({EXIT_OK: "done", EXIT_USAGE: "bad input (a bad flag, range or file; no cluster to run on)"})
 
 def _add_common(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("stems (uniform ranges LO,HI; override --stems FILE)")
@@ -47,7 +50,14 @@ def _add_run(p: argparse.ArgumentParser, trials: int) -> None:
     p.add_argument("--out", default="study-out", metavar="DIR", help="output folder (default study-out)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--rerun", action="store_true", help="also write the curves as a Rerun .rrd")
-    p.add_argument("--quiet", action="store_true", help="print only the tables")
+    p.add_argument("--executor", choices=EXECUTORS, default="local",
+                   help="where the trials run: local (--jobs processes here; default) or dask (a "
+                        "dask.distributed LocalCluster of --jobs workers on 127.0.0.1 without dashboard, or "
+                        "--scheduler's cluster; needs pip install 'teapluck[cluster]'). The results are the "
+                        "same, byte for byte")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="--executor dask: a running dask scheduler instead of a LocalCluster")
+    add_conventions(p, quiet="print only the tables (no progress, no summary line)", version=False)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -55,19 +65,26 @@ def build_parser() -> argparse.ArgumentParser:
 
     ap = argparse.ArgumentParser(prog="teapluck-sim", description=(
         "Monte Carlo runs of the real controller (core + plucking machine) against the simulated "
-        "finger in virtual time: Table 5's outcomes with 95 % CIs, and design comparisons."))
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    s = sub.add_parser("study", help="Table 5 over sampled stems, with 95 %% CIs")
+        "finger in virtual time: Table 5's outcomes with 95 % CIs, and design comparisons."), epilog=EPILOG)
+    add_conventions(ap, verbosity=False)
+    sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND",
+                            help="study: Table 5; compare: a design sweep; trial: one trial again")
+    s = sub.add_parser("study", help="Table 5 over sampled stems, with 95 %% CIs", epilog=EPILOG,
+                       description="Table 5 over sampled stems, with 95 %% CIs: writes study.json, trials.csv, "
+                                   "table5.md (and plots) to --out")
     _add_run(s, 1000)
     _add_common(s)
-    c = sub.add_parser("compare", help="sweep one design parameter over the same stems")
-    c.add_argument("what", choices=sorted(SWEEPS) + ["all"])
+    c = sub.add_parser("compare", help="sweep one design parameter over the same stems", epilog=EPILOG,
+                       description="Sweep one design parameter over the same stems (common random numbers)")
+    c.add_argument("what", choices=sorted(SWEEPS) + ["all"], help="the parameter to sweep, or all of them")
     c.add_argument("--values", metavar="V,...", help="values to sweep (clamp: stroke gaps in mm)")
     c.add_argument("--bins", type=int, default=6, help="diameter bins for the clamp breakdown")
     _add_run(c, 400)
     _add_common(c)
-    t = sub.add_parser("trial", help="re-run one trial, optionally writing its MCAP log")
-    t.add_argument("--seed", type=int, required=True)
+    t = sub.add_parser("trial", help="re-run one trial, optionally writing its MCAP log", epilog=EPILOG,
+                       description="Re-run one trial (its seed is in trials.csv), optionally writing its MCAP log")
+    t.add_argument("--seed", type=int, required=True, help="the trial's seed")
+    add_conventions(t, version=False)
     t.add_argument("--log", metavar="OUT.mcap", help="write the trial's log (teapluck-replay --check it)")
     t.add_argument("--json", action="store_true", help="print the result as JSON")
     _add_common(t)
@@ -127,6 +144,7 @@ def _value(text: str) -> Any:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    setup_logging(args, PROG)
     from teapluck.vocab.errors import ConfigError
 
     try:
@@ -135,28 +153,45 @@ def main(argv: list[str] | None = None) -> int:
             return _trial(args, params)
         if getattr(args, "trials", 1) < 1:
             raise ConfigError("--trials: must be >= 1")
-        if args.cmd == "study":
-            return _study(args, params)
-        return _compare(args, params)
-    except ConfigError as e:
+        with executor_for(args.executor, args.scheduler, args.jobs) as ex:
+            if args.cmd == "study":
+                return _study(args, params, ex)
+            return _compare(args, params, ex)
+    except (ConfigError, ClusterError) as e:
         print(f"teapluck-sim: {e}", file=sys.stderr)
         return EXIT_USAGE
 
 
-def _progress(args: argparse.Namespace):
-    if args.quiet or not sys.stderr.isatty():
-        return None
-    return lambda done, total: print(f"\r{done}/{total} trials", end="" if done < total else "\n",
-                                     file=sys.stderr, flush=True)
+class _Progress:
+    """``progress(done, total)`` for the runner: the shared bar (trials,
+    rate, ETA) while there is something to show."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.on = progress_wanted(args)
+        self.bar: Any = None
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.bar is None:
+            self.bar = progress(total, "trials", "trial", enabled=self.on)
+        self.bar.update(done - self.bar.n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
 
 
-def _study(args: argparse.Namespace, params: Any) -> int:
+def _study(args: argparse.Namespace, params: Any, executor: Any = None) -> int:
     from teapluck.runtime.study import report
     from teapluck.runtime.study.runner import run_study
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    cond, stats = run_study(params, args.trials, args.seed, args.jobs, progress=_progress(args))
+    bar = _Progress(args)
+    try:
+        cond, stats = run_study(params, args.trials, args.seed, args.jobs, progress=bar, executor=executor)
+    finally:
+        bar.close()
     report.write_json(out / "study.json", report.study_dict(cond, args.seed))
     report.write_trials_csv(out / "trials.csv", [cond])
     md = report.table5_markdown(cond)
@@ -173,7 +208,7 @@ def _study(args: argparse.Namespace, params: Any) -> int:
     return EXIT_OK
 
 
-def _compare(args: argparse.Namespace, params: Any) -> int:
+def _compare(args: argparse.Namespace, params: Any, executor: Any = None) -> int:
     from teapluck.runtime.study import report
     from teapluck.runtime.study.compare import SWEEPS, run_comparison
 
@@ -189,8 +224,12 @@ def _compare(args: argparse.Namespace, params: Any) -> int:
         if args.values:
             values = [v.strip() if SWEEPS[name].field == "clamp_mode" else float(v)
                       for v in args.values.split(",")]
-        comp = run_comparison(name, params, args.trials, args.seed, values, args.jobs, args.bins,
-                              progress=_progress(args))
+        bar = _Progress(args)
+        try:
+            comp = run_comparison(name, params, args.trials, args.seed, values, args.jobs, args.bins,
+                                  progress=bar, executor=executor)
+        finally:
+            bar.close()
         comps.append(comp)
         stem = f"compare_{name.replace('-', '_')}"
         report.write_json(out / f"{stem}.json", comp.to_dict())

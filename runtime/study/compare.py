@@ -12,6 +12,7 @@ paper's argument is about (2.2.2: a preset stroke "fits a constant diameter").
 """
 from __future__ import annotations
 
+from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
@@ -108,12 +109,14 @@ def diameter_bins(base: TrialParams, n: int = 6) -> list[tuple[float, float]]:
 
 def run_comparison(name: str, base: TrialParams, trials: int, seed: int = 0,
                    values: Sequence[Any] | None = None, jobs: int | None = None,
-                   bins: int = 6, progress: Callable[[int, int], None] | None = None) -> Comparison:
-    """Run comparison ``name`` (a key of :data:`SWEEPS`), ``trials`` per condition."""
+                   bins: int = 6, progress: Callable[[int, int], None] | None = None,
+                   executor: Executor | None = None) -> Comparison:
+    """Run comparison ``name`` (a key of :data:`SWEEPS`), ``trials`` per
+    condition (on ``executor``, e.g. a dask cluster's, if given)."""
     sweep = SWEEPS[name]
     conds = conditions(sweep, base, values)
     res, stats = run_conditions([(label, p) for label, _, p in conds], trial_seeds(seed, trials),
-                                jobs, progress=progress)
+                                jobs, progress=progress, executor=executor)
     for r, (_, v, _) in zip(res, conds):
         r.value = v
     return Comparison(sweep, seed, res, stats, diameter_bins(base, bins))

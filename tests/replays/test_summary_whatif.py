@@ -95,4 +95,4 @@ def test_progress_bar_only_after_its_delay(capsys):
     bar(100, 100)
     bar.close()
     err = capsys.readouterr().err
-    assert "100.0%" in err and err.endswith("\n")
+    assert "100%|" in err and "B/s" in err and err.endswith("\n")  # tqdm: count, rate, ETA
