@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from teapluck.vocab.errors import LogError
 from teapluck.vocab.exits import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from teapluck.vocab.terminal import ByteProgress, add_conventions, exit_epilog, progress, setup_logging
 
@@ -97,7 +98,6 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     setup_logging(args, PROG)
-    from teapluck.vocab.errors import LogError
 
     if args.what_if:  # `--what-if K=V LOG` reads LOG as a value: give it back
         args.logs += [w for w in args.what_if if "=" not in w]
@@ -162,8 +162,6 @@ def main(argv: list[str] | None = None) -> int:
 
 def expand_logs(items: list[str]) -> list[Path]:
     """Files as given; a folder becomes its ``*.mcap`` files in name order."""
-    from teapluck.vocab.errors import LogError
-
     out: list[Path] = []
     for item in items:
         p = Path(item)
@@ -192,6 +190,7 @@ def _warn(log: Path, problems: list[str]) -> None:
 
 # -- --check ------------------------------------------------------------------
 def _check(args: argparse.Namespace, logs: list[Path], executor: Any = None) -> int:
+    # imported when used: --help and bad options answer before pyarrow and rerun load
     from teapluck.replays.check import check_many, summary_table
 
     results = []
@@ -222,6 +221,7 @@ def _check(args: argparse.Namespace, logs: list[Path], executor: Any = None) -> 
 
 # -- --summary ----------------------------------------------------------------
 def _summary(args: argparse.Namespace, logs: list[Path], executor: Any = None) -> int:
+    # imported when used: --help and bad options answer before pyarrow and rerun load
     from teapluck.replays.summary import format_summary, summarize_log, summary_json
 
     sums = []
@@ -245,6 +245,7 @@ def _summary(args: argparse.Namespace, logs: list[Path], executor: Any = None) -
 
 # -- --what-if ----------------------------------------------------------------
 def _what_if(args: argparse.Namespace, logs: list[Path]) -> int:
+    # imported when used: --help and bad options answer before pyarrow and rerun load
     from teapluck.replays.whatif import WhatIfError, format_report, parse_overrides, what_if
 
     try:
@@ -273,16 +274,19 @@ def _what_if(args: argparse.Namespace, logs: list[Path]) -> int:
 
 # -- viewing ------------------------------------------------------------------
 def _view(args: argparse.Namespace, logs: list[Path]) -> int:
-    from teapluck.replays.logfile import open_log
+    # imported when used: --help and bad options answer before pyarrow and rerun load
     from teapluck.replays import viewer
+    from teapluck.replays.logfile import open_log
 
     for log in logs:  # fail on a non-log before starting any viewer
         open_log(log)
     first_meta = open_log(logs[0]).metadata
     if args.save and not args.footer:
         viewer.quiet_footer_warning()  # before rerun is imported
+    # imported when used: --help and bad options answer before pyarrow and rerun load
     import rerun as rr
 
+    # imported when used: --help and bad options answer before pyarrow and rerun load
     from teapluck.replays.rerun_layout import force_axis_top, send_properties
     from teapluck.replays.rerun_view import FooterIndex, blueprint, log_to_rerun
 
@@ -349,6 +353,7 @@ def _view(args: argparse.Namespace, logs: list[Path]) -> int:
 def _finish_file(direct: Any, save: str | None) -> bool:
     """Close the ``--save`` file's writer (the file is complete only now);
     False, with the reason on stderr, if it could not be written."""
+    # imported when used: --help and bad options answer before pyarrow and rerun load
     from teapluck.replays.rrdfile import RrdWriteError
 
     if direct is None:

@@ -17,7 +17,9 @@ from pathlib import Path
 from typing import Any
 
 from teapluck.runtime.config import REAL_FRAMES_MODEL, load_config
+from teapluck.runtime.signals import on_stop_signals, signal_name
 from teapluck.vocab.errors import ConfigError
+from teapluck.vocab.events import StopRequest
 from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, EXIT_USAGE, SIGNAL_EXIT
 from teapluck.vocab.terminal import StatusLine, add_conventions, exit_epilog, setup_logging
 
@@ -74,6 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
 def parse_value(text: str) -> Any:
     """A --set value: TOML syntax for one value (numbers, true/false,
     quoted strings); a bare word is taken as a string."""
+    # imported when used: --help and bad options answer before cv2, numpy, mcap, rerun load
     from teapluck.runtime.config import tomllib
 
     try:
@@ -132,23 +135,12 @@ def format_table(attempts: list[dict[str, Any]], summary: dict[str, Any]) -> str
     return "\n".join(rows + ["", table5(summary)])
 
 
-def _catch_early_signals() -> tuple[list[int], dict[int, Any]]:
-    """Note stop signals from the very start, before the run's own handlers
-    are in place (imports, vision compile, connecting); the run honours them."""
-    early: list[int] = []
-    old: dict[int, Any] = {}
-    if threading.current_thread() is threading.main_thread():
-        old = {s: signal.signal(s, lambda signum, frame: early.append(signum)) for s in SIGNAL_EXIT}
-    return early, old
-
-
 def main(argv: list[str] | None = None) -> int:
-    early, old = _catch_early_signals()
-    try:
+    # stop signals are noted from the very start, before the run's own handlers are in
+    # place (imports, vision compile, connecting); the run honours them
+    early: list[int] = []
+    with on_stop_signals(early.append):
         return _main(argv, early)
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
 
 
 def _main(argv: list[str] | None, early: list[int]) -> int:
@@ -194,6 +186,7 @@ class _Status:
         self.seen = (core, machine, camera)
         self.attempt_rows(machine.attempts)
         if self.line.on:
+            # imported when used: --help and bad options answer before cv2, numpy, mcap, rerun load
             from teapluck.runtime.status import status_line
 
             self.line.show(status_line(core, machine, self.plucks, core.finger, camera))
@@ -226,6 +219,7 @@ class _Status:
 def _viewer_wrap(args: argparse.Namespace):
     if not args.view:
         return None
+    # imported when used: --help and bad options answer before cv2, numpy, mcap, rerun load
     from teapluck.runtime.live_view import LiveViewer, TeeRecorder, spawn_viewer
 
     rec = spawn_viewer()
@@ -246,30 +240,30 @@ def _report(result: Any, log: Path | None, args: argparse.Namespace, status: _St
 
 
 def _run_sim(cfg, log: Path | None, args: argparse.Namespace, early: list[int]) -> int:
-    from teapluck.drivers.tiles import SceneError
-    from teapluck.vocab.events import StopRequest
+    # imported when used: --help and bad options answer before cv2, numpy, mcap, rerun load
     from teapluck.runtime.recorder import LogWriteError, RecorderError
     from teapluck.runtime.run import run_sim
+    from teapluck.runtime.tiles import SceneError
 
     got_signal: list[int] = early  # caught since main() began
     holder: dict[str, Any] = {}
 
-    def on_signal(signum: int, frame: Any) -> None:
+    def on_signal(signum: int) -> None:
         got_signal.append(signum)
         src = holder.get("source")
         if src is not None:
-            src.interrupt = StopRequest(src.t_ns, signal.Signals(signum).name)
+            src.interrupt = StopRequest(src.t_ns, signal_name(signum))
 
     def on_source(src: Any) -> None:
         holder["source"] = src
         if got_signal:  # came while the run was being built: its first step is the stop
-            src.interrupt = StopRequest(src.t_ns, signal.Signals(got_signal[0]).name)
+            src.interrupt = StopRequest(src.t_ns, signal_name(got_signal[0]))
 
     status = _Status(args, cfg.run.plucks)
-    old = {s: signal.signal(s, on_signal) for s in SIGNAL_EXIT}
     try:
-        result = run_sim(cfg, log, realtime=args.realtime, recorder_wrap=_viewer_wrap(args),
-                         on_source=on_source, on_status=status, overwrite=args.overwrite)
+        with on_stop_signals(on_signal):
+            result = run_sim(cfg, log, realtime=args.realtime, recorder_wrap=_viewer_wrap(args),
+                             on_source=on_source, on_status=status, overwrite=args.overwrite)
     except LogWriteError as e:  # the run was stopped safely when the log could not be written
         print(f"teapluck-run: {e}", file=sys.stderr)
         return EXIT_FAIL
@@ -277,8 +271,6 @@ def _run_sim(cfg, log: Path | None, args: argparse.Namespace, early: list[int]) 
         print(f"teapluck-run: {e}", file=sys.stderr)
         return EXIT_USAGE
     finally:
-        for s, h in old.items():
-            signal.signal(s, h)
         status.done()
     _report(result, log, args, status)
     if got_signal:
@@ -288,8 +280,6 @@ def _run_sim(cfg, log: Path | None, args: argparse.Namespace, early: list[int]) 
 
 def _ask_operator(x_mm: float, y_mm: float, confirm: Any) -> None:
     """Manual positioner: the operator places the finger and presses Enter."""
-    import threading
-
     def wait() -> None:
         sys.stderr.write(f"\nplace the finger at x={x_mm:.1f} mm, y={y_mm:.1f} mm, then press Enter: ")
         sys.stderr.flush()
@@ -300,6 +290,7 @@ def _ask_operator(x_mm: float, y_mm: float, confirm: Any) -> None:
 
 
 def _run_port(cfg, log: Path | None, args: argparse.Namespace, early: list[int]) -> int:
+    # imported when used: --help and bad options answer before cv2, numpy, mcap, rerun load
     from teapluck.runtime.live import LiveError, run_live
     from teapluck.runtime.recorder import LogWriteError
 
@@ -332,6 +323,7 @@ def _run_port(cfg, log: Path | None, args: argparse.Namespace, early: list[int])
 
 
 def _list_ports() -> int:
+    # imported when used: --help and bad options answer before cv2, numpy, mcap, rerun load
     from teapluck.drivers.serial_finger import list_ports
 
     ports = list_ports()

@@ -7,6 +7,7 @@ its log and leaves the finger safe, whatever ends it.
 from __future__ import annotations
 
 import platform
+import time
 from dataclasses import dataclass, field
 from importlib import metadata as _md
 from pathlib import Path
@@ -15,16 +16,22 @@ from typing import Any, Callable
 import cv2
 import numpy as np
 
-from teapluck.drivers.camera import Frame
-from teapluck.vocab.clock import VirtualClock, ms
+from teapluck.drivers.camera import Frame, SyntheticCamera
+from teapluck.drivers.physics import FingerParams, StemDistribution
+from teapluck.drivers.scenes import Scene
+from teapluck.drivers.sim import PacedSource, SimSource, SimWorld
+from teapluck.drivers.sim_faults import LINK_FAULTS, FaultyLink, fault_params
+from teapluck.runtime.assemble import assemble, sim_hardware
 from teapluck.runtime.config import REAL_FRAMES_MODEL, Config, settle_clamp_stop
 from teapluck.runtime.core import Core
-from teapluck.vocab.source import EventSource
-from teapluck.vocab.events import Start, StopRequest
 from teapluck.runtime.machine import Plucker
 from teapluck.runtime.recorder import McapRecorder, NullRecorder, Recorder
+from teapluck.runtime.tiles import TileSet
 from teapluck.runtime.vision_worker import SimVision
 from teapluck.vision.stage import VisionStage
+from teapluck.vocab.clock import VirtualClock, ms
+from teapluck.vocab.events import Start, StopRequest
+from teapluck.vocab.source import EventSource
 from teapluck.vocab.targets import Target
 
 
@@ -115,18 +122,10 @@ def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None
     (for interrupts); the core may see it through a fault wrapper.
     ``stage``: the vision stage, if the caller built it already (default:
     from ``cfg.vision``, ``auto`` resolved for the scene). ``tiles``: the real tiles of ``sim.scene``, if the
-    caller loaded them (a :class:`~teapluck.drivers.tiles.TileSet`)."""
-    from teapluck.drivers.camera import SyntheticCamera
-    from teapluck.drivers.physics import FingerParams, StemDistribution
-    from teapluck.drivers.scenes import Scene
-    from teapluck.drivers.sim import SimFinger, SimPositioner, SimSource, SimWorld
-    from teapluck.drivers.sim_faults import LINK_FAULTS, FaultyLink, fault_params
-
+    caller loaded them (a :class:`~teapluck.runtime.tiles.TileSet`)."""
     rng = np.random.default_rng(cfg.sim.seed)
     cam, sim = cfg.camera, cfg.sim
     if sim.scene:  # real labelled tiles, the first one chosen by the seed
-        from teapluck.drivers.tiles import TileSet
-
         tiles = tiles or TileSet.load(sim.scene)
         scene: Any = tiles.scene(int(rng.integers(len(tiles))))
     else:
@@ -136,9 +135,7 @@ def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None
     params, stems, tol = fault_params(sim.fault, sim.fault_at_s, params, StemDistribution())
     world = SimWorld(rng, scene, params, stems, grip_tolerance_mm=tol, new_bush_below=sim.new_bush_below)
     settle_clamp_stop(cfg.control, sim.protocol)
-    finger = SimFinger(world, cfg.finger.force_rate_hz, protocol=sim.protocol,
-                       force_limit_n=cfg.control.overforce_n)
-    positioner = SimPositioner(world, cfg.positioner.speed_mm_s)
+    finger, positioner = sim_hardware(cfg, world)
     camera = SyntheticCamera(scene, np.random.default_rng(rng.integers(2**63)))
     if stage is None:
         resolve_vision_model(cfg, real_frames=bool(sim.scene))
@@ -152,9 +149,7 @@ def build_sim(cfg: Config, recorder: Recorder, clock: VirtualClock | None = None
     if sim.fault in LINK_FAULTS:
         link = FaultyLink(sim.fault, sim.fault_at_s)
         core_source, core_finger = link.source(source), link.finger(finger)
-    core = Core(core_source, core_finger, positioner, recorder,
-                stale_after_ns=ms(cfg.timeouts.sensor_stale_ms))
-    machine = Plucker(core, cfg)
+    core, machine = assemble(cfg, core_source, core_finger, positioner, recorder)
     vision.wanted = looking(machine)
     finger.connect(None)
     return core, machine, source, world
@@ -171,17 +166,11 @@ def run_sim(cfg: Config, log_path: str | Path | None, *, realtime: bool = False,
 
     ``on_status(core, machine)`` is called at most every ``status_period_s``
     of wall time (display only: it must not change anything)."""
-    import time
-
-    from teapluck.drivers.sim import PacedSource
-
     resolve_vision_model(cfg, real_frames=bool(cfg.sim.scene))
     stage = VisionStage.from_config(cfg.vision)  # before the log starts: it may import and compile (numba)
     settle_clamp_stop(cfg.control, cfg.sim.protocol)  # what "auto" becomes is part of the logged config
     tiles = None
     if cfg.sim.scene:  # before the log starts too: a bad scene is refused, and the frames' size logged
-        from teapluck.drivers.tiles import TileSet
-
         tiles = TileSet.load(cfg.sim.scene)
         cfg.camera.width, cfg.camera.height = tiles.size
     recorder: Recorder = (McapRecorder(log_path, run_metadata(cfg, "sim", metadata, stage), threaded=realtime,

@@ -29,10 +29,10 @@ from typing import Sequence
 
 import numpy as np
 
+from teapluck.rig.link import RigError
 from teapluck.runtime.config import Config
 from teapluck.runtime.config_toml import update_config_file
 from teapluck.runtime.geometry import CalibrationError, Homography
-from teapluck.runtime.rig.link import RigError
 
 COLUMNS = ("px_x", "px_y", "mm_x", "mm_y")
 MAX_RMS_MM = 2.0  # a fit worse than this is refused: the pairs do not describe one plane
