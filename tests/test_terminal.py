@@ -11,8 +11,8 @@ import pytest
 from teapluck.drivers.emulator import _parser as device_sim_parser
 from teapluck.replays.cli import build_parser as replay_parser
 from teapluck.runtime.cli import build_parser as run_parser
-from teapluck.runtime.rig.cli import build_parser as rig_parser
-from teapluck.runtime.study.cli import build_parser as sim_parser
+from teapluck.rig.cli import build_parser as rig_parser
+from teapluck.study.cli import build_parser as sim_parser
 from teapluck.vision.cli import build_parser as vision_parser
 from teapluck.vocab.exits import EXIT_OK, EXIT_USAGE
 from teapluck.vocab.terminal import StatusLine, version_string, walk_parsers

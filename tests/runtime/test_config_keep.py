@@ -15,7 +15,7 @@ import pytest
 from teapluck.runtime.cli import main as run_main
 from teapluck.runtime.config import Config, ConfigError, ControlConfig, load_config, tomllib
 from teapluck.runtime.config_toml import update_config_file
-from teapluck.runtime.rig import cli as rig_cli
+from teapluck.rig import cli as rig_cli
 
 
 def test_assignment_is_validated_and_leaves_the_value():

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from teapluck.runtime.study.cli import main as sim_main
+from teapluck.study.cli import main as sim_main
 from teapluck.vocab.cluster import dask_available
 
 FILES = ("study.json", "trials.csv", "table5.md")
