@@ -93,7 +93,9 @@ def add_parser(sub: Any, common: argparse.ArgumentParser) -> None:
                        help="choose a learned model's post-processing thresholds on labelled tiles (needs [train])",
                        description="Grid-search the foreground/core thresholds and the smallest instance of an "
                                    "ONNX model on up to 24 tiles of DATASET (held-out cameras excluded) and write "
-                                   "the model with the chosen ones to --out.")
+                                   "the model with the chosen ones to --out.",
+                       epilog=exit_epilog({EXIT_OK: "thresholds chosen and written",
+                                           EXIT_USAGE: "bad input, or the [train] extra is missing"}))
     u.add_argument("model", help="the ONNX model file (from 'teapluck-vision train')")
     u.add_argument("dataset", help="labelled tiles (images/ + labels/)")
     u.add_argument("--out", required=True, help="the ONNX model file to write (may be the input)")
