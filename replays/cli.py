@@ -21,7 +21,7 @@ from typing import Any
 
 from teapluck.vocab.errors import LogError
 from teapluck.vocab.exits import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
-from teapluck.vocab.terminal import ByteProgress, add_conventions, exit_epilog, progress, setup_logging
+from teapluck.vocab.terminal import ByteProgress, add_conventions, exit_epilog, pipe_safe, progress, setup_logging
 
 PROG = "teapluck-replay"
 EXITS = {EXIT_OK: "everything asked for succeeded",
@@ -94,6 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
 ProgressBar = ByteProgress  # the name callers and tests know
 
 
+@pipe_safe
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -24,7 +24,7 @@ from teapluck.rig.link import G, RigError
 from teapluck.runtime.config import Config, load_config
 from teapluck.vocab.errors import ConfigError
 from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, EXIT_USAGE
-from teapluck.vocab.terminal import add_conventions, exit_epilog, setup_logging
+from teapluck.vocab.terminal import add_conventions, exit_epilog, pipe_safe, setup_logging
 
 PROG = "teapluck-rig"
 EPILOG = exit_epilog({EXIT_OK: "ok", EXIT_FAIL: "a check failed (fit rejected, self-test failed, a direction wrong)",
@@ -118,6 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@pipe_safe
 def main(argv: list[str] | None = None, *, stdin: TextIO | None = None, stdout: TextIO | None = None,
          hooks: dict[str, Any] | None = None) -> int:
     """Entry point. ``stdin``/``stdout`` and ``hooks`` (e.g.

@@ -21,7 +21,7 @@ from teapluck.runtime.signals import on_stop_signals, signal_name
 from teapluck.vocab.errors import ConfigError
 from teapluck.vocab.events import StopRequest
 from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, EXIT_USAGE, SIGNAL_EXIT
-from teapluck.vocab.terminal import StatusLine, add_conventions, exit_epilog, setup_logging
+from teapluck.vocab.terminal import StatusLine, add_conventions, exit_epilog, out, pipe_safe, setup_logging
 
 PROG = "teapluck-run"
 EXITS = {EXIT_OK: "the run completed", EXIT_FAIL: "it ended in a fault (or its log could not be written)",
@@ -135,6 +135,7 @@ def format_table(attempts: list[dict[str, Any]], summary: dict[str, Any]) -> str
     return "\n".join(rows + ["", table5(summary)])
 
 
+@pipe_safe
 def main(argv: list[str] | None = None) -> int:
     # stop signals are noted from the very start, before the run's own handlers are in
     # place (imports, vision compile, connecting); the run honours them
@@ -198,10 +199,9 @@ class _Status:
             return
         self.line.clear()
         if self.printed == 0:
-            print(ATTEMPT_HEADER)
+            out(ATTEMPT_HEADER)
         for a in new:
-            print(attempt_row(a))
-        sys.stdout.flush()
+            out(attempt_row(a))
         self.printed = new[-1]["attempt"]
 
     def done(self) -> None:
@@ -232,11 +232,11 @@ def _report(result: Any, log: Path | None, args: argparse.Namespace, status: _St
             print(f"teapluck-run: ended: {result.exit_reason}", file=sys.stderr)
         return
     status.attempt_rows(result.attempts)  # the rows of the last attempts, not printed yet
-    print()
-    print(table5(result.summary))
-    print(f"\nended: {result.exit_reason}")
+    out()
+    out(table5(result.summary))
+    out(f"\nended: {result.exit_reason}")
     if log:
-        print(f"log: {log}")
+        out(f"log: {log}")
 
 
 def _run_sim(cfg, log: Path | None, args: argparse.Namespace, early: list[int]) -> int:

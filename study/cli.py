@@ -19,7 +19,7 @@ from typing import Any
 from teapluck.vocab.cluster import EXECUTORS, ClusterError, check_options, executor_for
 from teapluck.vocab.errors import ConfigError
 from teapluck.vocab.exits import EXIT_OK, EXIT_USAGE
-from teapluck.vocab.terminal import add_conventions, exit_epilog, progress, progress_wanted, setup_logging
+from teapluck.vocab.terminal import add_conventions, exit_epilog, pipe_safe, progress, progress_wanted, setup_logging
 
 PROG = "teapluck-sim"
 EPILOG = exit_epilog({EXIT_OK: "done", EXIT_USAGE: "bad input (a bad flag, range or file; no cluster to run on)"})
@@ -144,6 +144,7 @@ def _value(text: str) -> Any:
         return text
 
 
+@pipe_safe
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args, PROG)

@@ -36,7 +36,7 @@ from teapluck.vision.model import LinearModel, ModelFileError, load_model, save_
 from teapluck.vision.segment import ImageFormatError, LinearColorRule
 from teapluck.vision.stage import VisionStage
 from teapluck.vocab.exits import EXIT_OK, EXIT_USAGE
-from teapluck.vocab.terminal import add_conventions, exit_epilog, progress, progress_wanted, setup_logging
+from teapluck.vocab.terminal import add_conventions, exit_epilog, pipe_safe, progress, progress_wanted, setup_logging
 
 PROG = "teapluck-vision"
 EPILOG = exit_epilog({EXIT_OK: "done", EXIT_USAGE: "bad input (a file, a folder, an option, a model)"})
@@ -308,6 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@pipe_safe
 def main(argv: Sequence[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
     setup_logging(a, PROG)

@@ -8,11 +8,13 @@ drivers/ included) use it without importing the runtime.
 from __future__ import annotations
 
 import argparse
+import functools
 import logging
+import os
 import shutil
 import sys
 from importlib.metadata import PackageNotFoundError, version
-from typing import Any, Iterable, Iterator, Mapping, TextIO
+from typing import Any, Callable, Iterable, Iterator, Mapping, TextIO
 
 from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, EXIT_USAGE, SIGNAL_EXIT
 
@@ -169,3 +171,38 @@ def walk_parsers(p: argparse.ArgumentParser, name: str = "") -> Iterator[tuple[s
 
 __all__ = ["EXIT_FAIL", "EXIT_OK", "EXIT_USAGE", "LOGGER", "ByteProgress", "StatusLine", "add_conventions", "exit_epilog",
            "fit_width", "progress", "progress_wanted", "setup_logging", "version_string", "walk_parsers"]
+
+
+def stdout_gone() -> None:
+    """Point stdout at the null device: its reader went away (``| head``),
+    so what is printed from now on is dropped instead of raising."""
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, sys.stdout.fileno())
+    finally:
+        os.close(null)
+
+
+def out(text: str = "") -> None:
+    """Print a line of a command's results to stdout, flushed. When the reader
+    has gone, the rest of the output is dropped and the command carries on
+    (a run keeps running: the finger does not depend on who reads its table)."""
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:
+        stdout_gone()
+
+
+def pipe_safe(main: Callable[..., int]) -> Callable[..., int]:
+    """Wrap a console script's ``main``: a reader that stops early (``| head``)
+    ends the output quietly with exit 0, never with a traceback."""
+    @functools.wraps(main)
+    def run(*args: Any, **kwargs: Any) -> int:
+        try:
+            code = main(*args, **kwargs)
+            sys.stdout.flush()  # inside the guard: the flush at exit would raise outside it
+            return code
+        except BrokenPipeError:
+            stdout_gone()
+            return EXIT_OK
+    return run
