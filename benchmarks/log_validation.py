@@ -20,9 +20,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def main() -> int:
-    from teapluck.replays import logfile
+    from teapluck.replays import logs as logfile
     from teapluck.replays.cli import main as replay_main
-    from teapluck.replays.logfile import LogReader
+    from teapluck.replays.logs import LogReader
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)

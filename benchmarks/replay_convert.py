@@ -17,7 +17,7 @@ each with ``teapluck-replay --save`` in a fresh subprocess and reports
 against two baselines measured in the same run: as many bytes written to
 the same place the way the converter writes them (the disk's own share),
 and **Rerun alone** -- the log's own frames, as many as it holds, sent by
-the converter's own frame batcher (``_Images``: the same batches, sink
+the converter's own frame batcher (``Images``: the same batches, sink
 waits and footer) into a fresh recording saved to the same place, in the
 same way (:func:`teapluck.replays.viewer.save`), in a fresh process, imports included,
 with nothing read from the log while timing. No conversion of the log can
@@ -172,7 +172,7 @@ def floor_child(log: str, out: str, extra: list[str]) -> None:
     timing includes importing Rerun, as the conversion's does."""
     from mcap.reader import make_reader
 
-    from teapluck.replays.logfile import decode_image
+    from teapluck.replays.logs import decode_image
     from teapluck.runtime.recorder import IMAGE_TOPIC
 
     with open(log, "rb") as fh:
@@ -189,12 +189,12 @@ def floor_child(log: str, out: str, extra: list[str]) -> None:
     import rerun as rr
 
     from teapluck.replays import viewer
-    from teapluck.replays.rerun_view import FooterIndex, _Images
+    from teapluck.replays.view.images import FooterIndex, Images
 
     footer = "--no-footer" not in extra
     rec = rr.RecordingStream("teapluck", recording_id="floor")
     direct = viewer.save(rec, out, None, write_footer=footer)  # the converter's own way to the file
-    images = _Images(rec, footer=FooterIndex() if footer else None)
+    images = Images(rec, footer=FooterIndex() if footer else None)
     period = 1_000_000_000 // FPS
     for i in range(n):
         images.add(i * period, pool[i % len(pool)], "jpeg")
@@ -242,7 +242,7 @@ def set_cache(log: Path, state: str) -> None:
     """Put ``log`` in the page cache (``warm``: read it through once), out of
     it (``cold``: ``POSIX_FADV_DONTNEED``), or leave it (``as-is``), outside
     the timing. Why: the reader treats the two differently
-    (:func:`teapluck.replays.logfile._drop_cached`), and on this host a
+    (:func:`teapluck.replays.logs._drop_cached`), and on this host a
     cold log costs more to read; either state is a real use (converting a
     log just looked at, or one copied in), so the benchmark says which."""
     if state == "as-is":

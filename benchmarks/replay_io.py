@@ -61,12 +61,15 @@ def _patch(variant: str) -> bool:
             return variant == "plain"
         rrdfile.DirectRrdFile.open = classmethod(lambda cls, path: None)  # type: ignore[method-assign]
     if variant in ("no-drop", "plain"):
-        from teapluck.replays import logs as logfile
-
-        probe = getattr(logfile, "_mostly_uncached", None)
-        if probe is None:
-            return variant == "plain"
-        logfile._mostly_uncached = lambda fh, probes=32: False
+        try:
+            from teapluck.replays.logs import pagecache
+            pagecache.mostly_uncached = lambda fh, probes=32: False
+        except ImportError:
+            try:  # a tree from before the reader's split
+                from teapluck.replays import logfile
+                logfile._mostly_uncached = lambda fh, probes=32: False  # type: ignore[attr-defined]
+            except (ImportError, AttributeError):
+                return variant == "plain"
     return True
 
 
@@ -191,9 +194,9 @@ def measure(variant: str, log: Path, out: Path) -> dict | None:
     return None if r.get("skipped") else r
 
 
-def bench(log: Path, cache: str, repeat: int, out_dir: Path) -> list[tuple]:
+def bench(log: Path, cache: str, repeat: int, out_dir: Path, chosen: tuple[str, ...] = VARIANTS) -> list[tuple]:
     span = log_span_s(log)
-    variants = [v for v in VARIANTS if cache == "cold" or v not in ("no-drop",)]
+    variants = [v for v in chosen if cache == "cold" or v not in ("no-drop",)]
     if cache == "warm":  # a cached log is never dropped: 'rerun-writer' is 'plain' there
         variants = [v for v in variants if v != "rerun-writer"]
     runs: dict[str, list[dict]] = {v: [] for v in variants}
@@ -236,6 +239,8 @@ def main(argv: list[str] | None = None) -> int:
                     "convert those")
     ap.add_argument("--minutes", type=float, nargs="+", default=[10, 60])
     ap.add_argument("--repeat", type=int, default=3, help="rounds per log and cache state (median reported)")
+    ap.add_argument("--variants", nargs="+", choices=VARIANTS, default=list(VARIANTS),
+                    help="the variants to run (default: all that apply)")
     ap.add_argument("--cache", nargs="+", choices=("warm", "cold"), default=["warm", "cold"])
     ap.add_argument("--tile", type=int, metavar="N", help="convert each given log made N times as long "
                     "(--tile, module docstring) instead of the log itself")
@@ -253,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for log in logs:
         for cache in args.cache:
-            rows += bench(log, cache, args.repeat, args.rrd_dir or log.parent)
+            rows += bench(log, cache, args.repeat, args.rrd_dir or log.parent, tuple(args.variants))
     print("\nlog  cache  variant  runs  median s (min-max)  x real time  peak RSS MB  sys s  ratio to plain "
           "(same round, median)")
     for name, cache, v, r in rows:

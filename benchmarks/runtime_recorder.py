@@ -20,7 +20,7 @@ import numpy as np
 from teapluck.runtime.config import Config
 from teapluck.runtime.events import ForceSample
 from teapluck.runtime.recorder import McapRecorder
-from teapluck.replays.logfile import LogReader
+from teapluck.replays.logs import LogReader
 
 
 def one_jpeg() -> bytes:

@@ -38,7 +38,7 @@ from teapluck.runtime.machine import Plucker
 from teapluck.runtime.recorder import (
     DEFAULT_INPUT_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS, SUMMARY_TOPIC, IMAGE_TOPIC, Recorder,
 )
-from teapluck.replays.logfile import LogError, LogMessage, LogReader, open_log
+from teapluck.replays.logs import LogError, LogMessage, LogReader, open_log
 
 INPUT_TOPIC_SET = set(INPUT_TOPICS.values()) | {DEFAULT_INPUT_TOPIC}
 NOT_COMPARED = {"error"}  # host I/O, not the machine

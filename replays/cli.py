@@ -108,7 +108,7 @@ class ProgressBar:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from teapluck.replays.logfile import LogError
+    from teapluck.replays.logs import LogError
 
     if args.what_if:  # `--what-if K=V LOG` reads LOG as a value: give it back
         args.logs += [w for w in args.what_if if "=" not in w]
@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def expand_logs(items: list[str]) -> list[Path]:
     """Files as given; a folder becomes its ``*.mcap`` files in name order."""
-    from teapluck.replays.logfile import LogError
+    from teapluck.replays.logs import LogError
 
     out: list[Path] = []
     for item in items:
@@ -264,7 +264,7 @@ def _what_if(args: argparse.Namespace, logs: list[Path]) -> int:
 
 # -- viewing ------------------------------------------------------------------
 def _view(args: argparse.Namespace, logs: list[Path]) -> int:
-    from teapluck.replays.logfile import open_log
+    from teapluck.replays.logs import open_log
     from teapluck.replays import viewer
 
     for log in logs:  # fail on a non-log before starting any viewer
@@ -274,8 +274,8 @@ def _view(args: argparse.Namespace, logs: list[Path]) -> int:
         viewer.quiet_footer_warning()  # before rerun is imported
     import rerun as rr
 
-    from teapluck.replays.rerun_layout import force_axis_top, send_properties
-    from teapluck.replays.rerun_view import FooterIndex, blueprint, log_to_rerun
+    from teapluck.replays.view.layout import force_axis_top, send_properties
+    from teapluck.replays.view import FooterIndex, blueprint, log_to_rerun
 
     rec = rr.RecordingStream("teapluck", recording_id=logs[0].stem, send_properties=False)
     bp = blueprint(force_axis_top(first_meta))

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from teapluck.replays.logfile import Progress, open_log
+from teapluck.replays.logs import Progress, open_log
 
 ATTEMPT, TRANSITION, SUMMARY = "/machine/attempt", "/machine/transition", "/run/summary"
 TABLE5 = (("clamp_broken", "clips broken"), ("slipping", "slipping"), ("incomplete", "incomplete"),
@@ -64,7 +64,7 @@ class LogSummary:
 
 def summarize_log(path: str | Path, progress: Progress | None = None) -> LogSummary:
     """Stream one log's attempts and transitions. Raises
-    :class:`~teapluck.replays.logfile.LogError` for a file that is not a log."""
+    :class:`~teapluck.replays.logs.LogError` for a file that is not a log."""
     reader = open_log(path)
     s = LogSummary(Path(path).name)
     state, since = None, 0

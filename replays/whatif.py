@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from teapluck.replays.check import load_config
-from teapluck.replays.logfile import LogError, Progress, open_log
+from teapluck.replays.logs import LogError, Progress, open_log
 from teapluck.runtime.config import Config, ConfigError
 
 # key -> (states in which its detector is armed, how it fires)

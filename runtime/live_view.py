@@ -4,7 +4,7 @@ A :class:`~teapluck.runtime.recorder.Recorder` that forwards what it is given
 to a viewer thread, so the core never waits on Rerun: force samples and motor
 positions go in batches through ``send_columns``, frames pass through encoded,
 transitions go to the state lane. Entity paths are those of the replay view
-(:mod:`teapluck.replays.rerun_view`), so a live view and a replayed log look
+(:mod:`teapluck.replays.view`), so a live view and a replayed log look
 the same. If the viewer falls behind, samples are dropped from the *view*
 (never from the log) and counted.
 """

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from teapluck.replays.logfile import LogReader
+from teapluck.replays.logs import LogReader
 
 RUN = [sys.executable, "-m", "teapluck.runtime.cli", "--sim", "--realtime", "--plucks", "50",
        "--set", "camera.width=320", "--set", "camera.height=240", "--set", "camera.fps=5.0"]

@@ -9,7 +9,7 @@ import types
 
 import pytest
 
-from teapluck.drivers import emulator as E
+from teapluck.drivers.emulator import link as E
 from teapluck.drivers import protocol as P
 
 

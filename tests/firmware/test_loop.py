@@ -8,7 +8,7 @@ import subprocess
 import sys
 
 from fwproc import FirmwareProcess
-from teapluck.replays.logfile import LogReader
+from teapluck.replays.logs import LogReader
 from teapluck.runtime.rig import cli as rig_cli
 
 

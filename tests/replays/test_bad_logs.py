@@ -10,7 +10,7 @@ import pytest
 
 from teapluck.replays.check import check_log
 from teapluck.replays.cli import main as replay_main
-from teapluck.replays.logfile import LogError, LogReader
+from teapluck.replays.logs import LogError, LogReader
 from teapluck.replays.summary import summarize_log
 
 
@@ -103,7 +103,12 @@ def test_truncated_inside_a_chunk_recovers_its_prefix(chunky, tmp_path, capsys, 
     assert replay_main(["--check", str(cut)]) == 1
     assert "truncated" in capsys.readouterr().err
     # a big chunk (a live run's are ~1 MB) cut in the middle: its intact zstd blocks are read
-    png = logs / "sim_png.mcap"
+    # (rechunked: the recorder closes a chunk every wall-clock second, so on a loaded machine
+    # the fresh log's own chunks are small, one zstd block each)
+    from simhelpers import rewrite_log
+
+    png = tmp_path / "png_big_chunks.mcap"
+    rewrite_log(logs / "sim_png.mcap", png, None, 1 << 20)
     (only,) = _chunks(png)[:1]
     big = tmp_path / "bigcut.mcap"
     big.write_bytes(png.read_bytes()[: only.chunk_start_offset + only.chunk_length * 3 // 4])

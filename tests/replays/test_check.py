@@ -9,7 +9,7 @@ from pathlib import Path
 from simhelpers import rewrite_log
 from teapluck.replays.check import check_log
 from teapluck.replays.cli import main as replay_main
-from teapluck.replays.logfile import LogReader
+from teapluck.replays.logs import LogReader
 
 
 

@@ -10,8 +10,11 @@ import zlib
 import numpy as np
 import pytest
 
-from teapluck.replays.logfile import LogReader, _compressed_image, _crc32
-from teapluck.replays.rerun_view import _arrow_rows, _Bulk
+from teapluck.replays.logs import LogReader
+from teapluck.replays.logs.protobuf import compressed_image as _compressed_image
+from teapluck.replays.logs.records import crc32 as _crc32
+from teapluck.replays.view.bulk import Bulk as _Bulk
+from teapluck.replays.view.bulk import _arrow_rows
 
 
 class _Rec:
@@ -44,9 +47,9 @@ def test_compressed_image_shortcut_matches_protobuf(size):
 
 def test_bulk_decoder_matches_json(monkeypatch):
     sent: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]] = []
-    from teapluck.replays import rerun_view
+    from teapluck.replays.view import columns as rerun_view
 
-    monkeypatch.setattr(rerun_view._Columns, "send", lambda self, t, dev, v: sent.append((self.entity, t, dev, v)))
+    monkeypatch.setattr(rerun_view.Columns, "send", lambda self, t, dev, v: sent.append((self.entity, t, dev, v)))
     rows = [{"kind": "force", "t_ns": i * 1_000_003 - 7, "device_us": 10 * i - 3, "raw": -i,
              "newtons": v, "seq": i} for i, v in enumerate([0.0, -0.0, 4.02, 3.999999, -1.5, 1e-06, 17, 2.675])]
     force = _Bulk(_Rec(), "force", _no_skip)
@@ -114,9 +117,9 @@ def test_arrow_bulk_reader_declines_what_it_cannot_read_exactly(body):
 
 def test_bulk_decoder_skips_and_reports_what_is_not_a_sample(monkeypatch):
     sent = []
-    from teapluck.replays import rerun_view
+    from teapluck.replays.view import columns as rerun_view
 
-    monkeypatch.setattr(rerun_view._Columns, "send", lambda self, t, dev, v: sent.append((t, dev, v)))
+    monkeypatch.setattr(rerun_view.Columns, "send", lambda self, t, dev, v: sent.append((t, dev, v)))
     problems: list[str] = []
     force = _Bulk(_Rec(), "force", lambda topic, t, why: problems.append(f"{topic} {t}: {why}"))
     good = [{"kind": "force", "seq": i, "t_ns": i, "device_us": i, "raw": 0, "newtons": i / 4} for i in range(3)]
@@ -147,10 +150,10 @@ def test_the_walk_drops_the_cache_behind_it_and_reads_the_same(chunky, monkeypat
     """A log that was not in the page cache leaves it as the walk goes
     (``POSIX_FADV_DONTNEED``, in order, never ahead of the walk); the
     messages are the same as without."""
-    from teapluck.replays import logfile
+    from teapluck.replays.logs import pagecache as logfile
 
     before = [(m.topic, m.log_time) for m in LogReader(chunky).messages()]
-    monkeypatch.setattr(logfile, "_mostly_uncached", lambda fh: True)
+    monkeypatch.setattr(logfile, "mostly_uncached", lambda fh: True)
     calls: list[tuple[int, int]] = []
     real = logfile.os.posix_fadvise
 
@@ -159,7 +162,7 @@ def test_the_walk_drops_the_cache_behind_it_and_reads_the_same(chunky, monkeypat
         assert advice == logfile.os.POSIX_FADV_DONTNEED
         return real(fd, offset, length, advice)
 
-    monkeypatch.setattr(logfile, "CACHE_DROP_BYTES", 4096)
+    monkeypatch.setattr(logfile, "DROP_BYTES", 4096)
     monkeypatch.setattr(logfile.os, "posix_fadvise", advise)
     after = [(m.topic, m.log_time) for m in LogReader(chunky).messages()]
     assert after == before
@@ -171,27 +174,27 @@ def test_the_walk_drops_the_cache_behind_it_and_reads_the_same(chunky, monkeypat
 def test_a_cached_log_is_left_cached_and_an_evicted_one_is_seen(tmp_path, monkeypatch):
     import os
 
-    from teapluck.replays import logfile
+    from teapluck.replays.logs import pagecache as logfile
 
-    monkeypatch.setattr(logfile, "CACHE_DROP_BYTES", 4096)
+    monkeypatch.setattr(logfile, "DROP_BYTES", 4096)
     path = tmp_path / "big.bin"
     path.write_bytes(os.urandom(1 << 20))
     with open(path, "rb") as fh:
-        assert not logfile._mostly_uncached(fh)  # just written: in the cache
+        assert not logfile.mostly_uncached(fh)  # just written: in the cache
         os.fsync(fh.fileno())
         os.posix_fadvise(fh.fileno(), 0, 0, os.POSIX_FADV_DONTNEED)
         # the answer stays what it was for the rest of the process (a second reader of the
         # same log would otherwise find the first one's probes cached)
-        assert not logfile._mostly_uncached(fh)
-        if not logfile._probe_uncached(fh, 1 << 20, 32):
+        assert not logfile.mostly_uncached(fh)
+        if not logfile.probe_uncached(fh, 1 << 20, 32):
             pytest.skip(f"{tmp_path}'s file system keeps files in memory (tmpfs) or reads "
                         "without waiting regardless: nothing to drop")
     with open(os.devnull, "rb") as fh:
-        assert not logfile._mostly_uncached(fh)  # too small to matter
+        assert not logfile.mostly_uncached(fh)  # too small to matter
 
 
 def test_detections_reader_matches_json():
-    from teapluck.replays.rerun_view import _Detections
+    from teapluck.replays.view.columns import Detections as _Detections
 
     def target(i):
         return {"box": [600 + i, 300, 30, 28], "area": 700, "centroid": [615.0, 314.0],

@@ -8,7 +8,7 @@ import pytest
 
 from teapluck.replays.check import check_log
 from teapluck.replays.cli import main as replay_main
-from teapluck.replays.logfile import LogReader
+from teapluck.replays.logs import LogReader
 from teapluck.runtime.events import EVENT_TYPES
 
 GOLDEN = Path(__file__).resolve().parents[1] / "golden"

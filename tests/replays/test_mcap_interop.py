@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from teapluck.replays import viewer
-from teapluck.replays.logfile import LogReader
+from teapluck.replays.logs import LogReader
 from teapluck.runtime.foxglove import VIEWER_TOPICS
 
 _2020_NS = 1_577_836_800 * 10**9

@@ -8,7 +8,7 @@ import pytest
 from simhelpers import small_config
 from teapluck.replays.check import ModelChanged, check_log
 from teapluck.replays.cli import main as replay_main
-from teapluck.replays.logfile import LogReader
+from teapluck.replays.logs import LogReader
 from teapluck.runtime.config import VisionConfig
 from teapluck.runtime.run import run_sim
 from teapluck.vision.model import LinearModel, save_model

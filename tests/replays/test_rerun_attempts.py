@@ -7,8 +7,8 @@ from collections import Counter
 import pyarrow as pa
 
 from teapluck.replays.cli import main as replay_main
-from teapluck.replays.logfile import LogReader
-from teapluck.replays.rerun_attempts import table5_markdown
+from teapluck.replays.logs import LogReader
+from teapluck.replays.view.attempts import table5_markdown
 
 
 def _chunks(rrd):

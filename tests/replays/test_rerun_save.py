@@ -10,7 +10,7 @@ import pytest
 
 from teapluck.replays import viewer
 from teapluck.replays.cli import main as replay_main
-from teapluck.replays.logfile import LogReader
+from teapluck.replays.logs import LogReader
 
 
 
@@ -89,7 +89,7 @@ def test_mask_modes(tmp_path, logs):
 def test_library_does_not_print_and_reports_progress(tmp_path, capsys, logs):
     import rerun as rr
 
-    from teapluck.replays.rerun_view import log_to_rerun
+    from teapluck.replays.view import log_to_rerun
 
     rec = rr.RecordingStream("teapluck-test")
     rec.save(str(tmp_path / "p.rrd"))
@@ -133,7 +133,7 @@ def test_cli_saves_through_rerun_where_direct_writing_is_not_possible(tmp_path, 
 
 
 def test_ctrl_c_finishes_the_file_with_what_was_converted(tmp_path, logs, monkeypatch, capsys):
-    from teapluck.replays import rerun_view
+    from teapluck.replays import view as rerun_view
 
     real = rerun_view.log_to_rerun
     calls = []
@@ -168,24 +168,25 @@ def test_conversion_memory_settings_are_scoped(tmp_path, logs, monkeypatch):
     import pyarrow as pa
     import rerun as rr
 
-    from teapluck.replays import rerun_view as rv
+    from teapluck.replays.view import images as rv
+    from teapluck.replays.view import log_to_rerun
 
     seen: list[str] = []
     batches: list[int] = []
-    real_flush = rv._Images.flush
+    real_flush = rv.Images.flush
 
     def flush(self):  # the bytes of each batch, as the converter counts them
         batches.append(sum(len(b) for b in self.blobs))
         real_flush(self)
 
-    monkeypatch.setattr(rv._Images, "flush", flush)
+    monkeypatch.setattr(rv.Images, "flush", flush)
     monkeypatch.setattr(rv, "FLUSH_BYTES", 1)  # a wait after every batch of frames
     monkeypatch.setattr(rv, "IMAGE_BATCH", 1)
     monkeypatch.setattr(rv, "release_freed_memory", lambda: seen.append(pa.default_memory_pool().backend_name))
     before = pa.default_memory_pool().backend_name
     rec = rr.RecordingStream("teapluck-test")
     rec.save(str(tmp_path / "m.rrd"))
-    st = rv.log_to_rerun(logs / "sim_basic.mcap", rec, footer=rv.FooterIndex())
+    st = log_to_rerun(logs / "sim_basic.mcap", rec, footer=rv.FooterIndex())
     rec.flush()
     frames = [b for b in batches if b]
     assert len(frames) == st.frames > 4
@@ -200,7 +201,7 @@ def test_conversion_memory_settings_are_scoped(tmp_path, logs, monkeypatch):
     batches.clear()
     rec2 = rr.RecordingStream("teapluck-test")
     rec2.save(str(tmp_path / "m2.rrd"))
-    rv.log_to_rerun(logs / "sim_basic.mcap", rec2, footer=rv.FooterIndex())
+    log_to_rerun(logs / "sim_basic.mcap", rec2, footer=rv.FooterIndex())
     rec2.flush()
     assert len(seen) == want > 0
     assert set(seen) == {"system"}
@@ -211,7 +212,7 @@ def test_footer_index_shrinks_the_sink_window_to_a_floor():
     """With Rerun's footer, the frame bytes allowed between waits for the
     sink shrink with every batch indexed (the index's memory grows with the
     chunks), down to MIN_FLUSH_BYTES; without a footer the window stays."""
-    from teapluck.replays import rerun_view as rv
+    from teapluck.replays.view import images as rv
 
     f = rv.FooterIndex()
     assert f.flush_window() == rv.FLUSH_BYTES
@@ -222,7 +223,7 @@ def test_footer_index_shrinks_the_sink_window_to_a_floor():
 
 
 def test_release_freed_memory_is_safe_to_call():
-    from teapluck.replays.rerun_view import release_freed_memory
+    from teapluck.replays.view.tuning import release_freed_memory
 
     for _ in range(3):
         release_freed_memory()

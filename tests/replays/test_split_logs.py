@@ -13,7 +13,7 @@ from logmutate import mutate
 from simhelpers import small_config
 from teapluck.replays.check import check_log
 from teapluck.replays.cli import main as replay_main
-from teapluck.replays.logfile import LogError
+from teapluck.replays.logs import LogError
 from teapluck.runtime.run import run_sim
 
 
@@ -41,7 +41,7 @@ def test_a_difference_in_a_later_part_is_found(split_run, tmp_path):
     folder, parts = split_run
     for p in parts:
         shutil.copy(p, tmp_path / p.name)
-    from teapluck.replays.logfile import LogReader
+    from teapluck.replays.logs import LogReader
 
     later = next(p for p in reversed(parts[1:])
                  if any("speed" in m.data for m in LogReader(p).messages({"/finger/command"})))

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from teapluck.replays.cli import main as replay_main
-from teapluck.replays.logfile import LogReader
+from teapluck.replays.logs import LogReader
 from teapluck.replays.whatif import WhatIfError, parse_overrides, what_if
 
 

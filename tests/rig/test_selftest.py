@@ -7,7 +7,7 @@ import io
 
 from teapluck.drivers.emulator import Emulator
 from teapluck.drivers.physics import FingerParams
-from teapluck.replays.logfile import LogReader
+from teapluck.replays.logs import LogReader
 from teapluck.runtime.config import Config
 from teapluck.runtime.rig import cli
 from teapluck.runtime.rig.selftest import SelftestLimits, selftest_port

@@ -8,7 +8,7 @@ import pytest
 
 from simhelpers import small_config
 from teapluck.replays.check import check_log
-from teapluck.replays.logfile import LogReader
+from teapluck.replays.logs import LogReader
 from teapluck.runtime.run import run_sim
 
 # fault injected -> (fault state, why contains, run halts?, outcome of the attempt)

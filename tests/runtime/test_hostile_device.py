@@ -17,7 +17,7 @@ from simhelpers import small_config
 from teapluck.drivers.finger import FingerConnectError
 from teapluck.drivers.serial_finger import SerialFinger
 from teapluck.replays.check import check_log
-from teapluck.replays.logfile import LogReader
+from teapluck.replays.logs import LogReader
 from teapluck.runtime import cli
 from teapluck.runtime.clock import MonotonicClock
 from teapluck.runtime.live import run_live

@@ -9,7 +9,7 @@ from simhelpers import small_config
 from teapluck.drivers.emulator import Emulator, LinkFaults
 from teapluck.drivers.physics import FingerParams
 from teapluck.replays.check import check_log
-from teapluck.replays.logfile import LogReader
+from teapluck.replays.logs import LogReader
 from teapluck.runtime.live import run_live
 
 

@@ -8,7 +8,7 @@ import pytest
 from simhelpers import small_config
 from teapluck.drivers.emulator import Emulator
 from teapluck.replays.check import check_log
-from teapluck.replays.logfile import LogReader
+from teapluck.replays.logs import LogReader
 from teapluck.runtime.live import LiveError, run_live
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from simhelpers import small_config
-from teapluck.replays.logfile import LogReader
+from teapluck.replays.logs import LogReader
 from teapluck.runtime import recorder as recorder_mod
 from teapluck.runtime.cli import main as run_main
 from teapluck.runtime.live_view import TeeRecorder

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from simhelpers import rewrite_log, small_config
 from teapluck.replays.check import check_log
-from teapluck.replays.logfile import LogReader
+from teapluck.replays.logs import LogReader
 from teapluck.runtime.foxglove import VIEWER_TOPICS
 from teapluck.runtime.recorder import IMAGE_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS, SUMMARY_TOPIC
 from teapluck.runtime.run import run_sim

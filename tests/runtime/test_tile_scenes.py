@@ -122,7 +122,7 @@ class _Oracle:
 @needs_data
 def test_sim_on_tiles_plucks_and_the_shoots_leave_the_frame(tiles_dir, tmp_path):
     from teapluck.replays.check import check_log
-    from teapluck.replays.logfile import LogReader
+    from teapluck.replays.logs import LogReader
     from teapluck.runtime.clock import VirtualClock
     from teapluck.runtime.config import settle_clamp_stop
     from teapluck.runtime.events import Start
@@ -168,7 +168,7 @@ def test_sim_on_tiles_plucks_and_the_shoots_leave_the_frame(tiles_dir, tmp_path)
 @needs_data
 def test_run_sim_on_tiles_with_the_paper_rule_logs_real_frames(tiles_dir, tmp_path):
     from teapluck.replays.check import check_log
-    from teapluck.replays.logfile import LogReader
+    from teapluck.replays.logs import LogReader
     from teapluck.runtime.run import run_sim
 
     cfg = small_config(run={"plucks": 1}, sim={"scene": str(tiles_dir), "seed": 2}, camera={"fps": 2.0})
@@ -214,7 +214,7 @@ def test_bad_scene_sources_are_one_line_errors(tmp_path, capsys):
 
 
 def test_auto_vision_model_is_resolved_and_logged(tmp_path):
-    from teapluck.replays.logfile import LogReader
+    from teapluck.replays.logs import LogReader
     from teapluck.runtime.config import REAL_FRAMES_MODEL, Config
     from teapluck.runtime.run import resolve_vision_model, run_sim
 

@@ -10,7 +10,7 @@ import numpy as np
 from simhelpers import small_config
 from teapluck.drivers.camera import Frame
 from teapluck.replays.check import check_log
-from teapluck.replays.logfile import LogReader
+from teapluck.replays.logs import LogReader
 from teapluck.runtime.clock import VirtualClock
 from teapluck.runtime.run import run_sim
 from teapluck.runtime.vision_worker import SimVision, VisionWorker

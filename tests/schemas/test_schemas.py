@@ -14,7 +14,7 @@ import pytest
 
 jsonschema = pytest.importorskip("jsonschema", reason="jsonschema (the [test] extra) is not installed")
 
-from teapluck.replays.logfile import LogReader
+from teapluck.replays.logs import LogReader
 from teapluck.runtime import messages, schemadoc, schemas
 
 ROOT = Path(__file__).resolve().parents[2]

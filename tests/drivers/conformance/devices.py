@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Callable
 
 from teapluck.drivers import protocol as P
-from teapluck.drivers.emulator import _parser, emulator_from_args
+from teapluck.drivers.emulator.cli import _parser, emulator_from_args
 
 ROOT = Path(__file__).resolve().parents[3]
 FIRMWARE_EXE = ROOT / "firmware" / "build" / "host" / "teapluck-fw"
