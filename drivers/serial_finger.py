@@ -47,6 +47,7 @@ import serial
 import serial.tools.list_ports
 
 from teapluck.drivers import protocol as P
+from teapluck.drivers.emulator.url import register as register_emulator_url
 from teapluck.drivers.link_guard import RESTART_BACK_US, TypedDecoder, check_hello_limits, check_url
 from teapluck.drivers.port_lock import PortInUse, PortLock
 from teapluck.drivers.finger import (
@@ -57,6 +58,8 @@ from teapluck.runtime.clock import Clock
 from teapluck.runtime.events import (
     MOTORS, DeviceFault, ForceSample, GuardDone, LinkLost, MotorState, MotorStatus,
 )
+
+register_emulator_url()  # --port teapluck-emu://?seed=1: the emulator in this process (drivers/emulator/url.py)
 
 DIALOUT_HINT = ("add your user to the dialout group: `sudo usermod -aG dialout $USER`, "
                 "then log out and in again")
