@@ -111,12 +111,17 @@ def test_garbage_interleaved(items, chunks) -> None:
         assert any(g == (msg, seq, t) for g in it), f"lost {msg!r}"
 
 
-@given(st.binary(max_size=2000))
-def test_random_bytes_never_raise(data: bytes) -> None:
+@given(st.binary(max_size=2000), MESSAGES, u16, u32)
+def test_random_bytes_never_raise_and_the_next_frame_decodes(data: bytes, msg, seq: int, t_us: int) -> None:
+    """Any bytes are decoded without raising, every packet returned is
+    counted as a frame, and after a frame delimiter the next good frame
+    comes through exactly."""
     d = P.Decoder()
-    d.feed(data)
-    d.feed(b"\x00")
-    assert d.frames + d.crc_errors + d.malformed >= 0
+    junk = d.feed(data) + d.feed(b"\x00")
+    assert d.frames == len(junk)
+    (good,) = d.feed(P.encode(msg, seq, t_us))
+    assert (good.msg, good.seq, good.time_us) == (msg, seq, t_us)
+    assert d.frames == len(junk) + 1
     assert len(d._buf) <= P.MAX_FRAME + 2
 
 

@@ -1,70 +1,32 @@
-"""The fast paths of the log -> Rerun conversion agree with the slow ones:
-the batch decoder of force/motor messages with ``json``, the protobuf
-shortcut for frames with the protobuf library, and the prefetching reader
-with the plain walk."""
+"""The fast paths of the log -> Rerun conversion agree with the slow ones,
+through the classes the converter uses: the batch decoder of force/motor
+messages with ``json`` (and its fallback for what Arrow cannot read
+exactly), the protobuf shortcut for frames with the protobuf library, the
+detections reader with ``json``, the prefetching reader with the plain
+walk, and the page-cache drop with no drop."""
 from __future__ import annotations
 
 import json
-import zlib
 
 import numpy as np
 import pytest
 
-from teapluck.replays.logs import LogReader
-from teapluck.replays.logs.protobuf import compressed_image as _compressed_image
-from teapluck.replays.logs.records import crc32 as _crc32
-from teapluck.replays.view.bulk import Bulk as _Bulk
-from teapluck.replays.view.bulk import _arrow_rows
+from teapluck.replays.logs import LogReader, decode_image
+from teapluck.replays.view import columns
+from teapluck.replays.view.bulk import Bulk
+from teapluck.replays.view.columns import Detections
 
 
 class _Rec:
-    """Stands in for a Rerun stream (``_Columns.send`` is replaced)."""
+    """Stands in for a Rerun stream (``Columns.send``, the call into Rerun, is replaced)."""
 
 
-def test_fast_crc_is_mcaps_crc32():
-    """The reader's CRC (ISA-L's when installed) is the one mcap writes: zlib's."""
-    rng = np.random.default_rng(3)
-    for n in (0, 1, 15, 16, 17, 4095, 1 << 20):
-        b = rng.integers(0, 256, n, dtype=np.uint8).tobytes()
-        assert _crc32(b) == zlib.crc32(b) and _crc32(memoryview(b)) == zlib.crc32(b)
-
-
-@pytest.mark.parametrize("size", [0, 5, 127, 128, 300, 200_000])
-def test_compressed_image_shortcut_matches_protobuf(size):
-    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
-
-    for t_ns in (0, 1, 999_999_999, 3_600_000_000_123, -5):
-        msg = CompressedImage(frame_id="camera", data=bytes(range(256)) * (size // 256) + b"x" * (size % 256),
-                              format="jpeg")
-        msg.timestamp.FromNanoseconds(t_ns)
-        got = _compressed_image(msg.SerializeToString())
-        if size == 0:  # proto3 leaves an empty data field out: the shortcut declines, protobuf decodes it
-            assert got is None
-            continue
-        fmt, blob, t = got
-        assert (fmt, bytes(blob), t) == (msg.format, msg.data, msg.timestamp.ToNanoseconds())
-
-
-def test_bulk_decoder_matches_json(monkeypatch):
-    sent: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]] = []
-    from teapluck.replays.view import columns as rerun_view
-
-    monkeypatch.setattr(rerun_view.Columns, "send", lambda self, t, dev, v: sent.append((self.entity, t, dev, v)))
-    rows = [{"kind": "force", "t_ns": i * 1_000_003 - 7, "device_us": 10 * i - 3, "raw": -i,
-             "newtons": v, "seq": i} for i, v in enumerate([0.0, -0.0, 4.02, 3.999999, -1.5, 1e-06, 17, 2.675])]
-    force = _Bulk(_Rec(), "force", _no_skip)
-    force.extend([json.dumps(r, separators=(",", ":")).encode() for r in rows])
-    force.flush()
-    (_, t, dev, v), = sent
-    assert t.tolist() == [r["t_ns"] for r in rows] and dev.tolist() == [r["device_us"] for r in rows]
-    assert [float(x) for x in v] == [float(r["newtons"]) for r in rows]
-    assert np.signbit(v[1]) and force.count == len(rows)
-    # another field order: same values
-    sent.clear()
-    odd = _Bulk(_Rec(), "force", _no_skip)
-    odd.extend([json.dumps({"newtons": 1.25, "device_us": 5, "raw": 0, "seq": 1, "t_ns": 9, "kind": "force"}).encode()])
-    odd.flush()
-    assert [(t.tolist(), dev.tolist(), v.tolist()) for _, t, dev, v in sent] == [([9], [5], [1.25])]
+@pytest.fixture
+def sent(monkeypatch) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
+    """What the bulk decoders hand to Rerun: ``(entity, t, device_us, values)`` per call."""
+    out: list = []
+    monkeypatch.setattr(columns.Columns, "send", lambda self, t, dev, v: out.append((self.entity, t, dev, v)))
+    return out
 
 
 def _no_skip(topic, t, why):
@@ -75,57 +37,106 @@ def _ndjson(rows) -> bytes:
     return b"\n".join(json.dumps(r, separators=(",", ":")).encode() for r in rows)
 
 
-def test_arrow_bulk_reader_gives_jsons_values():
+@pytest.mark.parametrize("size", [0, 5, 127, 128, 300, 200_000])
+def test_frames_decode_as_protobuf_does_without_a_copy(size):
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+
+    for t_ns in (0, 1, 999_999_999, 3_600_000_000_123, -5):
+        msg = CompressedImage(frame_id="camera", data=bytes(range(256)) * (size // 256) + b"x" * (size % 256),
+                              format="jpeg")
+        msg.timestamp.FromNanoseconds(t_ns)
+        fmt, blob, t = decode_image(msg.SerializeToString(), copy=False)
+        assert (fmt, bytes(blob), t) == (msg.format, msg.data, msg.timestamp.ToNanoseconds())
+        # the shortcut hands out a view into the message; proto3 leaves an empty data field out,
+        # which the shortcut declines and the protobuf library decodes
+        assert isinstance(blob, memoryview) == (size > 0)
+
+
+def test_bulk_decoder_matches_json(sent):
+    rows = [{"kind": "force", "t_ns": i * 1_000_003 - 7, "device_us": 10 * i - 3, "raw": -i,
+             "newtons": v, "seq": i} for i, v in enumerate([0.0, -0.0, 4.02, 3.999999, -1.5, 1e-06, 17, 2.675])]
+    force = Bulk(_Rec(), "force", _no_skip)
+    force.extend([json.dumps(r, separators=(",", ":")).encode() for r in rows])
+    force.flush()
+    (_, t, dev, v), = sent
+    assert t.tolist() == [r["t_ns"] for r in rows] and dev.tolist() == [r["device_us"] for r in rows]
+    assert [float(x) for x in v] == [float(r["newtons"]) for r in rows]
+    assert np.signbit(v[1]) and force.count == len(rows)
+    # another field order: same values
+    sent.clear()
+    odd = Bulk(_Rec(), "force", _no_skip)
+    odd.extend([json.dumps({"newtons": 1.25, "device_us": 5, "raw": 0, "seq": 1, "t_ns": 9, "kind": "force"}).encode()])
+    odd.flush()
+    assert [(t.tolist(), dev.tolist(), v.tolist()) for _, t, dev, v in sent] == [([9], [5], [1.25])]
+
+
+def test_bulk_decoder_gives_jsons_values(sent):
     rng = np.random.default_rng(11)
     vals = [*rng.normal(0, 3, 500), *rng.uniform(-1e-7, 1e-7, 100), 0.0, -0.0, 5e-324, 1.7976931348623157e308,
             4.02, 0.1, 2.675, 17, -3]
     rows = [{"kind": "force", "t_ns": (1 << 62) + 7 * i if i % 3 else -1_000 * i, "device_us": 1000 * i, "raw": i,
              "newtons": round(float(v), 6) if i % 2 and isinstance(v, float) else v, "seq": i}
             for i, v in enumerate(vals)]
-    t, dev, (v,) = _arrow_rows(_ndjson(rows), "force", len(rows))
+    force = Bulk(_Rec(), "force", _no_skip)
+    force.extend([_ndjson([r]) for r in rows])
+    force.flush()
+    (_, t, dev, v), = sent
     assert t.tolist() == [r["t_ns"] for r in rows] and dev.tolist() == [r["device_us"] for r in rows]
     assert v.tolist() == [float(r["newtons"]) for r in rows] and np.signbit(v[600 + 1])
-    # json writes NaN and Infinity (not JSON, never in a log): Arrow declines them, as the reader does
-    odd = [{"kind": "force", "t_ns": 1, "device_us": 2, "raw": 0, "seq": 1, "newtons": x}
-           for x in (float("nan"), float("inf"), -float("inf"))]
-    for row in odd:
-        assert _arrow_rows(_ndjson([row]), "force", 1) is None
+    sent.clear()
     motors = [{"kind": "motors", "t_ns": i, "device_us": i, "seq": i,
                "motors": [{"position": 100 * i + k, "moving": True, "stalled": False, "limit": False} for k in range(3)]}
               for i in range(50)]
-    t, dev, cols = _arrow_rows(_ndjson(motors), "motors", 50)
-    assert [c.tolist() for c in cols] == [[float(100 * i + k) for i in range(50)] for k in range(3)]
+    m = Bulk(_Rec(), "motors", _no_skip)
+    m.extend([_ndjson([r]) for r in motors])
+    m.flush()
+    assert [e for e, *_ in sent] == ["motors/a_switch", "motors/a_pull", "motors/b_switch"]
+    assert [c.tolist() for *_, c in sent] == [[float(100 * i + k) for i in range(50)] for k in range(3)]
 
 
 @pytest.mark.parametrize("body", [
     {"t_ns": 1, "newtons": 0.5},  # a field missing
     {"t_ns": "1", "device_us": 2, "newtons": 0.5},  # a string
+    {"t_ns": 1, "device_us": 2, "raw": 0, "newtons": float("nan")},  # json writes NaN; it is not JSON
+    {"t_ns": 1, "device_us": 2, "raw": 0, "newtons": float("inf")},
     {"t_ns": 1, "device_us": 2, "motors": [{"position": 1}, {"position": 2}]},  # two motors
     {"t_ns": 1, "device_us": 2, "motors": [{"position": 1}, None, {"position": 3}]},
     {"t_ns": 1, "device_us": 2, "motors": [{"position": 1}, {"moving": True}, {"position": 3}]},
 ])
-def test_arrow_bulk_reader_declines_what_it_cannot_read_exactly(body):
+def test_a_batch_arrow_cannot_read_exactly_goes_through_json(body, sent):
+    """One bad body among good ones: the good samples come through with
+    their values, the bad one is skipped and reported, once."""
     kind = "motors" if "motors" in body else "force"
-    good = {"kind": kind, "seq": 1, "t_ns": 0, "device_us": 0,
-            **({"raw": 0, "newtons": 1.0} if kind == "force" else
-               {"motors": [{"position": k, "moving": False} for k in range(3)]})}
-    assert _arrow_rows(_ndjson([good, body, good]), kind, 3) is None
-    assert _arrow_rows(_ndjson([good, good]), kind, 3) is None  # fewer rows than bodies
-    pretty = _arrow_rows(json.dumps(good, indent=1).encode(), kind, 1)  # a body across lines: read right
-    assert pretty is not None and [pretty[0].tolist(), pretty[1].tolist()] == [[0], [0]]
-
-
-def test_bulk_decoder_skips_and_reports_what_is_not_a_sample(monkeypatch):
-    sent = []
-    from teapluck.replays.view import columns as rerun_view
-
-    monkeypatch.setattr(rerun_view.Columns, "send", lambda self, t, dev, v: sent.append((t, dev, v)))
+    body = {"kind": kind, "seq": 2, "device_us": 2, **body}
+    good = [{"kind": kind, "seq": i, "t_ns": 10 * i, "device_us": i,
+             **({"raw": 0, "newtons": i / 2} if kind == "force" else
+                {"motors": [{"position": 3 * i + k, "moving": False} for k in range(3)]})} for i in (1, 3)]
     problems: list[str] = []
-    force = _Bulk(_Rec(), "force", lambda topic, t, why: problems.append(f"{topic} {t}: {why}"))
+    b = Bulk(_Rec(), kind, lambda topic, t, why: problems.append(why))
+    b.extend([_ndjson([good[0]]), json.dumps(body).encode(), _ndjson([good[1]])])
+    b.flush()
+    assert b.count == 2 and len(problems) == 1
+    assert {e: t.tolist() for e, t, _, _ in sent} == {e: [10, 30] for e, *_ in sent}
+    values = [v.tolist() for *_, v in sent]
+    assert values == ([[0.5, 1.5]] if kind == "force" else [[3.0, 9.0], [4.0, 10.0], [5.0, 11.0]])
+
+
+def test_a_body_across_lines_is_read_right(sent):
+    good = {"kind": "force", "seq": 1, "t_ns": 4, "device_us": 5, "raw": 0, "newtons": 1.0}
+    b = Bulk(_Rec(), "force", _no_skip)
+    b.extend([json.dumps(good, indent=1).encode()])
+    b.flush()
+    (_, t, dev, v), = sent
+    assert (t.tolist(), dev.tolist(), v.tolist()) == ([4], [5], [1.0])
+
+
+def test_bulk_decoder_skips_and_reports_what_is_not_a_sample(sent):
+    problems: list[str] = []
+    force = Bulk(_Rec(), "force", lambda topic, t, why: problems.append(f"{topic} {t}: {why}"))
     good = [{"kind": "force", "seq": i, "t_ns": i, "device_us": i, "raw": 0, "newtons": i / 4} for i in range(3)]
     force.extend([_ndjson(good[:1]), b"{not json", _ndjson(good[1:2]), b'{"t_ns": 5}', _ndjson(good[2:])])
     force.flush()
-    (t, dev, v), = sent
+    (_, t, dev, v), = sent
     assert t.tolist() == [0, 1, 2] and v.tolist() == [0.0, 0.25, 0.5] and force.count == 3
     assert problems == ["/finger/force None: bad JSON: Expecting property name enclosed in double quotes: "
                         "line 1 column 2 (char 1)", "/finger/force 5: field 'kind' missing"]
@@ -194,24 +205,26 @@ def test_a_cached_log_is_left_cached_and_an_evicted_one_is_seen(tmp_path, monkey
 
 
 def test_detections_reader_matches_json():
-    from teapluck.replays.view.columns import Detections as _Detections
-
     def target(i):
         return {"box": [600 + i, 300, 30, 28], "area": 700, "centroid": [615.0, 314.0],
                 "picking_point": [615.5 - i, 330.0], "confidence": 0.93}
 
+    def expected(rows):
+        return [(r["seq"], r["frame_t_ns"], [t["box"] for t in r["targets"]], [t["picking_point"] for t in r["targets"]])
+                for r in rows if r["targets"]]
+
+    def got(out):
+        return [(q, t, b.tolist(), p.tolist()) for q, t, b, p in out]
+
     rows = [{"kind": "detections", "t_ns": 5 * i, "frame_index": i, "frame_t_ns": 5 * i - 1,
              "targets": [target(j) for j in range(i % 3)], "seq": 100 + i} for i in range(7)]
-    bodies = [json.dumps(r, separators=(",", ":")).encode() for r in rows]
-    fast = _Detections._fast(b"\n".join(bodies), [memoryview(b) for b in bodies])
-    slow = _Detections._slow(bodies, _no_skip)
-    assert fast is not None
-    assert fast[:3] == slow[:3] and (fast[3] == slow[3]).all() and (fast[4] == slow[4]).all()
-    assert fast[2] == [0, 1, 2, 0, 1, 2, 0] and fast[3].shape == (6, 4)
-    # a body the patterns do not fit (no seq, spaces): json reads the chunk instead
-    odd = [json.dumps({"kind": "detections", "seq": 1, "t_ns": 3, "frame_index": 0, "frame_t_ns": 3,
-                       "targets": [target(0)]}, separators=(", ", ": ")).encode()]
-    assert _Detections._fast(b"\n".join(odd), odd) is None
+    compact = [memoryview(json.dumps(r, separators=(",", ":")).encode()) for r in rows]
+    spaced = [json.dumps(r, separators=(", ", ": ")).encode() for r in rows]  # not the recorder's form
+    for bodies in (compact, spaced):
+        d = Detections(_Rec())
+        assert got(d.extend(bodies, _no_skip)) == expected(rows)
+        assert d.lengths == [len(r["targets"]) for r in rows] and d.t == [r["frame_t_ns"] for r in rows]
     problems: list[str] = []
-    got = _Detections._slow(odd + [b"{broken"], lambda topic, t, why: problems.append(why))
-    assert got[:3] == ([3], [1], [1]) and len(problems) == 1
+    d = Detections(_Rec())
+    out = d.extend(spaced[1:2] + [b"{broken"], lambda topic, t, why: problems.append(why))
+    assert got(out) == expected(rows[1:2]) and len(problems) == 1 and "bad JSON" in problems[0]

@@ -210,23 +210,62 @@ def test_conversion_memory_settings_are_scoped(tmp_path, logs, monkeypatch):
 
 def test_footer_index_shrinks_the_sink_window_to_a_floor():
     """With Rerun's footer, the frame bytes allowed between waits for the
-    sink shrink with every batch indexed (the index's memory grows with the
-    chunks), down to MIN_FLUSH_BYTES; without a footer the window stays."""
+    sink never grow as batches are indexed, start at the footless window,
+    never drop below the floor, are still above it 20 minutes into a
+    30-fps log and at it by 60 minutes (where the index's memory would
+    otherwise show as a creep)."""
     from teapluck.replays.view import images as rv
 
+    batches_per_minute = 60 * 30 / rv.IMAGE_BATCH
     f = rv.FooterIndex()
-    assert f.flush_window() == rv.FLUSH_BYTES
-    f.batches = 100
-    assert f.flush_window() == rv.FLUSH_BYTES - 100 * rv.FOOTER_BYTES_PER_BATCH
-    f.batches = 10**6
-    assert f.flush_window() == rv.MIN_FLUSH_BYTES < rv.FLUSH_BYTES
+    windows = []
+    for b in range(0, int(90 * batches_per_minute), 7):
+        f.batches = b
+        windows.append(f.flush_window())
+    assert windows[0] == rv.FLUSH_BYTES
+    assert all(a >= b for a, b in zip(windows, windows[1:]))
+    assert min(windows) == rv.MIN_FLUSH_BYTES > 0
+    f.batches = int(20 * batches_per_minute)
+    assert f.flush_window() > rv.MIN_FLUSH_BYTES
+    f.batches = int(60 * batches_per_minute)
+    assert f.flush_window() == rv.MIN_FLUSH_BYTES
 
 
-def test_release_freed_memory_is_safe_to_call():
-    from teapluck.replays.view.tuning import release_freed_memory
+@pytest.mark.skipif(not Path("/proc/self/statm").exists(), reason="needs Linux's /proc to read resident memory")
+def test_release_freed_memory_gives_the_freed_heap_back():
+    """Memory freed in the middle of glibc's heap stays resident until
+    :func:`release_freed_memory`; after it, most of it is gone. (Other C
+    libraries: nothing to trim, the call does nothing.)"""
+    import ctypes.util
+    import os
 
-    for _ in range(3):
-        release_freed_memory()
+    from teapluck.replays.view.tuning import _malloc_trim, release_freed_memory
+
+    if _malloc_trim() is None:
+        release_freed_memory()  # no malloc_trim here (not glibc): a no-op that must not fail
+        pytest.skip("no glibc malloc_trim on this platform")
+    page = os.sysconf("SC_PAGE_SIZE")
+
+    def rss() -> int:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * page
+
+    libc = ctypes.CDLL(ctypes.util.find_library("c"))
+    libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, [ctypes.c_size_t]
+    libc.free.argtypes = [ctypes.c_void_p]
+    blocks = [libc.malloc(16 << 10) for _ in range(6400)]  # 100 MB below glibc's mmap threshold
+    for p in blocks:
+        ctypes.memset(p, 1, 16 << 10)  # touched: resident
+    keep = set(blocks[63::64])  # one block in 64 stays, so the freed memory is not at the heap's top
+    for p in blocks:
+        if p not in keep:
+            libc.free(p)
+    before = rss()
+    release_freed_memory()
+    after = rss()
+    for p in keep:
+        libc.free(p)
+    assert before - after > 50 << 20, (before, after)
 
 
 def _listening(port: int) -> list[str]:
