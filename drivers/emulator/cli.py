@@ -10,7 +10,8 @@ import threading
 from teapluck.drivers import protocol as P
 from teapluck.drivers.emulator.link import Emulator, LinkFaults
 from teapluck.drivers.physics import FingerParams, Stem
-from teapluck.runtime.events import MOTORS
+from teapluck.vocab.events import MOTORS
+from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, STOP_SIGNALS, signal_exit
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -62,14 +63,14 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     # Explicitly: a process started in the background by a shell inherits
     # SIGINT as *ignored*, and Python then never raises KeyboardInterrupt.
-    for sg in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+    for sg in STOP_SIGNALS:
         signal.signal(sg, lambda signum, frame: _on_stop_signal(stop, signum))
     emu.start()
     print(port, flush=True)
     try:
         while not stop.wait(0.5):
             if emu.error is not None:
-                return 1
+                return EXIT_FAIL
     except KeyboardInterrupt:
         pass
     finally:
@@ -85,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{emu.counters}", flush=True)
     except OSError:  # nobody reads our output any more (a closed pipe): nothing to say it to
         pass
-    return 0
+    return EXIT_OK
 
 
 SHUTDOWN_GRACE_S = 3.0
@@ -97,12 +98,12 @@ def _on_stop_signal(stop: threading.Event, signum: int) -> None:
     exits anyway: a blocked write to an unread pipe must not keep it alive);
     a second one exits at once."""
     if stop.is_set():
-        os._exit(128 + signum)
+        os._exit(signal_exit(signum))
     stop.set()
 
     def exit_later() -> None:
         if not threading.Event().wait(SHUTDOWN_GRACE_S):
-            os._exit(128 + signum)
+            os._exit(signal_exit(signum))
 
     threading.Thread(target=exit_later, name="shutdown-guard", daemon=True).start()
 

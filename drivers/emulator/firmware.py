@@ -264,7 +264,7 @@ class Firmware:
                 self._guard_done(self.guard.start(_motors(msg.mask), msg.speed, msg.force_n), self.now_us)
             except GuardError as e:
                 return e.code
-        elif isinstance(msg, P.SetForceLimit):
+        elif isinstance(msg, P.SetForceLimitMsg):
             try:
                 self.guard.set_limit(msg.limit_n)
             except GuardError as e:
@@ -275,11 +275,11 @@ class Firmware:
             self.latched = None
         elif isinstance(msg, P.TareMsg):
             ph.tare()
-        elif isinstance(msg, P.SetCalibration):
+        elif isinstance(msg, P.SetCalibrationMsg):
             if msg.counts_per_newton <= 0:
                 return "bad_value"
             ph.set_calibration(msg.counts_per_newton, msg.zero_counts)
-        elif isinstance(msg, P.SetRate):
+        elif isinstance(msg, P.SetRateMsg):
             if not (10 <= msg.force_hz <= MAX_RATE_HZ and 1 <= msg.status_hz <= 200):
                 return "rate_range"
             self.set_rate(msg.force_hz, msg.status_hz)

@@ -1,5 +1,5 @@
 """Message bodies and the metadata record as Python values: JSON checked
-against the log's field schema (one definition, :mod:`teapluck.runtime.schemas`),
+against the log's field schema (one definition, :mod:`teapluck.vocab.schemas`),
 camera frames through :mod:`.protobuf`, and what is wrong with a metadata
 record's shape."""
 from __future__ import annotations
@@ -9,8 +9,8 @@ from typing import Any
 
 from teapluck.replays.logs.protobuf import decode_image
 from teapluck.replays.logs.records import Channel, string_map
-from teapluck.runtime.recorder import IMAGE_TOPIC
-from teapluck.runtime.schemas import CHANNEL_ENCODINGS, validate
+from teapluck.vocab.topics import IMAGE_TOPIC
+from teapluck.vocab.schemas import CHANNEL_ENCODINGS, validate
 
 
 def refuse_json_constant(name: str) -> Any:

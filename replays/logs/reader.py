@@ -21,16 +21,14 @@ from teapluck.replays.logs.records import (
     OP_METADATA, OP_SCHEMA, REC, U16, Batch, Channel, ChunkDecoder, Damage, LogMessage, channel_record, read_indexes, split,
     string, tiling,
 )
-from teapluck.runtime.recorder import LOG_FORMAT_VERSION, METADATA_NAME
+from teapluck.runtime.recorder import LOG_FORMAT_VERSION
+from teapluck.vocab.errors import LogError
+from teapluck.vocab.topics import METADATA_NAME
 
 PREFETCH_UNITS = 8  # batches (a ~1 MB chunk each) made ahead of the consumer
 
 Progress = Callable[[int, int], None]
 """``progress(bytes_read, file_size)``: called now and then while reading."""
-
-
-class LogError(Exception):
-    """The file is not a readable teapluck log at all."""
 
 
 def _file_kind(mode: int) -> str:

@@ -14,8 +14,8 @@ import numpy as np
 from teapluck.replays.logs import check_fields, loads, refuse_json_constant
 from teapluck.replays.view.columns import BATCH, Columns
 from teapluck.replays.view.tuning import arrow_pool
-from teapluck.runtime.events import MOTORS
-from teapluck.runtime.recorder import INPUT_TOPICS
+from teapluck.vocab.events import MOTORS
+from teapluck.vocab.topics import INPUT_TOPICS
 
 class Bulk:
     """Raw force or motor messages, decoded a batch at a time by Arrow's JSON

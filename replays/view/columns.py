@@ -9,7 +9,7 @@ from typing import Any, Callable
 import numpy as np
 
 from teapluck.replays.logs import check_fields, loads
-from teapluck.runtime.recorder import INPUT_TOPICS
+from teapluck.vocab.topics import INPUT_TOPICS
 
 BATCH = 20_000  # samples per send_columns call: bounded memory for any log length
 DETECTIONS_TOPIC = INPUT_TOPICS["detections"]

@@ -52,7 +52,7 @@ from teapluck.replays.view.masks import Masks, section
 from teapluck.replays.view.style import MASK_FILL, MASK_OUTLINE, OUTCOME_COLOURS, machine_states, state_configuration
 from teapluck.replays.view.tuning import arrow_pool_for_conversion, interpreter_tuned
 from teapluck.runtime.foxglove import VIEWER_TOPICS
-from teapluck.runtime.recorder import DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS
+from teapluck.vocab.topics import DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS
 
 
 @dataclass

@@ -110,7 +110,8 @@ class Masks:
     def _make_stage(self) -> Any:
         """The logged configuration's vision stage; ``False`` (masks off, a
         problem saying why) when the log's vision settings are unusable."""
-        from teapluck.runtime.config import Config, ConfigError, VisionConfig
+        from teapluck.runtime.config import Config, VisionConfig
+        from teapluck.vocab.errors import ConfigError
         from teapluck.vision.stage import VisionStage
 
         known = VisionConfig().__dict__

@@ -10,8 +10,8 @@ from teapluck.drivers.emulator.url import Serial, emulator_from_url
 from teapluck.drivers.finger import FingerConnectError, MoveTo, Tare
 from teapluck.drivers.physics import FingerParams
 from teapluck.drivers.serial_finger import SerialFinger
-from teapluck.runtime.clock import MonotonicClock
-from teapluck.runtime.events import ForceSample, MotorStatus
+from teapluck.vocab.clock import MonotonicClock
+from teapluck.vocab.events import ForceSample, MotorStatus
 
 SPM = FingerParams().steps_per_mm
 
