@@ -5,10 +5,16 @@ from pathlib import Path
 from typing import Callable
 
 import pytest
+from hypothesis import settings
 
 from simhelpers import small_config
 from teapluck.runtime.config import Config
 from teapluck.runtime.run import RunResult, run_sim
+
+# Hypothesis's per-example deadline (200 ms) is a wall-clock limit: on a loaded 2-core machine it
+# fails examples that are correct, so the property tests run without it (pytest-timeout bounds a hang)
+settings.register_profile("teapluck", deadline=None)
+settings.load_profile("teapluck")
 
 
 @pytest.fixture

@@ -7,7 +7,8 @@ import pytest
 import serial
 
 from teapluck.drivers.emulator.url import Serial, emulator_from_url
-from teapluck.drivers.finger import FingerConnectError, MoveTo, Tare
+from teapluck.drivers.finger import FingerConnectError
+from teapluck.vocab.commands import MoveTo, Tare
 from teapluck.drivers.physics import FingerParams
 from teapluck.drivers.serial_finger import SerialFinger
 from teapluck.vocab.clock import MonotonicClock
