@@ -242,7 +242,7 @@ def set_cache(log: Path, state: str) -> None:
     """Put ``log`` in the page cache (``warm``: read it through once), out of
     it (``cold``: ``POSIX_FADV_DONTNEED``), or leave it (``as-is``), outside
     the timing. Why: the reader treats the two differently
-    (:func:`teapluck.replays.logs._drop_cached`), and on this host a
+    (:mod:`teapluck.replays.logs.pagecache`, opt-in), and on this host a
     cold log costs more to read; either state is a real use (converting a
     log just looked at, or one copied in), so the benchmark says which."""
     if state == "as-is":

@@ -47,6 +47,8 @@ import sys
 import time
 from pathlib import Path
 
+from replay_convert import set_cache  # benchmarks/: the log in or out of the page cache
+
 VARIANTS = ("shipped", "rerun-writer", "no-drop", "plain")
 SIM_SECONDS_PER_PLUCK = 2.26  # a --sim pluck's span of log time with the default configuration
 
@@ -86,20 +88,6 @@ def child(variant: str, log: str, out: str) -> None:
     ru = resource.getrusage(resource.RUSAGE_SELF)
     print(json.dumps({"rc": rc, "seconds": dt, "peak_rss_mb": ru.ru_maxrss / 1024,
                       "user_s": ru.ru_utime, "sys_s": ru.ru_stime}))
-
-
-def set_cache(log: Path, state: str) -> None:
-    """``warm``: read the log through once; ``cold``: evict its pages."""
-    fd = os.open(log, os.O_RDONLY)
-    try:
-        if state == "cold":
-            os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
-        else:
-            buf = bytearray(8 << 20)
-            while os.readv(fd, [buf]):
-                pass
-    finally:
-        os.close(fd)
 
 
 def log_span_s(log: Path) -> float:

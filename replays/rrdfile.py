@@ -1,27 +1,19 @@
 """Writing a ``.rrd`` file past the page cache.
 
-Why: Rerun's file sink writes through the page cache, and on this project's
-reference machine (a VM whose host takes freed memory back) a page-cache
-write costs more than anything the conversion itself does. Measured with
-``dd`` of 2.3 GB, the size of a converted 10-minute log: 5.7-7.1 s of system
-CPU when the pages come fresh from the host (after ~15 s idle), 0.6-0.8 s
-when they were freed a moment before, and 0.2 s with ``O_DIRECT``
-(1.4-1.6 s wall, the disk keeps up). A conversion is a stream that nobody
-reads back at once, so caching it buys nothing.
-
-So :class:`DirectRrdFile` gives Rerun a FIFO to save into and drains it on
+:class:`DirectRrdFile` gives Rerun a FIFO to save into and drains it on
 its own thread into the real file, opened with ``O_DIRECT``, in aligned
-blocks from a few reused buffers (no new memory per byte either). Where that is
-not possible -- not Linux, no FIFOs, a file system without ``O_DIRECT``
-(tmpfs, some network mounts) -- :meth:`DirectRrdFile.open` returns ``None``
-and the caller lets Rerun write the file itself; the bytes are the same.
+blocks from a few reused buffers (no new memory per byte either): a
+conversion is a stream that nobody reads back at once, so caching it buys
+nothing. Reading the FIFO and writing the file are two threads with buffers
+passed between them, because an ``O_DIRECT`` write returns only once the
+disk has the bytes. Where that is not possible -- not Linux, no FIFOs, a
+file system without ``O_DIRECT`` (tmpfs, some network mounts) --
+:meth:`DirectRrdFile.open` returns ``None`` and the caller lets Rerun write
+the file itself; the bytes are the same. A failed write (a full disk) is
+reported by :meth:`DirectRrdFile.close`.
 
-An ``O_DIRECT`` write returns only once the disk has the bytes, so reading
-the FIFO and writing the file are two threads with buffers passed between
-them: on one thread, Rerun's writer stood blocked on the full FIFO for as
-long as every disk write took, and the two costs added up. The Rerun-alone
-baseline of a 10-minute log (``benchmarks/replay_convert.py``) took 3.0-3.4 s
-this way against 4.7-5.9 s (``docs/guide.md`` section 10).
+What this was measured to buy, and the side-by-side rerun against Rerun's
+own writer: ``benchmarks/README.md``.
 """
 from __future__ import annotations
 

@@ -4,8 +4,9 @@ when a reader opens it, and letting go of the pages already read.
 A log is read once, front to back; for a log that was not cached, dropping
 what the walk has passed (``POSIX_FADV_DONTNEED``) lets the kernel reuse
 those pages for the ones read next. A log that was cached is left there, so
-looking at a log twice reads it from memory the second time. Measurements
-and the decision about this behaviour: ``benchmarks/README.md``.
+looking at a log twice reads it from memory the second time. It is opt-in
+(``LogReader(path, drop_cache=True)``): measured side by side with leaving
+the cache alone it did not pay (``benchmarks/README.md``).
 """
 from __future__ import annotations
 

@@ -64,7 +64,10 @@ class LogReader:
     :meth:`messages` pass (and a newer-version warning).
     """
 
-    def __init__(self, path: str | Path, *, validate_crcs: bool = True) -> None:
+    def __init__(self, path: str | Path, *, validate_crcs: bool = True, drop_cache: bool = False) -> None:
+        """``drop_cache``: let go of the log's pages behind the walk when most
+        of it was not cached (:mod:`.pagecache`); off by default, as it was not
+        measured to pay (``benchmarks/README.md``)."""
         self.path = Path(path)
         if not self.path.exists():
             raise LogError(f"{self.path}: no such file")
@@ -79,7 +82,7 @@ class LogReader:
         try:
             with open(self.path, "rb") as fh:
                 # asked before anything is read: the reads below (and the probes) bring pages in
-                self._uncached = pagecache.mostly_uncached(fh)
+                self._uncached = drop_cache and pagecache.mostly_uncached(fh)
                 magic = fh.read(8)
                 fh.seek(0, 2)
                 end = fh.tell()

@@ -175,7 +175,8 @@ def test_the_walk_drops_the_cache_behind_it_and_reads_the_same(chunky, monkeypat
 
     monkeypatch.setattr(logfile, "DROP_BYTES", 4096)
     monkeypatch.setattr(logfile.os, "posix_fadvise", advise)
-    after = [(m.topic, m.log_time) for m in LogReader(chunky).messages()]
+    assert [(m.topic, m.log_time) for m in LogReader(chunky).messages()] == before and not calls  # off by default
+    after = [(m.topic, m.log_time) for m in LogReader(chunky, drop_cache=True).messages()]
     assert after == before
     assert len(calls) > 3 and calls[0][0] == 0
     assert all(a + n == b for (a, n), (b, _) in zip(calls, calls[1:]))  # back to back, in file order
