@@ -19,8 +19,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from teapluck.vocab.errors import LogError
 from teapluck.vocab.exits import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
-
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -108,7 +108,6 @@ class ProgressBar:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from teapluck.vocab.errors import LogError
 
     if args.what_if:  # `--what-if K=V LOG` reads LOG as a value: give it back
         args.logs += [w for w in args.what_if if "=" not in w]
@@ -165,8 +164,6 @@ def main(argv: list[str] | None = None) -> int:
 
 def expand_logs(items: list[str]) -> list[Path]:
     """Files as given; a folder becomes its ``*.mcap`` files in name order."""
-    from teapluck.vocab.errors import LogError
-
     out: list[Path] = []
     for item in items:
         p = Path(item)
@@ -192,6 +189,7 @@ def _warn(log: Path, problems: list[str]) -> None:
 
 # -- --check ------------------------------------------------------------------
 def _check(args: argparse.Namespace, logs: list[Path]) -> int:
+    # imported when used: --help and bad options answer before pyarrow and rerun load
     from teapluck.replays.check import check_many, summary_table
 
     results = []
@@ -217,6 +215,7 @@ def _check(args: argparse.Namespace, logs: list[Path]) -> int:
 
 # -- --summary ----------------------------------------------------------------
 def _summary(args: argparse.Namespace, logs: list[Path]) -> int:
+    # imported when used: --help and bad options answer before pyarrow and rerun load
     from teapluck.replays.summary import format_summary, summarize_log, summary_json
 
     sums = []
@@ -236,6 +235,7 @@ def _summary(args: argparse.Namespace, logs: list[Path]) -> int:
 
 # -- --what-if ----------------------------------------------------------------
 def _what_if(args: argparse.Namespace, logs: list[Path]) -> int:
+    # imported when used: --help and bad options answer before pyarrow and rerun load
     from teapluck.replays.whatif import WhatIfError, format_report, parse_overrides, what_if
 
     try:
@@ -264,16 +264,19 @@ def _what_if(args: argparse.Namespace, logs: list[Path]) -> int:
 
 # -- viewing ------------------------------------------------------------------
 def _view(args: argparse.Namespace, logs: list[Path]) -> int:
-    from teapluck.replays.logs import open_log
+    # imported when used: --help and bad options answer before pyarrow and rerun load
     from teapluck.replays import viewer
+    from teapluck.replays.logs import open_log
 
     for log in logs:  # fail on a non-log before starting any viewer
         open_log(log)
     first_meta = open_log(logs[0]).metadata
     if args.save and not args.footer:
         viewer.quiet_footer_warning()  # before rerun is imported
+    # imported when used: --help and bad options answer before pyarrow and rerun load
     import rerun as rr
 
+    # imported when used: --help and bad options answer before pyarrow and rerun load
     from teapluck.replays.view.layout import force_axis_top, send_properties
     from teapluck.replays.view import FooterIndex, blueprint, log_to_rerun
 
@@ -340,6 +343,7 @@ def _view(args: argparse.Namespace, logs: list[Path]) -> int:
 def _finish_file(direct: Any, save: str | None) -> bool:
     """Close the ``--save`` file's writer (the file is complete only now);
     False, with the reason on stderr, if it could not be written."""
+    # imported when used: --help and bad options answer before pyarrow and rerun load
     from teapluck.replays.rrdfile import RrdWriteError
 
     if direct is None:

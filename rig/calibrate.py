@@ -29,10 +29,10 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from teapluck.vocab.commands import SetCalibration, Tare
+from teapluck.rig.link import G, Link, RigError
 from teapluck.runtime.config import Config
 from teapluck.runtime.config_toml import update_config_file
-from teapluck.runtime.rig.link import G, Link, RigError
+from teapluck.vocab.commands import SetCalibration, Tare
 
 PlaceWeight = Callable[[float, int, int], None]
 """``place_weight(mass_kg, index, count)``: return once ``mass_kg`` hangs on
