@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from teapluck.replays.logfile import LogReader
+from teapluck.replays.logs import LogReader
 from teapluck.runtime.config import Config
 from teapluck.runtime.recorder import McapRecorder
 from teapluck.vocab.events import ForceSample

@@ -48,6 +48,7 @@ import serial.tools.list_ports
 
 from teapluck.drivers import protocol as P
 from teapluck.drivers.finger import EventSink, Finger, FingerCommandError, FingerConnectError
+from teapluck.drivers.emulator.url import register as register_emulator_url
 from teapluck.drivers.link_guard import RESTART_BACK_US, TypedDecoder, check_hello_limits, check_url
 from teapluck.drivers.port_lock import PortInUse, PortLock
 from teapluck.vocab.clock import Clock
@@ -76,6 +77,8 @@ from teapluck.vocab.events import (
     MotorStatus,
 )
 from teapluck.vocab.faults import DEVICE_FAULTS
+
+register_emulator_url()  # --port teapluck-emu://?seed=1: the emulator in this process (drivers/emulator/url.py)
 
 DIALOUT_HINT = ("add your user to the dialout group: `sudo usermod -aG dialout $USER`, "
                 "then log out and in again")

@@ -31,7 +31,7 @@ from typing import Any, Iterator
 
 from teapluck.drivers.finger import Finger
 from teapluck.drivers.positioner import Positioner
-from teapluck.replays.logfile import LogMessage, LogReader, open_log
+from teapluck.replays.logs import LogMessage, LogReader, open_log
 from teapluck.runtime.config import Config
 from teapluck.runtime.core import Core
 from teapluck.runtime.foxglove import VIEWER_TOPICS

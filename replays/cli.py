@@ -152,9 +152,6 @@ def main(argv: list[str] | None = None) -> int:
     except (LogError, ClusterError) as e:
         print(f"teapluck-replay: {e}", file=sys.stderr)
         return EXIT_USAGE
-    except BrokenPipeError:  # `teapluck-replay --summary ... | head`
-        sys.stderr.close()
-        return EXIT_OK
     except KeyboardInterrupt:  # the recording was disconnected and its file finished on the way out
         kept = f"; {args.save} holds what was converted until then" if args.save and not args.check else ""
         print(f"teapluck-replay: interrupted{kept}", file=sys.stderr)
@@ -277,7 +274,7 @@ def _what_if(args: argparse.Namespace, logs: list[Path]) -> int:
 def _view(args: argparse.Namespace, logs: list[Path]) -> int:
     # imported when used: --help and bad options answer before pyarrow and rerun load
     from teapluck.replays import viewer
-    from teapluck.replays.logfile import open_log
+    from teapluck.replays.logs import open_log
 
     for log in logs:  # fail on a non-log before starting any viewer
         open_log(log)
@@ -288,8 +285,8 @@ def _view(args: argparse.Namespace, logs: list[Path]) -> int:
     import rerun as rr
 
     # imported when used: --help and bad options answer before pyarrow and rerun load
-    from teapluck.replays.rerun_layout import force_axis_top, send_properties
-    from teapluck.replays.rerun_view import FooterIndex, blueprint, log_to_rerun
+    from teapluck.replays.view.layout import force_axis_top, send_properties
+    from teapluck.replays.view import FooterIndex, blueprint, log_to_rerun
 
     rec = rr.RecordingStream("teapluck", recording_id=logs[0].stem, send_properties=False)
     bp = blueprint(force_axis_top(first_meta))

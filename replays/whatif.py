@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from teapluck.replays.check import load_config
-from teapluck.replays.logfile import Progress, open_log
+from teapluck.replays.logs import Progress, open_log
 from teapluck.runtime.config import Config
 from teapluck.runtime.machine import choose_target
 from teapluck.vocab.errors import ConfigError, LogError

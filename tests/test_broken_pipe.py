@@ -14,7 +14,7 @@ MAINS = {
     "teapluck-sim": "teapluck.study.cli",
     "teapluck-vision": "teapluck.vision.cli",
     "teapluck-rig": "teapluck.rig.cli",
-    "teapluck-device-sim": "teapluck.drivers.emulator",
+    "teapluck-device-sim": "teapluck.drivers.emulator.cli",
 }
 
 
@@ -49,3 +49,10 @@ def test_a_sim_run_with_nobody_reading_its_table_runs_to_the_end(tmp_path) -> No
     with log.open("rb") as f:
         topics = [ch.topic for _, ch, _ in make_reader(f).iter_messages(topics=["/machine/attempt", "/run/summary"])]
     assert topics == ["/machine/attempt", "/machine/attempt", "/run/summary"]
+
+
+def test_a_summary_into_a_closed_pipe() -> None:
+    from pathlib import Path
+    log = Path(__file__).parent / "golden" / "sim_basic.mcap"
+    p = _closed_stdout(MAINS["teapluck-replay"], "--summary", str(log))
+    assert p.returncode == 0 and "Traceback" not in p.stderr, p.stderr

@@ -8,7 +8,7 @@ import io
 
 import pytest
 
-from teapluck.drivers.emulator import _parser as device_sim_parser
+from teapluck.drivers.emulator.cli import _parser as device_sim_parser
 from teapluck.replays.cli import build_parser as replay_parser
 from teapluck.runtime.cli import build_parser as run_parser
 from teapluck.rig.cli import build_parser as rig_parser

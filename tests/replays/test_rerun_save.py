@@ -10,7 +10,7 @@ import pytest
 
 from teapluck.replays import viewer
 from teapluck.replays.cli import main as replay_main
-from teapluck.replays.logfile import LogReader
+from teapluck.replays.logs import LogReader
 
 
 
@@ -89,7 +89,7 @@ def test_mask_modes(tmp_path, logs):
 def test_library_does_not_print_and_reports_progress(tmp_path, capsys, logs):
     import rerun as rr
 
-    from teapluck.replays.rerun_view import log_to_rerun
+    from teapluck.replays.view import log_to_rerun
 
     rec = rr.RecordingStream("teapluck-test")
     rec.save(str(tmp_path / "p.rrd"))
@@ -133,7 +133,7 @@ def test_cli_saves_through_rerun_where_direct_writing_is_not_possible(tmp_path, 
 
 
 def test_ctrl_c_finishes_the_file_with_what_was_converted(tmp_path, logs, monkeypatch, capsys):
-    from teapluck.replays import rerun_view
+    from teapluck.replays import view as rerun_view
 
     real = rerun_view.log_to_rerun
     calls = []
@@ -168,24 +168,25 @@ def test_conversion_memory_settings_are_scoped(tmp_path, logs, monkeypatch):
     import pyarrow as pa
     import rerun as rr
 
-    from teapluck.replays import rerun_view as rv
+    from teapluck.replays.view import images as rv
+    from teapluck.replays.view import log_to_rerun
 
     seen: list[str] = []
     batches: list[int] = []
-    real_flush = rv._Images.flush
+    real_flush = rv.Images.flush
 
     def flush(self):  # the bytes of each batch, as the converter counts them
         batches.append(sum(len(b) for b in self.blobs))
         real_flush(self)
 
-    monkeypatch.setattr(rv._Images, "flush", flush)
+    monkeypatch.setattr(rv.Images, "flush", flush)
     monkeypatch.setattr(rv, "FLUSH_BYTES", 1)  # a wait after every batch of frames
     monkeypatch.setattr(rv, "IMAGE_BATCH", 1)
     monkeypatch.setattr(rv, "release_freed_memory", lambda: seen.append(pa.default_memory_pool().backend_name))
     before = pa.default_memory_pool().backend_name
     rec = rr.RecordingStream("teapluck-test")
     rec.save(str(tmp_path / "m.rrd"))
-    st = rv.log_to_rerun(logs / "sim_basic.mcap", rec, footer=rv.FooterIndex())
+    st = log_to_rerun(logs / "sim_basic.mcap", rec, footer=rv.FooterIndex())
     rec.flush()
     frames = [b for b in batches if b]
     assert len(frames) == st.frames > 4
@@ -200,7 +201,7 @@ def test_conversion_memory_settings_are_scoped(tmp_path, logs, monkeypatch):
     batches.clear()
     rec2 = rr.RecordingStream("teapluck-test")
     rec2.save(str(tmp_path / "m2.rrd"))
-    rv.log_to_rerun(logs / "sim_basic.mcap", rec2, footer=rv.FooterIndex())
+    log_to_rerun(logs / "sim_basic.mcap", rec2, footer=rv.FooterIndex())
     rec2.flush()
     assert len(seen) == want > 0
     assert set(seen) == {"system"}
@@ -209,23 +210,62 @@ def test_conversion_memory_settings_are_scoped(tmp_path, logs, monkeypatch):
 
 def test_footer_index_shrinks_the_sink_window_to_a_floor():
     """With Rerun's footer, the frame bytes allowed between waits for the
-    sink shrink with every batch indexed (the index's memory grows with the
-    chunks), down to MIN_FLUSH_BYTES; without a footer the window stays."""
-    from teapluck.replays import rerun_view as rv
+    sink never grow as batches are indexed, start at the footless window,
+    never drop below the floor, are still above it 20 minutes into a
+    30-fps log and at it by 60 minutes (where the index's memory would
+    otherwise show as a creep)."""
+    from teapluck.replays.view import images as rv
 
+    batches_per_minute = 60 * 30 / rv.IMAGE_BATCH
     f = rv.FooterIndex()
-    assert f.flush_window() == rv.FLUSH_BYTES
-    f.batches = 100
-    assert f.flush_window() == rv.FLUSH_BYTES - 100 * rv.FOOTER_BYTES_PER_BATCH
-    f.batches = 10**6
-    assert f.flush_window() == rv.MIN_FLUSH_BYTES < rv.FLUSH_BYTES
+    windows = []
+    for b in range(0, int(90 * batches_per_minute), 7):
+        f.batches = b
+        windows.append(f.flush_window())
+    assert windows[0] == rv.FLUSH_BYTES
+    assert all(a >= b for a, b in zip(windows, windows[1:]))
+    assert min(windows) == rv.MIN_FLUSH_BYTES > 0
+    f.batches = int(20 * batches_per_minute)
+    assert f.flush_window() > rv.MIN_FLUSH_BYTES
+    f.batches = int(60 * batches_per_minute)
+    assert f.flush_window() == rv.MIN_FLUSH_BYTES
 
 
-def test_release_freed_memory_is_safe_to_call():
-    from teapluck.replays.rerun_view import release_freed_memory
+@pytest.mark.skipif(not Path("/proc/self/statm").exists(), reason="needs Linux's /proc to read resident memory")
+def test_release_freed_memory_gives_the_freed_heap_back():
+    """Memory freed in the middle of glibc's heap stays resident until
+    :func:`release_freed_memory`; after it, most of it is gone. (Other C
+    libraries: nothing to trim, the call does nothing.)"""
+    import ctypes.util
+    import os
 
-    for _ in range(3):
-        release_freed_memory()
+    from teapluck.replays.view.tuning import _malloc_trim, release_freed_memory
+
+    if _malloc_trim() is None:
+        release_freed_memory()  # no malloc_trim here (not glibc): a no-op that must not fail
+        pytest.skip("no glibc malloc_trim on this platform")
+    page = os.sysconf("SC_PAGE_SIZE")
+
+    def rss() -> int:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * page
+
+    libc = ctypes.CDLL(ctypes.util.find_library("c"))
+    libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, [ctypes.c_size_t]
+    libc.free.argtypes = [ctypes.c_void_p]
+    blocks = [libc.malloc(16 << 10) for _ in range(6400)]  # 100 MB below glibc's mmap threshold
+    for p in blocks:
+        ctypes.memset(p, 1, 16 << 10)  # touched: resident
+    keep = set(blocks[63::64])  # one block in 64 stays, so the freed memory is not at the heap's top
+    for p in blocks:
+        if p not in keep:
+            libc.free(p)
+    before = rss()
+    release_freed_memory()
+    after = rss()
+    for p in keep:
+        libc.free(p)
+    assert before - after > 50 << 20, (before, after)
 
 
 def _listening(port: int) -> list[str]:

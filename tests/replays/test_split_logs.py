@@ -41,7 +41,7 @@ def test_a_difference_in_a_later_part_is_found(split_run, tmp_path):
     folder, parts = split_run
     for p in parts:
         shutil.copy(p, tmp_path / p.name)
-    from teapluck.replays.logfile import LogReader
+    from teapluck.replays.logs import LogReader
 
     later = next(p for p in reversed(parts[1:])
                  if any("speed" in m.data for m in LogReader(p).messages({"/finger/command"})))
