@@ -21,6 +21,7 @@ from teapluck.runtime.signals import on_stop_signals, signal_name
 from teapluck.vocab.errors import ConfigError
 from teapluck.vocab.events import StopRequest
 from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, EXIT_USAGE, SIGNAL_EXIT
+from teapluck.vocab.messages import Attempt
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -97,14 +98,14 @@ def make_config(args: argparse.Namespace):
     return cfg.check()
 
 
-def format_table(attempts: list[dict[str, Any]], summary: dict[str, Any]) -> str:
+def format_table(attempts: list[Attempt], summary: dict[str, Any]) -> str:
     rows = [f"{'#':>3}  {'outcome':<13} {'clamp N':>8} {'peak N':>7} {'pull mm':>8}  detail"]
     if len(attempts) > 20:
         rows.append(f"  ... {len(attempts) - 20} earlier attempts in the log")
         attempts = attempts[-20:]
     for a in attempts:
-        rows.append(f"{a['attempt']:>3}  {a['outcome']:<13} {a.get('clamp_force_n', 0):>8.3f} "
-                    f"{a.get('peak_force_n', 0):>7.3f} {a.get('pull_mm', 0):>8.2f}  {a.get('detail', '')}")
+        rows.append(f"{a.attempt:>3}  {a.outcome:<13} {a.clamp_force_n:>8.3f} "
+                    f"{a.peak_force_n:>7.3f} {a.pull_mm:>8.2f}  {a.detail}")
     c = summary["counts"]
     n = summary["attempts"]
     rows.append("")

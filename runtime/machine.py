@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter, deque
+from dataclasses import replace
 from typing import Any
 
 from transitions.extensions import HierarchicalMachine
@@ -77,6 +78,7 @@ from teapluck.vocab.events import (
     StopRequest,
 )
 from teapluck.vocab.faults import FAULTS
+from teapluck.vocab.messages import Attempt
 from teapluck.vocab.targets import Target
 
 PHASES = ["detect", "approach", "clamp", "pull", "open", "reset"]
@@ -138,10 +140,10 @@ class Plucker:
         self.homography = Homography(config.positioner.homography)
         self.counts: Counter[str] = Counter()
         self.n_attempts = 0
-        self.recent: deque[dict[str, Any]] = deque(maxlen=RECENT)
+        self.recent: deque[Attempt] = deque(maxlen=RECENT)
         self.target: Target | None = None
-        self._attempt: dict[str, Any] | None = None
-        self._verify: dict[str, Any] | None = None  # a pluck waiting for the camera's look
+        self._attempt: Attempt | None = None
+        self._verify: Attempt | None = None  # a pluck waiting for the camera's look
         self._retry: tuple[Target, int] | None = None
         # targets given up on: (picking point, attempt number); forgotten after
         # recovery.forget_after attempts (the canopy moves; a new bush comes)
@@ -163,7 +165,7 @@ class Plucker:
         core.attach(self)
 
     @property
-    def attempts(self) -> list[dict[str, Any]]:
+    def attempts(self) -> list[Attempt]:
         """The most recent attempts (all of them for runs under ``RECENT``)."""
         return list(self.recent)
 
@@ -302,11 +304,11 @@ class Plucker:
         a = self._attempt
         if a is None:
             return
-        a.update(outcome=outcome, detail=detail)
+        a = replace(a, seq=self.core.seq, t_ns=self.core.now_ns, outcome=outcome, detail=detail)
         self.n_attempts += 1
         self.counts[outcome] += 1
         self.recent.append(a)
-        self.core.record("attempt", a)
+        self.core.record("attempt", a.log_fields())
         self._attempt = None
 
     def summary(self) -> dict[str, Any]:
@@ -346,10 +348,9 @@ class Plucker:
         if target is None:
             return
         self.target = target
-        self._attempt = {"attempt": self.n_attempts + 1, "target": target.to_dict(),
-                         "frame_index": ev.frame_index, "clamp_force_n": 0.0,
-                         "peak_force_n": 0.0, "pull_mm": 0.0,
-                         "retry": self._retry[1] if self._retry else 0, "detail": ""}
+        self._attempt = Attempt(seq=0, t_ns=0, attempt=self.n_attempts + 1, outcome="", target=target,
+                                detail="", frame_index=ev.frame_index,
+                                retry=self._retry[1] if self._retry else 0)
         self._fire("target_found", f"{len(ev.targets)} targets in frame {ev.frame_index}")
 
     def _choose(self, targets: tuple[Target, ...]) -> Target | None:
@@ -372,10 +373,10 @@ class Plucker:
     def _verify_pluck(self, ev: Detections) -> None:
         """The camera's view after a separation: is the shoot gone?"""
         v = self._verify
-        assert v is not None
+        assert v is not None and v.target is not None
         self._verify = None
-        self._attempt = v["attempt"]
-        old = Target.from_dict(v["attempt"]["target"])
+        self._attempt = v
+        old = v.target
         r = max(self.cfg.recovery.verify_radius_px, 0.5 * max(old.box[2], old.box[3]))
         left = [t for t in ev.targets if _dist(t.centroid, old.centroid) <= r]
         if left:
@@ -388,7 +389,7 @@ class Plucker:
     def on_exit_cycle_detect(self, event: Any) -> None:
         self._end_phase()
         if self._verify is not None:  # stopped before the camera could look
-            self._attempt = self._verify["attempt"]
+            self._attempt = self._verify
             self._verify = None
             self._close_attempt("success", "separated (not verified by the camera)")
 
@@ -450,10 +451,10 @@ class Plucker:
 
     def on_exit_cycle_clamp(self, event: Any) -> None:
         self._hold()
-        if self._attempt is not None and self._stop_force is not None:
-            self._attempt["clamp_force_n"] = round(self._stop_force, 4)  # as the device stopped
+        if self._attempt is not None and self._stop_force is not None:  # as the device stopped
+            self._attempt = replace(self._attempt, clamp_force_n=round(self._stop_force, 4))
         elif self._attempt is not None and self.core.last_force is not None:
-            self._attempt["clamp_force_n"] = round(self.core.last_force.newtons, 4)
+            self._attempt = replace(self._attempt, clamp_force_n=round(self.core.last_force.newtons, 4))
         self._end_phase()
 
     def on_enter_cycle_pull(self, event: Any) -> None:
@@ -485,8 +486,8 @@ class Plucker:
             self.core.command(Stop(("a_switch", "a_pull")))
         if self._attempt is not None:
             if self._sep is not None:
-                self._attempt["peak_force_n"] = round(max(self._sep.peak, 0.0), 4)
-            self._attempt["pull_mm"] = round(self._motor("a_pull") / self.spm, 4)
+                self._attempt = replace(self._attempt, peak_force_n=round(max(self._sep.peak, 0.0), 4))
+            self._attempt = replace(self._attempt, pull_mm=round(self._motor("a_pull") / self.spm, 4))
         self._end_phase()
 
     # -- open and reset ----------------------------------------------------
@@ -508,7 +509,7 @@ class Plucker:
             if self._end_trigger == "separated":
                 self._retry = None
                 if self.cfg.control.verify_with_camera:
-                    self._verify = {"attempt": self._attempt}  # the camera decides at detect
+                    self._verify = self._attempt  # the camera decides at detect
                     self._attempt = None
                 else:
                     self._close_attempt("success", self._end_why + " (not verified by camera)")
@@ -582,7 +583,7 @@ class Plucker:
     def on_enter_stopped(self, event: Any) -> None:
         trig = event.event.name  # stopped mid-run: the e-stop went first (_safe_first)
         if trig == "no_target" and self._attempt is None:
-            self._attempt = {"attempt": self.n_attempts + 1, "target": None, "detail": ""}
+            self._attempt = Attempt(seq=0, t_ns=0, attempt=self.n_attempts + 1, outcome="", target=None, detail="")
             self._close_attempt("no_target", self._why)
         elif self._attempt is not None:
             self._close_attempt("fault", self._why)

@@ -31,6 +31,7 @@ from teapluck.runtime.vision_worker import SimVision
 from teapluck.vision.stage import VisionStage
 from teapluck.vocab.clock import VirtualClock, ms
 from teapluck.vocab.events import Start, StopRequest
+from teapluck.vocab.messages import Attempt
 from teapluck.vocab.source import EventSource
 from teapluck.vocab.targets import Target
 
@@ -45,7 +46,7 @@ def software_version() -> str:
 @dataclass
 class RunResult:
     exit_reason: str
-    attempts: list[dict[str, Any]]
+    attempts: list[Attempt]
     summary: dict[str, Any]
     log_path: Path | None = None
     counters: dict[str, int] = field(default_factory=dict)

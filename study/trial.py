@@ -213,17 +213,17 @@ def run_trial(seed: int, params: TrialParams) -> TrialResult:
 def _result(seed: int, core: Core, machine: Plucker, world: Any, reason: str) -> TrialResult:
     st, stem = world.physics.state, world.physics.stem
     s0 = world.stems[0]
-    a = machine.attempts[0] if machine.attempts else {}
+    a = machine.attempts[0] if machine.attempts else None
     return TrialResult(
-        seed=seed, outcome=a.get("outcome", "none"), truth=st.outcome,
+        seed=seed, outcome=a.outcome if a else "none", truth=st.outcome,
         diameter_mm=round(s0.diameter_mm, 6), stiffness=round(s0.stiffness, 6),
         strength_n=round(s0.strength, 6), friction=round(s0.friction, 6),
         crush_force_n=round(s0.crush_force, 6),
         placement_error_mm=round(stem.placement_error_mm if stem else s0.placement_error_mm, 6),
-        clamp_force_n=float(a.get("clamp_force_n", 0.0)), peak_force_n=float(a.get("peak_force_n", 0.0)),
-        pull_mm=float(a.get("pull_mm", 0.0)), peak_tension_n=round(st.peak_tension, 6),
+        clamp_force_n=a.clamp_force_n if a else 0.0, peak_force_n=a.peak_force_n if a else 0.0,
+        pull_mm=a.pull_mm if a else 0.0, peak_tension_n=round(st.peak_tension, 6),
         slip_mm=round(st.slip_mm, 6), t_s=core.now_ns / 1e9, events=core.seq,
-        exit_reason=reason, detail=str(a.get("detail", "")))
+        exit_reason=reason, detail=a.detail if a else "")
 
 
 def write_trial_log(seed: int, params: TrialParams, path: str | Path) -> TrialResult:

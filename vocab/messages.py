@@ -52,7 +52,9 @@ class PositionerMove:
 
 @dataclass(frozen=True, slots=True)
 class Attempt:
-    """One pluck attempt's outcome (Table 5)."""
+    """One pluck attempt's outcome (Table 5). The machine builds one when
+    it chooses a target and replaces fields as the attempt runs; ``seq``,
+    ``t_ns``, ``outcome`` and ``detail`` are set when it closes."""
 
     seq: int
     t_ns: int
@@ -65,6 +67,16 @@ class Attempt:
     peak_force_n: float = 0.0
     pull_mm: float = 0.0
     retry: int = 0
+
+    def log_fields(self) -> dict[str, Any]:
+        """The logged message without ``seq``/``t_ns`` (the core stamps
+        those), in the log's key order; an attempt without a target carries
+        no force or travel fields."""
+        if self.target is None:
+            return {"attempt": self.attempt, "target": None, "detail": self.detail, "outcome": self.outcome}
+        return {"attempt": self.attempt, "target": self.target.to_dict(), "frame_index": self.frame_index,
+                "clamp_force_n": self.clamp_force_n, "peak_force_n": self.peak_force_n,
+                "pull_mm": self.pull_mm, "retry": self.retry, "detail": self.detail, "outcome": self.outcome}
 
 
 @dataclass(frozen=True, slots=True)

@@ -43,7 +43,7 @@ def test_the_simulated_finger_is_a_v2_device_and_stops_the_clamp() -> None:
     assert reached and all(4.0 <= g.newtons < 4.1 for g in reached)
     clamps = [t for k, t in rec.outputs if k == "transition" and t["trigger"] == "force_reached"]
     assert len(clamps) == len(reached) and all("device stopped the close" in t["why"] for t in clamps)
-    recorded = [a["clamp_force_n"] for a in machine.attempts if a.get("clamp_force_n")]
+    recorded = [a.clamp_force_n for a in machine.attempts if a.clamp_force_n]
     assert recorded == [round(g.newtons, 4) for g in reached]  # the force at the device's stop
 
 
@@ -54,7 +54,7 @@ def test_a_v1_finger_keeps_the_host_side_stop() -> None:
     assert "guarded_close" not in cmds and "velocity" in cmds and "stop" in cmds
     assert "clamp" in names(rec, "detector")
     assert not [ev for _, ev in rec.inputs if ev.kind == "guard_done"]
-    assert sum(a["outcome"] == "success" for a in machine.attempts) >= 2
+    assert sum(a.outcome == "success" for a in machine.attempts) >= 2
 
 
 def test_host_stop_can_be_chosen_on_a_v2_finger() -> None:

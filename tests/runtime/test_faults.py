@@ -44,7 +44,7 @@ def test_fault_path(tmp_path, fault):
     # ... and it is the first command of that step: no STOP of the phase left goes before it
     step = [c["name"] for c in cmds if c["seq"] == first["seq"]]
     assert step[0] == "estop" and "stop" not in step, step
-    assert res.attempts[0]["outcome"] == outcome
+    assert res.attempts[0].outcome == outcome
     if halts:
         assert res.faulted and why in res.exit_reason
         assert trans[-1]["dest"] == state  # halted there, for the operator
@@ -57,14 +57,14 @@ def test_fault_path(tmp_path, fault):
 def test_slip_retries_same_target_then_moves_on(tmp_path):
     _, res, _ = _run(tmp_path, "slip")
     a = res.attempts
-    assert [x["retry"] for x in a] == [0, 1, 2]
-    assert a[0]["target"] == a[1]["target"] == a[2]["target"]
+    assert [x.retry for x in a] == [0, 1, 2]
+    assert a[0].target == a[1].target == a[2].target
 
 
 def test_overforce_moves_to_next_target(tmp_path):
     _, res, _ = _run(tmp_path, "overforce")
-    assert res.attempts[0]["outcome"] == "fault"
-    assert res.attempts[1]["target"] != res.attempts[0]["target"]
+    assert res.attempts[0].outcome == "fault"
+    assert res.attempts[1].target != res.attempts[0].target
 
 
 def test_timeout_reports_force(tmp_path):
@@ -77,7 +77,7 @@ def test_timeout_reports_force(tmp_path):
 
 def test_crushed_stems_are_clamp_broken(tmp_path):
     _, res, _ = _run(tmp_path, "crush")
-    assert [a["outcome"] for a in res.attempts] == res.summary["true_outcomes"]
+    assert [a.outcome for a in res.attempts] == res.summary["true_outcomes"]
     assert res.summary["counts"]["clamp_broken"] >= 2
 
 

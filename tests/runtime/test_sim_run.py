@@ -19,14 +19,14 @@ DOC = Path(__file__).resolve().parents[2] / "docs" / "log-format.md"
 def test_run_completes_and_plucks(sim_log):
     path, res = sim_log()
     assert res.exit_reason == "completed 3 attempts"
-    assert [a["attempt"] for a in res.attempts] == [1, 2, 3]
+    assert [a.attempt for a in res.attempts] == [1, 2, 3]
     assert res.summary["counts"]["success"] >= 2
     # the host's classification agrees with the physical model's ground truth
     truth = res.summary["true_outcomes"]
-    assert [a["outcome"] for a in res.attempts] == truth
+    assert [a.outcome for a in res.attempts] == truth
     for a in res.attempts:
-        if a["outcome"] == "success":
-            assert 4.0 <= a["clamp_force_n"] <= 4.2  # stops at 4 N with a small overshoot
+        if a.outcome == "success":
+            assert 4.0 <= a.clamp_force_n <= 4.2  # stops at 4 N with a small overshoot
 
 
 def test_replay_check_passes(sim_log):
@@ -95,9 +95,9 @@ def test_short_clamp_timeout_faults_makes_safe_and_retries(tmp_path):
     cfg = small_config(timeouts={"clamp_s": 0.05})
     res = run_sim(cfg, tmp_path / "t.mcap")
     assert res.exit_reason == "completed 3 attempts"
-    assert [a["outcome"] for a in res.attempts] == ["fault"] * 3
-    assert all("clamp timed out" in a["detail"] for a in res.attempts)
-    assert [a["retry"] for a in res.attempts] == [0, 1, 2]  # the same target, retried
+    assert [a.outcome for a in res.attempts] == ["fault"] * 3
+    assert all("clamp timed out" in a.detail for a in res.attempts)
+    assert [a.retry for a in res.attempts] == [0, 1, 2]  # the same target, retried
     msgs = list(LogReader(tmp_path / "t.mcap").messages())
     trans = [m.data for m in msgs if m.topic == "/machine/transition"]
     cmds = [(m.data["seq"], m.data["name"]) for m in msgs if m.topic == "/finger/command"]

@@ -97,3 +97,28 @@ def test_exit_codes_and_signals() -> None:
 
 def test_halt_only_faults_are_faults() -> None:
     assert set(HALT_ONLY) <= set(FAULTS) and len(set(FAULTS)) == len(FAULTS)
+
+
+def _attempt(**kw):
+    from teapluck.vocab.messages import Attempt
+    from teapluck.vocab.targets import Target
+
+    t = Target(box=(10, 20, 30, 40), area=900, centroid=(25.0, 40.0), picking_point=(25.5, 22.0), confidence=0.93)
+    return Attempt(**{"seq": 12, "t_ns": 3_000, "attempt": 2, "outcome": "success", "target": t,
+                      "detail": "separated", "frame_index": 7, "peak_force_n": 5.25, "pull_mm": 1.5,
+                      "retry": 1, **kw})
+
+
+def test_an_attempt_is_logged_in_the_contracts_key_order_and_fits_its_schema() -> None:
+    from teapluck.vocab import schemas
+
+    fields = _attempt().log_fields()
+    assert list(fields) == ["attempt", "target", "frame_index", "clamp_force_n", "peak_force_n",
+                            "pull_mm", "retry", "detail", "outcome"]
+    assert fields["target"] == {"box": [10, 20, 30, 40], "area": 900, "centroid": [25.0, 40.0],
+                                "picking_point": [25.5, 22.0], "confidence": 0.93}
+    schemas.validate("/machine/attempt", {"seq": 12, "t_ns": 3_000, **fields})
+    # an attempt that found no target carries no force or travel fields
+    none = _attempt(target=None, outcome="no_target", detail="nothing seen").log_fields()
+    assert none == {"attempt": 2, "target": None, "detail": "nothing seen", "outcome": "no_target"}
+    schemas.validate("/machine/attempt", {"seq": 12, "t_ns": 3_000, **none})
