@@ -36,7 +36,7 @@ def trial(seed: int, params: TrialParams) -> tuple[float, float, str]:
         world.finish()
     res = _result(seed, core, machine, world, reason)
     target = params.clamp_force_n
-    recorded = res.clamp_force_n - target if res.clamp_force_n > 0 else float("nan")
+    recorded = res.clamped_at_n - target if res.clamped_at_n > 0 else float("nan")
     return peak[0] - target, recorded, res.truth
 
 

@@ -117,7 +117,7 @@ class Attempts:
         t = int(d["t_ns"])
         idx = self._index(t, n)
         rr.send_columns("attempts/table", indexes=idx, recording=self.rec, columns=rr.AnyValues.columns(
-            number=[int(n)], outcome=[outcome], clamp_force_n=[float(d.get("clamp_force_n") or 0.0)],
+            number=[int(n)], outcome=[outcome], clamped_at_n=[float(d.get("clamp_force_n") or 0.0)],
             peak_force_n=[float(d.get("peak_force_n") or 0.0)], pull_mm=[float(d.get("pull_mm") or 0.0)],
             detail=[str(d.get("detail") or "")]))
         rr.send_columns("attempts/table5", indexes=idx, recording=self.rec, columns=rr.TextDocument.columns(

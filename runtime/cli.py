@@ -104,7 +104,7 @@ def format_table(attempts: list[Attempt], summary: dict[str, Any]) -> str:
         rows.append(f"  ... {len(attempts) - 20} earlier attempts in the log")
         attempts = attempts[-20:]
     for a in attempts:
-        rows.append(f"{a.attempt:>3}  {a.outcome:<13} {a.clamp_force_n:>8.3f} "
+        rows.append(f"{a.attempt:>3}  {a.outcome:<13} {a.clamped_at_n:>8.3f} "
                     f"{a.peak_force_n:>7.3f} {a.pull_mm:>8.2f}  {a.detail}")
     c = summary["counts"]
     n = summary["attempts"]

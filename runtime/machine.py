@@ -452,9 +452,9 @@ class Plucker:
     def on_exit_cycle_clamp(self, event: Any) -> None:
         self._hold()
         if self._attempt is not None and self._stop_force is not None:  # as the device stopped
-            self._attempt = replace(self._attempt, clamp_force_n=round(self._stop_force, 4))
+            self._attempt = replace(self._attempt, clamped_at_n=round(self._stop_force, 4))
         elif self._attempt is not None and self.core.last_force is not None:
-            self._attempt = replace(self._attempt, clamp_force_n=round(self.core.last_force.newtons, 4))
+            self._attempt = replace(self._attempt, clamped_at_n=round(self.core.last_force.newtons, 4))
         self._end_phase()
 
     def on_enter_cycle_pull(self, event: Any) -> None:

@@ -236,7 +236,7 @@ def _trial(args: argparse.Namespace, params: Any) -> int:
     else:
         print(f"trial seed {res.seed}: {res.truth} (machine: {res.outcome}); stem {res.diameter_mm:.3f} mm, "
               f"crush {res.crush_force_n:.2f} N, strength {res.strength_n:.2f} N, friction {res.friction:.3f}; "
-              f"clamped at {res.clamp_force_n:.3f} N, peak {res.peak_force_n:.3f} N, pull {res.pull_mm:.2f} mm, "
+              f"clamped at {res.clamped_at_n:.3f} N, peak {res.peak_force_n:.3f} N, pull {res.pull_mm:.2f} mm, "
               f"{res.t_s:.3f} s virtual, {res.events} events")
         if res.detail:
             print(f"  {res.detail}")

@@ -123,7 +123,7 @@ class TrialResult:
     friction: float
     crush_force_n: float
     placement_error_mm: float
-    clamp_force_n: float
+    clamped_at_n: float  # measured when the clamp stopped (the threshold is TrialParams.clamp_force_n)
     peak_force_n: float
     pull_mm: float
     peak_tension_n: float
@@ -220,7 +220,7 @@ def _result(seed: int, core: Core, machine: Plucker, world: Any, reason: str) ->
         strength_n=round(s0.strength, 6), friction=round(s0.friction, 6),
         crush_force_n=round(s0.crush_force, 6),
         placement_error_mm=round(stem.placement_error_mm if stem else s0.placement_error_mm, 6),
-        clamp_force_n=a.clamp_force_n if a else 0.0, peak_force_n=a.peak_force_n if a else 0.0,
+        clamped_at_n=a.clamped_at_n if a else 0.0, peak_force_n=a.peak_force_n if a else 0.0,
         pull_mm=a.pull_mm if a else 0.0, peak_tension_n=round(st.peak_tension, 6),
         slip_mm=round(st.slip_mm, 6), t_s=core.now_ns / 1e9, events=core.seq,
         exit_reason=reason, detail=a.detail if a else "")

@@ -63,7 +63,9 @@ class Attempt:
     target: Target | None
     detail: str
     frame_index: int = 0
-    clamp_force_n: float = 0.0
+    clamped_at_n: float = field(default=0.0, metadata={"log": "clamp_force_n"})
+    """The force measured when the clamp stopped (logged as ``clamp_force_n``;
+    the threshold it stopped at is ``control.clamp_force_n``)."""
     peak_force_n: float = 0.0
     pull_mm: float = 0.0
     retry: int = 0
@@ -75,7 +77,7 @@ class Attempt:
         if self.target is None:
             return {"attempt": self.attempt, "target": None, "detail": self.detail, "outcome": self.outcome}
         return {"attempt": self.attempt, "target": self.target.to_dict(), "frame_index": self.frame_index,
-                "clamp_force_n": self.clamp_force_n, "peak_force_n": self.peak_force_n,
+                "clamp_force_n": self.clamped_at_n, "peak_force_n": self.peak_force_n,
                 "pull_mm": self.pull_mm, "retry": self.retry, "detail": self.detail, "outcome": self.outcome}
 
 

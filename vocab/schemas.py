@@ -79,6 +79,12 @@ def _type_schema(tp: Any, strict: bool) -> dict[str, Any]:
     raise TypeError(f"no JSON schema for the type {tp!r}")
 
 
+def log_name(f: dataclasses.Field[Any]) -> str:
+    """A dataclass field's name in the log: its ``metadata["log"]`` where the
+    code's name differs from the log contract's, else the field's name."""
+    return str(f.metadata.get("log", f.name))
+
+
 def _object(cls: type, strict: bool, all_required: bool, extra: dict[str, Any] | None = None,
             first: tuple[str, ...] = ()) -> dict[str, Any]:
     """A dataclass as an object schema. ``all_required``: every field is
@@ -88,10 +94,11 @@ def _object(cls: type, strict: bool, all_required: bool, extra: dict[str, Any] |
     props: dict[str, Any] = dict(extra or {})
     required = list(first) + [k for k in (extra or {}) if k not in first]
     for f in dataclasses.fields(cls):
-        props[f.name] = _type_schema(hints[f.name], strict)
+        name = log_name(f)
+        props[name] = _type_schema(hints[f.name], strict)
         has_default = f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
-        if (all_required or not has_default) and f.name not in required:
-            required.append(f.name)
+        if (all_required or not has_default) and name not in required:
+            required.append(name)
     out: dict[str, Any] = {"type": "object", "properties": props, "required": required}
     if strict:
         out["additionalProperties"] = False

@@ -43,7 +43,7 @@ def test_the_simulated_finger_is_a_v2_device_and_stops_the_clamp() -> None:
     assert reached and all(4.0 <= g.newtons < 4.1 for g in reached)
     clamps = [t for k, t in rec.outputs if k == "transition" and t["trigger"] == "force_reached"]
     assert len(clamps) == len(reached) and all("device stopped the close" in t["why"] for t in clamps)
-    recorded = [a.clamp_force_n for a in machine.attempts if a.clamp_force_n]
+    recorded = [a.clamped_at_n for a in machine.attempts if a.clamped_at_n]
     assert recorded == [round(g.newtons, 4) for g in reached]  # the force at the device's stop
 
 
@@ -110,7 +110,7 @@ def test_device_stop_is_immune_to_host_latency() -> None:
     base = TrialParams(latency_ms=50.0, slow_close_mm_s=5.0)
     host, dev = run_trial(21, base), run_trial(21, base.with_(protocol=2))
     assert host.truth == "clamp_broken"
-    assert dev.truth == "success" and 4.0 <= dev.clamp_force_n < 4.15
+    assert dev.truth == "success" and 4.0 <= dev.clamped_at_n < 4.15
 
 
 def test_finger_commands_round_trip() -> None:

@@ -29,7 +29,7 @@ def test_full_pluck_over_pty(tmp_path):
         log, res, code = _live(tmp_path, emu, plucks=2)
     assert (code, res.exit_reason) == (0, "completed 2 attempts")
     assert [a.outcome for a in res.attempts] == ["success", "success"]
-    assert all(4.0 <= a.clamp_force_n < 4.3 for a in res.attempts)
+    assert all(4.0 <= a.clamped_at_n < 4.3 for a in res.attempts)
     assert res.counters["frames"] > 1000 and res.counters["seq_gaps"] == 0
     r = check_log(log)
     assert r.ok, r.divergence and r.divergence.describe()

@@ -29,13 +29,13 @@ def test_live_pluck_with_either_protocol(tmp_path, protocol, stop):
     assert (code, res.exit_reason) == (0, "completed 1 attempts")
     assert cfg.control.clamp_stop == stop
     assert limit == (cfg.control.overforce_n if protocol == 2 else None)
-    assert 4.0 <= res.attempts[0].clamp_force_n < 4.3
+    assert 4.0 <= res.attempts[0].clamped_at_n < 4.3
     msgs = list(LogReader(log).messages())
     cmds = [m.data["name"] for m in msgs if m.topic == "/finger/command"]
     guards = [m.data for m in msgs if m.topic == "/core/input" and m.data.get("kind") == "guard_done"]
     if protocol == 2:
         assert "guarded_close" in cmds and [g["reason"] for g in guards] == ["reached"]
-        assert res.attempts[0].clamp_force_n == round(guards[0]["newtons"], 4)
+        assert res.attempts[0].clamped_at_n == round(guards[0]["newtons"], 4)
     else:
         assert "guarded_close" not in cmds and not guards
     meta = LogReader(log).read_metadata()

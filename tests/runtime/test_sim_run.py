@@ -26,7 +26,7 @@ def test_run_completes_and_plucks(sim_log):
     assert [a.outcome for a in res.attempts] == truth
     for a in res.attempts:
         if a.outcome == "success":
-            assert 4.0 <= a.clamp_force_n <= 4.2  # stops at 4 N with a small overshoot
+            assert 4.0 <= a.clamped_at_n <= 4.2  # stops at 4 N with a small overshoot
 
 
 def test_replay_check_passes(sim_log):

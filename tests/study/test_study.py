@@ -34,7 +34,7 @@ def test_trial_is_pure_and_picklable():
     assert pickle.loads(pickle.dumps(params)) == params
     assert pickle.loads(pickle.dumps(a)) == a
     assert a.truth == a.outcome == "success"
-    assert 4.0 <= a.clamp_force_n <= 4.2  # the real machine stopped at 4 N
+    assert 4.0 <= a.clamped_at_n <= 4.2  # the real machine stopped at 4 N
 
 
 def test_stems_depend_on_the_seed_only():

@@ -105,7 +105,7 @@ def _attempt(**kw):
 
     t = Target(box=(10, 20, 30, 40), area=900, centroid=(25.0, 40.0), picking_point=(25.5, 22.0), confidence=0.93)
     return Attempt(**{"seq": 12, "t_ns": 3_000, "attempt": 2, "outcome": "success", "target": t,
-                      "detail": "separated", "frame_index": 7, "peak_force_n": 5.25, "pull_mm": 1.5,
+                      "detail": "separated", "frame_index": 7, "clamped_at_n": 4.0125, "peak_force_n": 5.25, "pull_mm": 1.5,
                       "retry": 1, **kw})
 
 
@@ -118,6 +118,10 @@ def test_an_attempt_is_logged_in_the_contracts_key_order_and_fits_its_schema() -
     assert fields["target"] == {"box": [10, 20, 30, 40], "area": 900, "centroid": [25.0, 40.0],
                                 "picking_point": [25.5, 22.0], "confidence": 0.93}
     schemas.validate("/machine/attempt", {"seq": 12, "t_ns": 3_000, **fields})
+    # the measured force is clamped_at_n in code and clamp_force_n in the log (the contract)
+    assert fields["clamp_force_n"] == 4.0125
+    props = schemas.channel_schema("/machine/attempt")["properties"]
+    assert "clamp_force_n" in props and "clamped_at_n" not in props
     # an attempt that found no target carries no force or travel fields
     none = _attempt(target=None, outcome="no_target", detail="nothing seen").log_fields()
     assert none == {"attempt": 2, "target": None, "detail": "nothing seen", "outcome": "no_target"}
