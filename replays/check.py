@@ -4,7 +4,8 @@ The logged input events -- whatever kinds the runtime has
 (:func:`teapluck.vocab.events.event_from_dict` decodes them; nothing here
 lists them) -- are fed, in logged order, through a new core and the same
 machine built from the logged configuration, against a :class:`ReplayFinger`
-and :class:`ReplayPositioner` that only accept commands. Every output the
+and :class:`ReplayPositioner` that only accept commands
+(:mod:`.replay_source`). Every output the
 machine makes (every channel of ``OUTPUT_TOPICS`` except host I/O errors) is
 compared with the logged one, in order, field by field.
 
@@ -17,103 +18,24 @@ last check: a live core may dispatch an event stamped just after a deadline
 before its own wait expires.
 
 The first difference stops the replay and is reported with the log's inputs
-and outputs around it and what the replay made instead.
+and outputs around it and what the replay made instead (:mod:`.compare`).
 """
 from __future__ import annotations
 
 import dataclasses
-import json
-from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
-from teapluck.drivers.finger import Finger
-from teapluck.drivers.positioner import Positioner
+from teapluck.replays.compare import Comparer, Divergence
 from teapluck.replays.logfile import LogMessage, LogReader, open_log
+from teapluck.replays.replay_source import LogSource, ReplayFinger, ReplayPositioner
 from teapluck.runtime.config import Config
 from teapluck.runtime.core import Core
-from teapluck.runtime.foxglove import VIEWER_TOPICS
 from teapluck.runtime.machine import Plucker
-from teapluck.runtime.recorder import McapRecorder, Recorder
+from teapluck.runtime.recorder import McapRecorder
 from teapluck.vocab.clock import ms
-from teapluck.vocab.commands import Command
 from teapluck.vocab.errors import ConfigError, LogError
-from teapluck.vocab.events import Event, EventFormatError, Timeout, event_from_dict
-from teapluck.vocab.source import EventSource, SourceExhausted
-from teapluck.vocab.topics import DEFAULT_INPUT_TOPIC, IMAGE_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS, SUMMARY_TOPIC
-
-INPUT_TOPIC_SET = set(INPUT_TOPICS.values()) | {DEFAULT_INPUT_TOPIC}
-NOT_COMPARED = {"error"}  # host I/O, not the machine
-COMPARED = {v: k for k, v in OUTPUT_TOPICS.items() if k not in NOT_COMPARED}
-KNOWN_TOPICS = INPUT_TOPIC_SET | set(OUTPUT_TOPICS.values()) | {IMAGE_TOPIC, SUMMARY_TOPIC, *VIEWER_TOPICS}
-BEFORE, AFTER = 8, 6  # log entries shown around a divergence
-LOOKAHEAD = 20_000  # messages read past a divergence to find the log's next output
-
-Entry = tuple[str, str, dict]  # ("in" | "out", kind, data) as read from the log
-
-
-class ReplayFinger(Finger):
-    """Accepts every command; the comparison happens on the recorded outputs."""
-
-    def connect(self, sink: Any) -> None:
-        pass
-
-    def send(self, cmd: Command) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-
-class ReplayPositioner(Positioner):
-    def move_to(self, x_mm: float, y_mm: float, t_ns: int) -> None:
-        pass
-
-
-@dataclass
-class Divergence:
-    """Where the replay first differed from the log."""
-
-    index: int  # outputs that matched before it
-    what: str  # one-line headline
-    expected: tuple[str, dict] | None
-    got: tuple[str, dict] | None
-    before: list[Entry] = field(default_factory=list)  # log entries up to and including it
-    after: list[Entry] = field(default_factory=list)  # log entries following it
-    replayed: list[tuple[str, dict]] = field(default_factory=list)  # what the replay made there
-
-    def describe(self) -> str:
-        ref = self.expected or self.got
-        t = ref[1].get("t_ns", 0) / 1e9 if ref else 0.0
-        seq = ref[1].get("seq") if ref else None
-        lines = [f"first divergence at output #{self.index} (input seq {seq}, t={t:.6f} s): {self.what}",
-                 f"  expected: {_fmt(self.expected)}", f"       got: {_fmt(self.got)}"]
-        if self.before or self.after:
-            lines.append("  the log around it (inputs and outputs, in order; >> where the difference shows):")
-            for i, e in enumerate(self.before):
-                mark = ">>" if i == len(self.before) - 1 else "  "
-                lines.append(f"  {mark} {_entry(e)}")
-            lines += [f"     {_entry(e)}" for e in self.after]
-        if self.replayed:
-            lines.append("  the replay made instead:")
-            lines += [f"     out {_fmt(x)}" for x in self.replayed]
-        return "\n".join(lines)
-
-
-def _fmt(x: tuple[str, dict] | None) -> str:
-    return "(nothing at this point)" if x is None else f"{x[0]} {_short(x[1])}"
-
-
-def _short(d: dict) -> str:
-    return ", ".join(f"{k}={v}" for k, v in d.items() if k not in ("target", "kind"))
-
-
-def _entry(e: Entry) -> str:
-    io, kind, d = e
-    seq = f"#{d.get('seq')}" if io == "in" else ""
-    body = ", ".join(f"{k}={v}" for k, v in d.items() if k not in ("seq", "t_ns", "kind", "target"))
-    return f"{io:<3} {seq:>7} t={d.get('t_ns', 0) / 1e9:.6f} {kind}: {body}"
 
 
 @dataclass
@@ -141,208 +63,6 @@ class CheckResult:
     @property
     def passed(self) -> bool:
         return self.status == "OK"
-
-
-class _Comparer(Recorder):
-    """Receives the replayed outputs and compares them with the logged ones
-    as both streams arrive."""
-
-    def __init__(self) -> None:
-        self.expected: deque[tuple[str, dict]] = deque()
-        self.got: deque[tuple[str, dict]] = deque()
-        self.matched = 0
-        self.window: deque[Entry] = deque(maxlen=BEFORE)
-        self.divergence: Divergence | None = None
-
-    def input(self, seq: int, ev: Event) -> None:
-        pass
-
-    def output(self, kind: str, data: dict[str, Any]) -> None:
-        if kind not in NOT_COMPARED and self.divergence is None:
-            self.got.append((kind, data))
-            self._compare()
-
-    def expect(self, kind: str, data: dict[str, Any]) -> None:
-        self.window.append(("out", kind, data))
-        if self.divergence is None:
-            self.expected.append((kind, data))
-            self._compare()
-
-    def saw_input(self, kind: str, data: dict[str, Any]) -> None:
-        self.window.append(("in", kind, data))
-
-    def diverge(self, what: str, expected: tuple[str, dict] | None, got: tuple[str, dict] | None) -> None:
-        if self.divergence is None:
-            self.divergence = Divergence(self.matched, what, expected, got, list(self.window),
-                                         replayed=list(self.got)[:5])
-
-    def boundary(self, next_seq: Any) -> None:
-        """The log moves on to input ``next_seq``: every output of the inputs
-        before it has been read from the log, and made by the replay."""
-        if self.divergence is not None or not isinstance(next_seq, int):
-            return
-        self._compare()
-        if self.divergence is None and self.got and self.got[0][1].get("seq", next_seq) < next_seq:
-            self.diverge("the replay made an output the log does not have", None, self.got[0])
-        elif self.divergence is None and self.expected and self.expected[0][1].get("seq", next_seq) < next_seq:
-            self.diverge("the log has an output the replay did not make", self.expected[0], None)
-
-    def _compare(self) -> None:
-        while self.divergence is None and self.expected and self.got:
-            e, g = self.expected[0], self.got[0]
-            if e[0] != g[0] or _norm(e[1]) != _norm(g[1]):
-                self.diverge(_headline(e, g), e, g)
-                return
-            self.expected.popleft()
-            self.got.popleft()
-            self.matched += 1
-
-    def finish(self) -> None:
-        self._compare()
-        if self.divergence is None and self.expected:
-            self.diverge("the log has an output the replay did not make", self.expected[0], None)
-        elif self.divergence is None and self.got:
-            self.diverge("the replay made an output the log does not have", None, self.got[0])
-
-
-def _headline(e: tuple[str, dict], g: tuple[str, dict]) -> str:
-    if e[0] != g[0]:
-        return f"expected a {e[0]}, the replay made a {g[0]}"
-    a, b = _norm(e[1]), _norm(g[1])
-    keys = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
-    return f"{e[0]} differs in {', '.join(keys)}"
-
-
-def _norm(d: dict) -> Any:
-    return json.loads(json.dumps(d))  # tuples -> lists, as in the log
-
-
-class LogSource(EventSource):
-    """Logged input events in logged order; logged outputs go to the comparer.
-
-    ``core`` (set after the core is built) lets the source check the replayed
-    machine's deadlines against the logged timeouts; ``strict_deadlines``
-    also checks that no input comes after an armed deadline (virtual time)."""
-
-    def __init__(self, messages: Iterator[LogMessage], comparer: _Comparer,
-                 strict_deadlines: bool = False) -> None:
-        self._it = messages
-        self._cmp = comparer
-        self.core: Core | None = None
-        self.strict = strict_deadlines
-        self.inputs = 0
-        self.problems: list[str] = []
-        self.unknown_topics: dict[str, int] = {}
-
-    def next_event(self, until_ns: int | None) -> Event | None:
-        cmp = self._cmp
-        if cmp.divergence is not None:
-            if not cmp.divergence.after:
-                self._read_after()
-            raise SourceExhausted
-        for m in self._it:
-            if m.topic in INPUT_TOPIC_SET:
-                d = m.data if isinstance(m.data, dict) else {}
-                try:
-                    ev: Event | None = event_from_dict(d)
-                except EventFormatError as e:
-                    ev = None
-                    self.problems.append(f"input seq {d.get('seq', '?')} at t={d.get('t_ns', '?')} not replayed: {e}")
-                if ev is not None:
-                    self._check_deadlines(ev, until_ns)  # a missed deadline is the earliest difference
-                cmp.boundary(d.get("seq"))
-                if cmp.divergence is not None:
-                    self._read_after(first=m)
-                    raise SourceExhausted
-                cmp.saw_input(str(d.get("kind", "?")), d)
-                if ev is None:
-                    continue
-                self.inputs += 1
-                return ev
-            kind = COMPARED.get(m.topic)
-            if kind is not None:
-                cmp.expect(kind, m.data)
-                if cmp.divergence is not None:
-                    self._read_after()
-                    raise SourceExhausted
-            elif m.topic not in KNOWN_TOPICS:
-                self.unknown_topics[m.topic] = self.unknown_topics.get(m.topic, 0) + 1
-        raise SourceExhausted
-
-    def _check_deadlines(self, ev: Event, until_ns: int | None) -> None:
-        core = self.core
-        if core is None:
-            return
-        if isinstance(ev, Timeout):
-            due = core.deadlines.get(ev.name)
-            if due != ev.t_ns:
-                armed = "not armed" if due is None else f"armed for t={due / 1e9:.6f} s"
-                self._cmp.diverge(f"the log has timeout {ev.name!r} at t={ev.t_ns / 1e9:.6f} s; in the "
-                                  f"replay that deadline is {armed}", ("input", ev.to_dict()), None)
-        elif self.strict and until_ns is not None and ev.t_ns > until_ns:
-            name = min(core.deadlines, key=lambda k: (core.deadlines[k], k))
-            self._cmp.diverge(f"the replayed machine's deadline {name!r} (t={until_ns / 1e9:.6f} s) passes "
-                              f"before this input, but the log has no such timeout",
-                              ("input", ev.to_dict()), ("input", Timeout(until_ns, name).to_dict()))
-
-    def _read_after(self, first: LogMessage | None = None) -> None:
-        """Collect the log entries after a divergence; when the log had no
-        output where the replay made one, also find the log's next output
-        (what it did instead), reading at most :data:`LOOKAHEAD` messages."""
-        div = self._cmp.divergence
-        assert div is not None
-        want_next = div.expected is None and div.got is not None
-        stream = _chain(first, self._it)
-        for i, m in enumerate(stream):
-            entry: Entry | None = None
-            if m.topic in INPUT_TOPIC_SET and isinstance(m.data, dict):
-                entry = ("in", str(m.data.get("kind", "?")), m.data)
-            elif m.topic in COMPARED:
-                entry = ("out", COMPARED[m.topic], m.data)
-                if want_next:
-                    div.expected, want_next = (entry[1], entry[2]), False
-                    div.what += f"; the log's next output is at input seq {entry[2].get('seq')}"
-                    if len(div.after) >= AFTER:
-                        div.after.append(entry)
-            if entry is not None and len(div.after) < AFTER:
-                div.after.append(entry)
-            if (len(div.after) >= AFTER and not want_next) or i >= LOOKAHEAD:
-                break
-
-    def drain(self) -> None:
-        """Read the rest of the log after the replayed machine finished: its
-        outputs are compared; further inputs mean the live machine went on."""
-        if self._cmp.divergence is not None:
-            return
-        for m in self._it:
-            if m.topic in INPUT_TOPIC_SET and isinstance(m.data, dict):
-                self._cmp.boundary(m.data.get("seq"))
-                if self._cmp.divergence is not None:
-                    self._read_after(first=m)
-                    return
-                self._cmp.saw_input(str(m.data.get("kind", "?")), m.data)
-                if not self._cmp.expected:
-                    self._cmp.diverge("the replayed machine finished, but the log goes on with more inputs",
-                                      ("input", m.data), None)
-                    self._read_after()
-                    return
-            kind = COMPARED.get(m.topic)
-            if kind is not None:
-                self._cmp.expect(kind, m.data)
-                if self._cmp.divergence is not None:
-                    self._read_after()
-                    return
-            elif m.topic not in KNOWN_TOPICS:
-                self.unknown_topics[m.topic] = self.unknown_topics.get(m.topic, 0) + 1
-
-    def inject(self, ev: Event) -> None:  # a replay never makes its own inputs
-        raise RuntimeError("replay source cannot take injected events")
-
-
-def _chain(first: LogMessage | None, it: Iterator[LogMessage]) -> Iterator[LogMessage]:
-    if first is not None:
-        yield first
-    yield from it
 
 
 def load_config(meta: dict[str, Any], path: Path, overrides: dict[str, Any] | None = None,
@@ -420,7 +140,7 @@ def check_log(path: str | Path, config_overrides: dict[str, Any] | None = None, 
     cfg, notes = load_config(meta, parts[0], config_overrides, lenient=reader.newer_version)
     if not allow_model_change:
         check_model(meta, cfg, parts[0])
-    cmp = _Comparer()
+    cmp = Comparer()
     source = LogSource(_parts_messages(readers), cmp, strict_deadlines=meta.get("mode") == "sim")
     core = Core(source, ReplayFinger(), ReplayPositioner(), cmp,
                 stale_after_ns=ms(cfg.timeouts.sensor_stale_ms))

@@ -5,6 +5,9 @@ Read from ``teapluck.toml`` (``tomllib``), overridden by CLI flags, recorded
 in every log's metadata, so a replay rebuilds exactly the machine that ran.
 Bad input names the key: ``control.clamp_force_n: must be within 3.0..4.0 N
 (the paper's window), got 5``.
+
+One file, past the usual length, because it is one thing: the sections, the
+checks that span them and their TOML form are the one schema of the tree.
 """
 from __future__ import annotations
 

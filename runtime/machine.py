@@ -1,5 +1,9 @@
 """The plucking machine: a hierarchical state machine over the core.
 
+One file, past the usual length, because it is one thing: the states, their
+transitions and the ``on_enter_*``/``on_exit_*`` callbacks the transitions
+call by name are read and changed together.
+
 States (``transitions.extensions.HierarchicalMachine``; the README's diagram is
 drawn from :data:`STATES` and :data:`TRANSITIONS`)::
 
