@@ -21,6 +21,7 @@ from teapluck.runtime.signals import on_stop_signals, signal_name
 from teapluck.vocab.errors import ConfigError
 from teapluck.vocab.events import StopRequest
 from teapluck.vocab.exits import EXIT_FAIL, EXIT_OK, EXIT_USAGE, SIGNAL_EXIT
+from teapluck.vocab.messages import Attempt
 from teapluck.vocab.terminal import StatusLine, add_conventions, exit_epilog, out, pipe_safe, setup_logging
 
 PROG = "teapluck-run"
@@ -106,10 +107,10 @@ def make_config(args: argparse.Namespace):
 ATTEMPT_HEADER = f"{'#':>3}  {'outcome':<13} {'clamp N':>8} {'peak N':>7} {'pull mm':>8}  detail"
 
 
-def attempt_row(a: dict[str, Any]) -> str:
+def attempt_row(a: Attempt) -> str:
     """One attempt's row of the outcome table."""
-    return (f"{a['attempt']:>3}  {a['outcome']:<13} {a.get('clamp_force_n', 0):>8.3f} "
-            f"{a.get('peak_force_n', 0):>7.3f} {a.get('pull_mm', 0):>8.2f}  {a.get('detail', '')}")
+    return (f"{a.attempt:>3}  {a.outcome:<13} {a.clamped_at_n:>8.3f} "
+            f"{a.peak_force_n:>7.3f} {a.pull_mm:>8.2f}  {a.detail}")
 
 
 def table5(summary: dict[str, Any]) -> str:
@@ -125,7 +126,7 @@ def table5(summary: dict[str, Any]) -> str:
     return "\n".join(rows)
 
 
-def format_table(attempts: list[dict[str, Any]], summary: dict[str, Any]) -> str:
+def format_table(attempts: list[Attempt], summary: dict[str, Any]) -> str:
     """The outcome table: the (last 20) attempts' rows, then Table 5."""
     rows = [ATTEMPT_HEADER]
     if len(attempts) > 20:
@@ -192,9 +193,9 @@ class _Status:
 
             self.line.show(status_line(core, machine, self.plucks, core.finger, camera))
 
-    def attempt_rows(self, attempts: list[dict[str, Any]]) -> None:
+    def attempt_rows(self, attempts: list[Attempt]) -> None:
         """Print the rows of attempts that ended since the last call."""
-        new = [a for a in attempts if a["attempt"] > self.printed]
+        new = [a for a in attempts if a.attempt > self.printed]
         if not self.rows or not new:
             return
         self.line.clear()
@@ -202,7 +203,7 @@ class _Status:
             out(ATTEMPT_HEADER)
         for a in new:
             out(attempt_row(a))
-        self.printed = new[-1]["attempt"]
+        self.printed = new[-1].attempt
 
     def done(self) -> None:
         """The final state on the status line (not the last one drawn,
