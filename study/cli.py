@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from teapluck.vocab.cluster import EXECUTORS, ClusterError, check_options, executor_for
+from teapluck.vocab.cluster import EXECUTORS, ClusterError, executor_for
 from teapluck.vocab.errors import ConfigError
 from teapluck.vocab.exits import EXIT_OK, EXIT_USAGE
 from teapluck.vocab.terminal import add_conventions, exit_epilog, pipe_safe, progress, progress_wanted, setup_logging

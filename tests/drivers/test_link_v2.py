@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import pytest
 
-from teapluck.drivers import protocol as P
 from teapluck.drivers.emulator import Emulator
 from teapluck.drivers.finger import FingerCommandError
 from teapluck.drivers.physics import FingerParams, Stem
