@@ -34,6 +34,10 @@ The handshake settles the protocol version (``docs/protocol.md``, section 3):
 version 2 where the device speaks it (the guarded close, the device's force
 limit, set from ``force_limit_n`` in the session set-up), else version 1.
 :attr:`SerialFinger.protocol` is the session's version.
+
+One file, because it is one driver: the reader, the heartbeat and the
+command path share one session's state (the port, the sequence numbers, the
+pending ACK, the link's counters) and its locks.
 """
 from __future__ import annotations
 

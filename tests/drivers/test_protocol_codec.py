@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from teapluck.drivers import protocol as P
+from teapluck.drivers import protocol_examples as X
 
 u8 = st.integers(0, 255)
 u16 = st.integers(0, 0xFFFF)
@@ -153,4 +154,4 @@ def test_encode_rejects_out_of_range() -> None:
 
 
 def test_every_message_type_has_an_example() -> None:
-    assert {type(m) for _, m, _, _ in P.EXAMPLES + P.EXAMPLES_V2} == set(P.MESSAGES.values())
+    assert {type(m) for _, m, _, _ in X.EXAMPLES + X.EXAMPLES_V2} == set(P.MESSAGES.values())

@@ -11,6 +11,7 @@ import math
 import pytest
 
 from teapluck.drivers import protocol as P
+from teapluck.drivers import protocol_examples as X
 from teapluck.vocab.faults import DEVICE_FAULTS
 
 HOST_TYPES = {c for c in P.MESSAGES.values() if c.TYPE < 0x80}
@@ -25,7 +26,7 @@ def session(device, *argv: str, version: int = 2):
 
 
 def examples(version: int) -> list[tuple[str, P.Message, int, int]]:
-    return list(P.EXAMPLES if version == 1 else P.EXAMPLES_V2)
+    return list(X.EXAMPLES if version == 1 else X.EXAMPLES_V2)
 
 
 def test_before_hello_nothing_is_streamed_and_commands_are_refused(device) -> None:
@@ -73,8 +74,8 @@ def test_doc_nak_example_is_a_v1_session_answer(device) -> None:
     """The v2 page's NAK example is exactly what a v1 session answers to the
     GUARDED_CLOSE example."""
     d = session(device, "--no-stem", version=1)
-    (_, close, seq, t_us), = [e for e in P.EXAMPLES_V2 if isinstance(e[1], P.GuardedCloseMsg)]
-    (_, nak, _, _), = [e for e in P.EXAMPLES_V2 if isinstance(e[1], P.Nak)]
+    (_, close, seq, t_us), = [e for e in X.EXAMPLES_V2 if isinstance(e[1], P.GuardedCloseMsg)]
+    (_, nak, _, _), = [e for e in X.EXAMPLES_V2 if isinstance(e[1], P.Nak)]
     mark = d.mark()
     d.write(P.encode(close, seq, t_us))
     got = d.wait_for(lambda p: isinstance(p.msg, P.Nak), 0.05, since=mark)
