@@ -32,7 +32,7 @@ def _allowed() -> set[tuple[str, str, str]]:
 
 def test_a_pluck_walks_the_six_phases_in_order(tmp_path: Path) -> None:
     res = run_sim(small_config(run={"plucks": 1}), tmp_path / "one.mcap")
-    assert [a["outcome"] for a in res.attempts] == ["success"]
+    assert [a.outcome for a in res.attempts] == ["success"]
     moves = [(d["trigger"], d["dest"]) for topic, d in _records(tmp_path / "one.mcap")
              if topic == "/machine/transition" and not d["internal"]]
     assert moves[:7] == [("start", "cycle_detect"), ("target_found", "cycle_approach"),
