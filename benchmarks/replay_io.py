@@ -4,9 +4,10 @@ Converts logs with ``teapluck-replay --save`` (each run in a fresh
 subprocess, imports included) in up to four variants, interleaved round by
 round (the order rotates every round, the machine is shared and drifts):
 
-* ``shipped``  -- the converter as it is: the ``O_DIRECT`` FIFO writer
-  (:mod:`teapluck.replays.rrdfile`, where the file system takes it) and the
-  page-cache probe and drop of the log behind the walk;
+* ``shipped``  -- both tricks on: the ``O_DIRECT`` FIFO writer
+  (:mod:`teapluck.replays.rrdfile`, where the file system takes it;
+  ``--direct-io``, opt-in) and the page-cache probe and drop of the log
+  behind the walk (opt-in too);
 * ``rerun-writer`` -- Rerun writes the ``.rrd`` itself (``rr.save`` to the
   path), the cache drop as shipped;
 * ``no-drop`` -- the ``O_DIRECT`` writer, the log's pages left in the cache;
@@ -83,7 +84,8 @@ def child(variant: str, log: str, out: str) -> None:
         return
     from teapluck.replays.cli import main
 
-    rc = main(["--save", out, "--quiet", "--progress", "never", log])
+    direct = ["--direct-io"] if variant in ("shipped", "no-drop") else []  # the O_DIRECT writer is opt-in now
+    rc = main([*direct, "--save", out, "--quiet", "--progress", "never", log])
     dt = time.perf_counter() - t0
     ru = resource.getrusage(resource.RUSAGE_SELF)
     print(json.dumps({"rc": rc, "seconds": dt, "peak_rss_mb": ru.ru_maxrss / 1024,

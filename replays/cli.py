@@ -64,6 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "until the file is closed, growing with the chunks (~7,000 for an hour of log); "
                         "--no-footer keeps memory flat for very long logs (`rerun rrd optimize` adds "
                         "a footer later)")
+    p.add_argument("--direct-io", action="store_true",
+                   help="--save: write the .rrd past the page cache through teapluck's own O_DIRECT writer "
+                        "instead of Rerun's (opt-in: it measured no faster; benchmarks/README.md)")
     p.add_argument("--masks", choices=("attempts", "all", "none"), default="attempts",
                    help="segmentation masks in the view: for the frames targets were chosen from "
                         "(default), every frame (slow: decodes each), or none")
@@ -298,7 +301,7 @@ def _view(args: argparse.Namespace, logs: list[Path]) -> int:
             if out.suffix != ".rrd":
                 print(f"teapluck-replay: --save {out}: the file should end in .rrd", file=sys.stderr)
                 return EXIT_USAGE
-            direct = viewer.save(rec, out, bp, write_footer=args.footer)
+            direct = viewer.save(rec, out, bp, write_footer=args.footer, direct_io=args.direct_io)
         elif args.web:
             served = viewer.serve_web(grpc_port=args.grpc_port, web_port=args.web_port)
             viewer.connect(rec, served.grpc, bp)
@@ -312,6 +315,7 @@ def _view(args: argparse.Namespace, logs: list[Path]) -> int:
         print(f"teapluck-replay: {e}", file=sys.stderr)
         return EXIT_USAGE
     status = EXIT_OK
+    unwritten = False  # Rerun's own file sink failed
     stop_on_sigterm = viewer.sigterm_raises_interrupt() if served is not None and served.proc else None
     try:
         send_properties(rec, logs[0], first_meta)
@@ -331,7 +335,13 @@ def _view(args: argparse.Namespace, logs: list[Path]) -> int:
                 print(f"{log}: {st.force_samples} force samples, {st.frames} frames{shown}, {st.masks} masks, "
                       f"{st.transitions} transitions, {st.attempts} attempts "
                       f"({time.perf_counter() - t0:.1f} s)")
-        rec.flush()
+        try:
+            rec.flush()
+        except RuntimeError as e:  # Rerun's file sink gave up: a full disk, a write error (it logged why)
+            if not args.save:
+                raise
+            print(f"teapluck-replay: --save {args.save}: could not write the recording ({e})", file=sys.stderr)
+            unwritten = True
         if args.web and served is not None:
             _serve_until_interrupted(args.web_seconds, args.quiet)
     finally:
@@ -340,7 +350,7 @@ def _view(args: argparse.Namespace, logs: list[Path]) -> int:
             served.stop()
         if stop_on_sigterm is not None:
             stop_on_sigterm()
-        written = _finish_file(direct, args.save)
+        written = _finish_file(direct, args.save) and not unwritten
     if not written:
         return EXIT_FAIL
     if args.save and not args.quiet:

@@ -1,4 +1,5 @@
-"""Writing a ``.rrd`` file past the page cache.
+"""Writing a ``.rrd`` file past the page cache (opt-in: ``teapluck-replay
+--direct-io --save``; by default Rerun writes the file itself).
 
 :class:`DirectRrdFile` gives Rerun a FIFO to save into and drains it on
 its own thread into the real file, opened with ``O_DIRECT``, in aligned

@@ -188,17 +188,18 @@ def connect(rec: Any, url: str, blueprint: Any) -> None:
     rec.connect_grpc(url, default_blueprint=blueprint)
 
 
-def save(rec: Any, path: str | Path, blueprint: Any, write_footer: bool = True) -> Any:
-    """Save ``rec`` to the ``.rrd`` file ``path``. Where it can, the file is
-    written past the page cache by a :class:`~teapluck.replays.rrdfile.DirectRrdFile`
-    (returned: close it after ``rec.disconnect()``); elsewhere Rerun writes
-    it itself and this returns ``None``. The file's contents are the same."""
+def save(rec: Any, path: str | Path, blueprint: Any, write_footer: bool = True, direct_io: bool = False) -> Any:
+    """Save ``rec`` to the ``.rrd`` file ``path``. Rerun writes it itself and
+    this returns ``None`` (a failed write surfaces as ``rec.flush()``'s
+    RuntimeError). With ``direct_io``, where it can, the file is written past
+    the page cache by a :class:`~teapluck.replays.rrdfile.DirectRrdFile`
+    (returned: close it after ``rec.disconnect()``). The contents are the same."""
     from teapluck.replays.rrdfile import DirectRrdFile
 
     path = Path(path)
     if not path.parent.is_dir():
         raise ViewerError(f"--save {path}: there is no folder {path.parent}")
-    direct = DirectRrdFile.open(path)
+    direct = DirectRrdFile.open(path) if direct_io else None
     try:
         rec.save(direct.fifo if direct is not None else str(path), default_blueprint=blueprint,
                  write_footer=write_footer)

@@ -121,15 +121,17 @@ def test_footer_by_default_and_no_footer(tmp_path, logs):
     assert bare == _read(files["--footer"])[0]
 
 
-def test_cli_saves_through_rerun_where_direct_writing_is_not_possible(tmp_path, logs, monkeypatch):
-    """The fallback path gives a file with the same rows as the direct one."""
+def test_rerun_writer_and_direct_io_give_the_same_rows(tmp_path, logs, monkeypatch):
+    """Rerun's own writer (the default), --direct-io, and --direct-io where
+    direct writing is not possible (Rerun writes after all) agree."""
     from teapluck.replays.rrdfile import DirectRrdFile
 
     log = logs / "sim_basic.mcap"
-    assert replay_main(["--save", str(tmp_path / "d.rrd"), "--quiet", str(log)]) == 0
-    monkeypatch.setattr(DirectRrdFile, "open", classmethod(lambda cls, path: None))
     assert replay_main(["--save", str(tmp_path / "r.rrd"), "--quiet", str(log)]) == 0
-    assert _read(tmp_path / "d.rrd")[:4] == _read(tmp_path / "r.rrd")[:4]
+    assert replay_main(["--direct-io", "--save", str(tmp_path / "d.rrd"), "--quiet", str(log)]) == 0
+    monkeypatch.setattr(DirectRrdFile, "open", classmethod(lambda cls, path: None))
+    assert replay_main(["--direct-io", "--save", str(tmp_path / "f.rrd"), "--quiet", str(log)]) == 0
+    assert _read(tmp_path / "d.rrd")[:4] == _read(tmp_path / "r.rrd")[:4] == _read(tmp_path / "f.rrd")[:4]
 
 
 def test_ctrl_c_finishes_the_file_with_what_was_converted(tmp_path, logs, monkeypatch, capsys):

@@ -144,7 +144,7 @@ def test_cli_reports_a_file_it_could_not_write(tmp_path, logs, monkeypatch, caps
         return d
 
     monkeypatch.setattr(rrdfile.DirectRrdFile, "open", classmethod(failing))
-    assert replay_main(["--save", str(out), str(logs / "sim_basic.mcap")]) == 1
+    assert replay_main(["--direct-io", "--save", str(out), str(logs / "sim_basic.mcap")]) == 1
     cap = capsys.readouterr()
     assert f"--save {out}: could not write {out}: No space left on device" in cap.err
     assert "saved" not in cap.out
