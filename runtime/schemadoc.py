@@ -8,12 +8,11 @@ dataclass fails the generation until it is described here.
 """
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 from typing import Any
 
-from teapluck.runtime.docblock import update_block
+from teapluck.runtime.docblock import block_main, update_block
 from teapluck.vocab.schemas import CHANNEL_TITLES, channel_schema
 from teapluck.vocab.topics import DEFAULT_INPUT_TOPIC, INPUT_TOPICS, OUTPUT_TOPICS, SUMMARY_TOPIC
 
@@ -166,15 +165,7 @@ def update(path: Path) -> bool:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--write", metavar="DOC", help="update the field tables in this file")
-    a = ap.parse_args(argv)
-    if a.write:
-        changed = update(Path(a.write))
-        sys.stdout.write(f"{a.write}: {'updated' if changed else 'already up to date'}\n")
-    else:
-        sys.stdout.write(tables())
-    return 0
+    return block_main(argv, __doc__.splitlines()[0], "DOC", tables, update)
 
 
 if __name__ == "__main__":
