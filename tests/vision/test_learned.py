@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from teapluck.vision.cli import main as vision_main
-from teapluck.vision.learned.model import LearnedModel, LearnedModelError, default_path, prepare
+from teapluck.vision.learned.model import (GAIN_LIMITS, LearnedModel, LearnedModelError, colour_gains, default_path,
+                                           prepare)
 from teapluck.vision.learned.post import PostParams, instances, targets_of
 from teapluck.vision.model import ModelFileError, load_model
 from teapluck.vision.stage import VisionStage
@@ -59,8 +60,27 @@ def test_prepare_pads_to_a_multiple_of_32() -> None:
     assert x[0, :, :360, :640].min() == 1.0 and x[0, :, 360:].max() == 0.0
 
 
+def test_median_colour_normalisation_moves_each_channel_median_to_one_half() -> None:
+    rng = np.random.default_rng(3)
+    frame = np.empty((300, 470, 3), np.uint8)
+    for c, (lo, hi) in enumerate([(20, 120), (60, 200), (100, 180)]):  # a blue-green cast, B G R
+        frame[:, :, c] = rng.integers(lo, hi, frame.shape[:2])
+    x, (w, h) = prepare(frame, 1.0, "median")
+    med = np.median(x[0, :, :h, :w].reshape(3, -1), axis=1)
+    assert np.allclose(med, 0.5, atol=0.004)
+    plain, _ = prepare(frame, 1.0)
+    assert np.allclose(plain[0, :, :h, :w], frame[:, :, ::-1].transpose(2, 0, 1) / 255, atol=1e-6)
+    assert x[0, :, h:].max() == 0.0 and x[0, :, :, w:].max() == 0.0  # the padding stays black
+
+
+def test_colour_gains_are_bounded_on_black_and_white_frames() -> None:
+    assert np.allclose(colour_gains(np.zeros((8, 8, 3), np.uint8)), GAIN_LIMITS[1])
+    assert np.allclose(colour_gains(np.full((8, 8, 3), 255, np.uint8)), 0.5 / (255.5 / 255), atol=1e-6)
+
+
 @pytest.mark.parametrize("name,what", [
     ("no_meta.onnx", "not a teapluck shoot-instance model"),
+    ("bad_colour.onnx", "metadata colour 'sepia'"),
     ("version99.onnx", "model version 99"),
     ("grey_input.onnx", "needs one float input N x 3 x H x W"),
 ])

@@ -52,3 +52,41 @@ def test_training_smoke_run_exports_a_working_model(tea_shoot: Path, tmp_path: P
     out2 = tmp_path / "m2.onnx"
     assert vision_main(args[:3] + [str(out2)] + args[4:]) == 0
     assert out.read_bytes() == out2.read_bytes()
+
+
+def test_a_training_sample_is_colour_normalised_like_the_run_time_input() -> None:
+    import numpy as np
+
+    from teapluck.vision.learned.data import Augment, Tile, sample
+    rng = np.random.default_rng(5)
+    bgr = np.stack([rng.integers(10, 90, (200, 200)), rng.integers(60, 160, (200, 200)),
+                    rng.integers(120, 240, (200, 200))], axis=2).astype(np.uint8)
+    lab = np.zeros((200, 200), np.int16)
+    lab[80:120, 90:110] = 1
+    tile = Tile("t", "g", bgr, lab, [])
+    for aug in (None, Augment(zoom=(1.0, 1.0))):  # the crop lies inside the tile: no padding
+        x, fg, _ = sample(tile, rng, 1.0, 128, aug, "median")
+        assert np.allclose(np.median(x.reshape(3, -1), axis=1), 0.5, atol=0.02)  # 8-bit medians, times the gain
+    x, _, _ = sample(tile, np.random.default_rng(0), 1.0, 128, None)
+    assert x.max() <= 1.0 and abs(float(np.median(x[2])) - 0.5) > 0.1  # no normalisation asked: plain 0..1
+
+
+def test_frozen_blocks_keep_their_weights_and_statistics() -> None:
+    torch = pytest.importorskip("torch", reason="the [train] extra (torch) is not installed")
+    from teapluck.vision.learned.net import ShootNet
+    from teapluck.vision.learned.train import _loss
+    torch.manual_seed(0)
+    net = ShootNet(pretrained=False)
+    net.freeze(2)
+    net.train()
+    frozen = {k: v.clone() for k, v in net.state_dict().items() if k.startswith(("stem.", "blocks.0.", "blocks.1."))}
+    live = {k: v.clone() for k, v in net.state_dict().items() if k.startswith("blocks.2.")}
+    opt = torch.optim.AdamW([p for p in net.parameters() if p.requires_grad], lr=1e-2)
+    x = torch.rand(2, 3, 64, 64)
+    loss = _loss(torch, net(x), (torch.rand(2, 32, 32) > 0.7).float(), torch.rand(2, 32, 32))
+    loss.backward()
+    opt.step()
+    after = net.state_dict()
+    assert all(torch.equal(v, after[k]) for k, v in frozen.items())  # weights and BN running stats
+    assert any(not torch.equal(v, after[k]) for k, v in live.items())
+    assert not net.stem.training and net.blocks[2].training

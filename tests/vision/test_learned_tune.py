@@ -5,6 +5,7 @@ import cv2
 import numpy as np
 
 from teapluck.vision.learned.data import distance_targets
+from teapluck.vision.learned.model import LearnedModel
 from teapluck.vision.learned.post import PostParams
 from teapluck.vision.learned.tune import grid, objective, tune
 
@@ -31,7 +32,7 @@ def _maps_of(lab: np.ndarray) -> np.ndarray:
 def test_the_search_picks_thresholds_that_find_every_known_shoot() -> None:
     frame, shoots, lab = _scene()
     maps = _maps_of(lab)
-    best, rows = tune(lambda x: maps, 1.0, [(frame, shoots)])
+    best, rows = tune(LearnedModel(lambda x: maps, 1.0), [(frame, shoots)])
     assert len(rows) == len(grid())
     assert rows[0]["inst_f1_50"] == 1.0 and rows[0]["pick_recall"] == 1.0
     assert best == PostParams(fg=rows[0]["fg"], core=rows[0]["core"], min_px=rows[0]["min_px"])
@@ -45,7 +46,7 @@ def test_ties_keep_the_earlier_candidate() -> None:
     frame, shoots, lab = _scene()
     maps = _maps_of(lab)
     cands = [PostParams(fg=0.5, core=0.5, min_px=20), PostParams(fg=0.4, core=0.5, min_px=20)]
-    best, rows = tune(lambda x: maps, 1.0, [(frame, shoots)], cands)
+    best, rows = tune(LearnedModel(lambda x: maps, 1.0), [(frame, shoots)], cands)
     assert best == cands[0] and rows[0]["score"] == rows[1]["score"]
 
 

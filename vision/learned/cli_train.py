@@ -85,6 +85,10 @@ def add_parser(sub: Any, common: argparse.ArgumentParser) -> None:
     t.add_argument("--max-tiles", type=int, default=0, help="train on the first N training tiles only (smoke tests)")
     t.add_argument("--crop", type=int, default=320, metavar="PX", help="training crop size, pixels (320)")
     t.add_argument("--batch", type=int, default=8, metavar="N", help="crops per step (8)")
+    t.add_argument("--colour", choices=("median", "none"), default="median",
+                   help="per-frame colour normalisation of the input: each channel's median to 0.5 (default), or none")
+    t.add_argument("--frozen-blocks", type=int, default=2, metavar="N",
+                   help="keep the stem and the first N encoder blocks at their ImageNet weights (2; 0: train all)")
     t.add_argument("--report", help="write the training history and held-out scores as JSON here")
     t.add_argument("--no-tune", action="store_true",
                    help="keep the default post-processing thresholds instead of choosing them on training tiles")
@@ -132,7 +136,8 @@ def cmd_train(a: argparse.Namespace) -> int:
         raise ValueError(f"{a.dataset}: no training tiles left")
     out = Path(a.out)
     cfg = TrainConfig(seed=a.seed, budget_s=a.budget_min * 60, steps=a.steps, threads=a.threads,
-                      crop=a.crop, batch=a.batch, tune_post=not a.no_tune)
+                      crop=a.crop, batch=a.batch, tune_post=not a.no_tune,
+                      colour="" if a.colour == "none" else a.colour, frozen_blocks=max(0, a.frozen_blocks))
     print(f"training on {len(tr)} tiles ({', '.join(sorted({i.group for i in tr}))}), validating on {len(va)}, "
           f"holding out {len(held)}; budget {a.budget_min:g} min, seed {a.seed}", file=sys.stderr)
     res = train(tr, out, cfg, va, bar=tqdm, echo=lambda s: print(s, file=sys.stderr))

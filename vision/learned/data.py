@@ -4,7 +4,9 @@ Each tile is read once, with its shoots painted into one instance label image.
 A sample is a random square crop taken at a random zoom around the model's
 scale (cameras sit at very different distances), with a random flip/quarter
 turn and a colour jitter (per-channel gain = white balance, brightness,
-gamma, saturation), because the cameras' colour casts differ. Its targets,
+gamma, saturation), because the cameras' colour casts differ, then, for a
+model with ``colour="median"``, the same per-channel median normalisation as
+the run time (:func:`~.model.prepare`). Its targets,
 at half the crop's resolution, are the foreground and each shoot's distance
 to its own outline divided by that shoot's largest (see :mod:`.net`).
 """
@@ -16,6 +18,7 @@ import cv2
 import numpy as np
 
 from teapluck.vision.dataset import Item, instance_masks, read_image
+from teapluck.vision.learned.model import colour_gains
 
 
 @dataclass
@@ -76,8 +79,8 @@ def colour_jitter(rgb: np.ndarray, rng: np.random.Generator, a: Augment) -> np.n
     return x
 
 
-def sample(tile: Tile, rng: np.random.Generator, scale: float, crop: int, aug: Augment | None
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def sample(tile: Tile, rng: np.random.Generator, scale: float, crop: int, aug: Augment | None,
+           colour: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(3 x crop x crop float32 RGB, foreground, distance) with the targets
     at crop/2. Without ``aug``: the crop at the model's scale, no jitter."""
     h, w = tile.labels.shape
@@ -94,6 +97,10 @@ def sample(tile: Tile, rng: np.random.Generator, scale: float, crop: int, aug: A
     full[:dh // 2, :dw // 2] = lab
     if aug is not None:
         rgb[:dh, :dw] = colour_jitter(rgb[:dh, :dw], rng, aug)
+    if colour == "median":
+        valid = rgb[:dh, :dw]
+        valid *= colour_gains((valid * 255 + 0.5).astype(np.uint8))
+    if aug is not None:
         k = int(rng.integers(4))
         rgb, full = np.rot90(rgb, k), np.rot90(full, k)
         if rng.random() < 0.5:

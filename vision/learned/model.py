@@ -3,8 +3,11 @@ onnxruntime (one intra-op thread by default), post-processed in numpy/OpenCV.
 
 The file is what ``teapluck-vision train`` exports. Its metadata property
 ``teapluck`` is JSON ``{"format": "teapluck-shoot-instances", "version": 1,
-"scale": s, ...}``: the frame is resized by ``s`` (INTER_AREA), padded to a
-multiple of 32 and given as float32 RGB in 0..1, N x 3 x H x W; the output is
+"scale": s, "colour": c, ...}``: the frame is resized by ``s`` (INTER_AREA),
+with ``c = "median"`` each colour channel is scaled so that its median over
+the frame becomes 0.5 (white balance and exposure in one: the cameras'
+casts differ), padded to a multiple of 32 and given as float32 RGB,
+N x 3 x H x W; the output is
 N x 2 x H/2 x W/2 (see :mod:`.net` and :mod:`.post`). A file that is not
 ONNX, is truncated, lacks that metadata, has another version or another
 input/output shape raises :class:`LearnedModelError` naming the file.
@@ -29,6 +32,8 @@ FORMAT = "teapluck-shoot-instances"
 VERSION = 1
 META_KEY = "teapluck"
 STRIDE = 32
+COLOUR_MEDIAN = 0.5  # where "colour": "median" puts each channel's median
+GAIN_LIMITS = (0.25, 4.0)  # a black or blown-out frame is not amplified without bound
 
 
 class LearnedModelError(ModelFileError):
@@ -40,16 +45,32 @@ def default_path() -> Path:
     return Path(__file__).resolve().parent / "default.onnx"
 
 
-def prepare(bgr: np.ndarray, scale: float) -> tuple[np.ndarray, tuple[int, int]]:
-    """The network input of one frame (1 x 3 x H x W float32 RGB 0..1, zero
-    padded to a multiple of 32) and the (width, height) of its valid part."""
+def colour_gains(img: np.ndarray) -> np.ndarray:
+    """Per-channel gains (float32, the image's channel order) that move each
+    channel's median of the uint8 image ``img`` to :data:`COLOUR_MEDIAN`
+    (exact medians from 256-bin histograms)."""
+    n = img.shape[0] * img.shape[1]
+    med = np.empty(3, np.float32)
+    for c in range(3):
+        cum = np.cumsum(cv2.calcHist([img], [c], None, [256], [0, 256]).ravel())
+        med[c] = (int(np.searchsorted(cum, n / 2)) + 0.5) / 255
+    return np.clip(COLOUR_MEDIAN / med, *GAIN_LIMITS).astype(np.float32)
+
+
+def prepare(bgr: np.ndarray, scale: float, colour: str = "") -> tuple[np.ndarray, tuple[int, int]]:
+    """The network input of one frame (1 x 3 x H x W float32 RGB, 0..1 or
+    median-normalised with ``colour="median"``, zero padded to a multiple of
+    32) and the (width, height) of its valid part."""
     h, w = bgr.shape[:2]
     sw, sh = max(1, int(round(w * scale))), max(1, int(round(h * scale)))
     small = cv2.resize(bgr, (sw, sh), interpolation=cv2.INTER_AREA) if (sw, sh) != (w, h) else bgr
     ph, pw = -(-sh // STRIDE) * STRIDE, -(-sw // STRIDE) * STRIDE
     x = np.zeros((1, 3, ph, pw), np.float32)
     x[0, :, :sh, :sw] = small[:, :, ::-1].transpose(2, 0, 1)
-    x *= np.float32(1 / 255)
+    gain = np.full(3, 1 / 255, np.float32)
+    if colour == "median":
+        gain *= colour_gains(small)[::-1]
+    x[0] *= gain[:, None, None]
     return x, (sw, sh)
 
 
@@ -80,6 +101,8 @@ def _check(path: Path, sess: Any) -> dict[str, Any]:
     if meta.get("version") != VERSION:
         raise LearnedModelError(f"{path}: model version {meta.get('version')!r}, this teapluck reads version "
                                 f"{VERSION}; retrain it with 'teapluck-vision train'")
+    if meta.get("colour", "") not in ("", "median"):
+        raise LearnedModelError(f"{path}: metadata colour {meta.get('colour')!r} is not 'median' or absent")
     scale = meta.get("scale")
     if not isinstance(scale, (int, float)) or not 0.05 <= float(scale) <= 4:
         raise LearnedModelError(f"{path}: metadata scale {scale!r} is not a number in 0.05..4")
@@ -100,10 +123,11 @@ class LearnedModel:
     kind = "learned"
 
     def __init__(self, run: Callable[[np.ndarray], np.ndarray], scale: float, name: str = "learned",
-                 sha256: str = "", meta: dict[str, Any] | None = None, post: PostParams = PostParams()) -> None:
+                 sha256: str = "", meta: dict[str, Any] | None = None, post: PostParams = PostParams(),
+                 colour: str = "") -> None:
         self.run, self.scale, self.name, self.sha256 = run, float(scale), name, sha256
         self.meta_ = dict(meta or {})
-        self.post = post
+        self.post, self.colour = post, colour
 
     @classmethod
     def from_file(cls, path: Path | str, threads: int = 1, name: str | None = None) -> "LearnedModel":
@@ -122,11 +146,16 @@ class LearnedModel:
         def run(x: np.ndarray) -> np.ndarray:
             return sess.run(None, {in_name: x})[0]
 
-        return cls(run, float(meta["scale"]), name or path.name, hashlib.sha256(data).hexdigest(), meta, post)
+        return cls(run, float(meta["scale"]), name or path.name, hashlib.sha256(data).hexdigest(), meta, post,
+                   meta.get("colour", ""))
+
+    def prepare(self, bgr: np.ndarray) -> tuple[np.ndarray, tuple[int, int]]:
+        """The network input of ``bgr`` (see :func:`prepare`)."""
+        return prepare(bgr, self.scale, self.colour)
 
     def _instances(self, bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         check_frame(bgr)
-        x, size = prepare(bgr, self.scale)
+        x, size = self.prepare(bgr)
         maps = np.asarray(self.run(x))[0].astype(np.float32, copy=False)
         lab, prob = instances(maps, size, self.post)
         return lab, prob, bgr.shape[1] / size[0]

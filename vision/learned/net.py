@@ -54,6 +54,21 @@ class ShootNet(nn.Module):
         self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1))
         self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1))
 
+    def freeze(self, n_blocks: int) -> None:
+        """Keep the stem and the first ``n_blocks`` encoder blocks (none for 0)
+        at their ImageNet weights and batch-norm statistics: generic edges
+        and colours, and at strides 2-4 the most expensive part to train."""
+        self.frozen = [self.stem, *self.blocks[:n_blocks]] if n_blocks > 0 else []
+        for m in self.frozen:
+            m.requires_grad_(False)
+        self.train(self.training)
+
+    def train(self, mode: bool = True) -> "ShootNet":
+        super().train(mode)
+        for m in getattr(self, "frozen", []):
+            m.eval()
+        return self
+
     def encoder_params(self) -> list[nn.Parameter]:
         return list(self.stem.parameters()) + list(self.blocks.parameters())
 

@@ -40,6 +40,8 @@ class TrainConfig:
     lr: float = 2e-3
     weight_decay: float = 1e-4
     encoder_lr_mult: float = 0.5  # the pretrained encoder moves at half the decoder's rate
+    frozen_blocks: int = 2  # stem + this many encoder blocks keep their ImageNet weights (0: none)
+    colour: str = "median"  # per-frame colour normalisation of the input ("" for none), see model.prepare
     warmup: int = 30
     threads: int = 2
     pretrained: bool = True
@@ -57,7 +59,8 @@ class TrainResult:
     meta: dict[str, Any] = field(default_factory=dict)
 
 
-def validate(model: Any, torch: Any, tiles: list[Tile], scale: float, post: PostParams) -> dict[str, Any]:
+def validate(model: Any, torch: Any, tiles: list[Tile], scale: float, post: PostParams, colour: str = ""
+             ) -> dict[str, Any]:
     """Instance scores of the torch network on whole tiles (eval mode)."""
     from teapluck.vision.evaluate import Counts, score_image
     from teapluck.vision.stage import VisionStage
@@ -68,7 +71,7 @@ def validate(model: Any, torch: Any, tiles: list[Tile], scale: float, post: Post
         with torch.inference_mode():
             return model(torch.from_numpy(x)).numpy()
 
-    stage = VisionStage(LearnedModel(run, scale, post=post))
+    stage = VisionStage(LearnedModel(run, scale, post=post, colour=colour))
     total = Counts()
     for t in tiles:
         total.add(score_image(stage.analyse(t.bgr), t.shoots))
@@ -131,10 +134,13 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
     secs["data"] += time.perf_counter() - t0
     post = PostParams()
     model = ShootNet(pretrained=cfg.pretrained)
+    model.freeze(cfg.frozen_blocks)
     model.train()
+    model.to(memory_format=torch.channels_last)  # a quarter faster on CPU than NCHW (benchmarks/train_speed.py)
     enc = {id(p) for p in model.encoder_params()}
-    groups = [{"params": [p for p in model.parameters() if id(p) in enc], "lr_mult": cfg.encoder_lr_mult},
-              {"params": [p for p in model.parameters() if id(p) not in enc], "lr_mult": 1.0}]
+    live = [p for p in model.parameters() if p.requires_grad]
+    groups = [{"params": [p for p in live if id(p) in enc], "lr_mult": cfg.encoder_lr_mult},
+              {"params": [p for p in live if id(p) not in enc], "lr_mult": 1.0}]
     opt = torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay)
     aug = Augment()
     per_epoch = max(1, math.ceil(len(tiles) / cfg.batch))
@@ -151,8 +157,9 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
         if step == 0:
             t_loop = t0
         picks = rng.integers(0, len(tiles), cfg.batch)
-        xs, fgs, dts = zip(*(sample(tiles[int(i)], rng, cfg.scale, cfg.crop, aug) for i in picks))
-        x, fg, dt = torch.from_numpy(np.stack(xs)), torch.from_numpy(np.stack(fgs)), torch.from_numpy(np.stack(dts))
+        xs, fgs, dts = zip(*(sample(tiles[int(i)], rng, cfg.scale, cfg.crop, aug, cfg.colour) for i in picks))
+        x = torch.from_numpy(np.stack(xs)).contiguous(memory_format=torch.channels_last)
+        fg, dt = torch.from_numpy(np.stack(fgs)), torch.from_numpy(np.stack(dts))
         t1 = time.perf_counter()
         pred = model(x)
         loss = _loss(torch, pred, fg, dt)
@@ -184,7 +191,7 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
             rec["scored_on"] = val_name
             if val:
                 t0 = time.perf_counter()
-                s = validate(model, torch, val, cfg.scale, post)
+                s = validate(model, torch, val, cfg.scale, post, cfg.colour)
                 secs["validation"] += time.perf_counter() - t0
                 rec.update({k: round(s[k], 4) for k in ("inst_f1_50", "inst_recall_50", "inst_precision_50",
                                                        "pick_recall", "pick_precision")})
@@ -200,12 +207,12 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
     if pbar is not None:
         pbar.close()
     t0 = time.perf_counter()
-    meta = {"format": FORMAT, "version": VERSION, "scale": cfg.scale, "fg": post.fg, "core": post.core,
+    meta = {"format": FORMAT, "version": VERSION, "scale": cfg.scale, "colour": cfg.colour, "fg": post.fg, "core": post.core,
             "min_px": post.min_px, "seed": cfg.seed, "steps": step, "batch": cfg.batch, "crop": cfg.crop,
             "encoder": "efficientnet-lite0 (ImageNet)" if cfg.pretrained else "efficientnet-lite0 (random init)",
-            "trained_on": sorted({t.group for t in tiles}), "n_tiles": len(tiles)}
+            "frozen_blocks": cfg.frozen_blocks, "trained_on": sorted({t.group for t in tiles}), "n_tiles": len(tiles)}
     out.parent.mkdir(parents=True, exist_ok=True)
-    export_onnx(torch, model, out, meta)
+    export_onnx(torch, model.to(memory_format=torch.contiguous_format), out, meta)
     secs["export"] += time.perf_counter() - t0
     if n_tune:
         t0 = time.perf_counter()
@@ -234,6 +241,6 @@ def tune_file(path: Path, items: list[Item]) -> tuple[PostParams, list[dict[str,
         img = read_image(it.image_path)
         frames.append((img, instance_masks(it, img.shape[:2])))
     m = LearnedModel.from_file(path)
-    post, rows = tuning.tune(m.run, m.scale, frames)
+    post, rows = tuning.tune(m, frames)
     tuning.write_post(path, post, {"post_tuned_on_tiles": len(items)})
     return post, rows

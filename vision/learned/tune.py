@@ -19,7 +19,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from teapluck.vision.learned.model import META_KEY, LearnedModel, prepare
+from teapluck.vision.learned.model import META_KEY, LearnedModel
 from teapluck.vision.learned.post import PostParams
 
 FG = (0.3, 0.4, 0.5, 0.6)
@@ -39,7 +39,7 @@ def grid() -> list[PostParams]:
     return [PostParams(fg=f, core=c, min_px=m) for f, c, m in itertools.product(FG, CORE, MIN_PX)]
 
 
-def tune(run: Callable[[np.ndarray], np.ndarray], scale: float, frames: Sequence[tuple[np.ndarray, list[np.ndarray]]],
+def tune(model: LearnedModel, frames: Sequence[tuple[np.ndarray, list[np.ndarray]]],
          candidates: Sequence[PostParams] | None = None, progress: Callable[[int, int], None] | None = None
          ) -> tuple[PostParams, list[dict[str, Any]]]:
     """The best candidate on ``frames`` ((BGR frame, shoot masks) pairs) and
@@ -48,11 +48,11 @@ def tune(run: Callable[[np.ndarray], np.ndarray], scale: float, frames: Sequence
     from teapluck.vision.stage import VisionStage
 
     cands = list(candidates or grid())
-    cache = [np.asarray(run(prepare(bgr, scale)[0])) for bgr, _ in frames]
+    cache = [np.asarray(model.run(model.prepare(bgr)[0])) for bgr, _ in frames]
     rows: list[dict[str, Any]] = []
     current: list[np.ndarray] = []
     for n, p in enumerate(cands):
-        stage = VisionStage(LearnedModel(lambda x: current[0], scale, post=p))
+        stage = VisionStage(LearnedModel(lambda x: current[0], model.scale, post=p, colour=model.colour))
         total = Counts()
         for maps, (bgr, shoots) in zip(cache, frames):
             current[:] = [maps]
