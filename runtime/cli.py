@@ -96,11 +96,13 @@ def make_config(args: argparse.Namespace):
         cfg.finger.port = args.port
     if args.scene is not None:
         cfg.sim.scene = args.scene
+    pairs = []
     for item in args.set:
         key, eq, val = item.partition("=")
         if not eq or "." not in key:
             raise ConfigError(f"--set {item!r}: expected SECTION.KEY=VALUE")
-        cfg.set(key.strip(), parse_value(val.strip()))
+        pairs.append((key.strip(), parse_value(val.strip())))
+    cfg.set_many(pairs)
     return cfg.check()
 
 

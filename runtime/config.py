@@ -443,8 +443,18 @@ class Config:
             getattr(self, sec).apply(values, where)
 
     def set(self, dotted: str, value: Any) -> None:
-        sec, _, key = dotted.partition(".")
-        self.update({sec: {key: value}}, "command line")
+        self.set_many([(dotted, value)])
+
+    def set_many(self, pairs: list[tuple[str, Any]], where: str = "command line") -> None:
+        """Dotted ``section.key`` overrides applied together: each section's
+        keys change at once, so keys that depend on each other
+        (``vision.model=file`` and ``vision.model_file=...``) may come in any
+        order."""
+        d: dict[str, dict[str, Any]] = {}
+        for dotted, value in pairs:
+            sec, _, key = dotted.partition(".")
+            d.setdefault(sec, {})[key] = value
+        self.update(d, where)
 
     def to_toml(self, comments: bool = False) -> str:
         """The whole configuration as TOML; with ``comments``, each key with

@@ -90,8 +90,7 @@ class TrialParams:
                                 "clamp_force_n": self.clamp_force_n,
                                 "slow_close_mm_s": self.slow_close_mm_s},
                     "sim": {"force_noise_n": self.noise_n, "protocol": self.protocol}}, "trial parameters")
-        for key, value in self.overrides:
-            cfg.set(key, value)
+        cfg.set_many(list(self.overrides), "trial overrides")
         cfg.check()
         settle_clamp_stop(cfg.control, cfg.sim.protocol)
         return cfg

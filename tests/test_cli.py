@@ -48,3 +48,15 @@ def test_help_explains_options(capsys):
     out = capsys.readouterr().out
     for flag in ("--sim", "--port", "--plucks", "--seed", "--log", "--realtime", "--list-ports"):
         assert flag in out
+
+
+def test_dependent_settings_may_come_in_either_order(capsys):
+    model = "tests/vision/data/tiny_valid.onnx"
+    for sets in (["vision.model=file", f"vision.model_file={model}"],
+                 [f"vision.model_file={model}", "vision.model=file"]):
+        args = ["--print-config"] + [a for s in sets for a in ("--set", s)]
+        assert run_main(args) == 0, capsys.readouterr().err
+        out = capsys.readouterr().out
+        assert 'model = "file"' in out and model in out
+    assert run_main(["--print-config", "--set", "vision.model=file"]) == 2
+    assert "vision.model_file: required" in capsys.readouterr().err
