@@ -136,7 +136,7 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
     model = ShootNet(pretrained=cfg.pretrained)
     model.freeze(cfg.frozen_blocks)
     model.train()
-    model.to(memory_format=torch.channels_last)  # a quarter faster on CPU than NCHW (benchmarks/train_speed.py)
+    model.to(memory_format=torch.channels_last)  # faster on CPU than NCHW (benchmarks/train_speed.py)
     enc = {id(p) for p in model.encoder_params()}
     live = [p for p in model.parameters() if p.requires_grad]
     groups = [{"params": [p for p in live if id(p) in enc], "lr_mult": cfg.encoder_lr_mult},
