@@ -110,7 +110,7 @@ def main() -> None:
 
 def learned(path: str | None, frames: list[np.ndarray]) -> None:
     """The learned model per 1080p frame on one core, and where its time goes."""
-    from teapluck.vision.learned.model import LearnedModel, default_path, prepare
+    from teapluck.vision.learned.model import LearnedModel, default_path
     from teapluck.vision.learned.post import instances, targets_of
 
     m = LearnedModel.from_file(path or default_path(), threads=1)
@@ -119,9 +119,9 @@ def learned(path: str | None, frames: list[np.ndarray]) -> None:
         st(f)  # onnxruntime's first runs allocate
     print(f"segment + detect (learned, {m.name}, onnxruntime 1 thread) {dist(st, frames, 5)}")
     print(f"  ... the same, CPU time                {dist(st, frames, 3, time.process_time)}")
-    x, size = prepare(frames[0], m.scale)
+    x, size = m.prepare(frames[0])
     maps = m.run(x)[0]
-    t_prep = med(lambda f: prepare(f, m.scale), frames, 5)
+    t_prep = med(m.prepare, frames, 5)
     t_net = med(lambda f: m.run(x), frames[:8], 3)
 
     def post(_f):
