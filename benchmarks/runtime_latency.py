@@ -39,7 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from simhelpers import small_config  # noqa: E402
 
 from teapluck.drivers.serial_finger import SerialFinger  # noqa: E402
-from teapluck.runtime.cli import parse_value  # noqa: E402
+from teapluck.runtime.config import parse_value  # noqa: E402
 from teapluck.runtime.live import run_live  # noqa: E402
 from teapluck.vocab.clock import MonotonicClock  # noqa: E402
 from teapluck.vocab.commands import Stop  # noqa: E402

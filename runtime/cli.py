@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from teapluck.runtime.config import REAL_FRAMES_MODEL, load_config
+from teapluck.runtime.config import REAL_FRAMES_MODEL, load_config, parse_sets
 from teapluck.runtime.signals import on_stop_signals, signal_name
 from teapluck.vocab.errors import ConfigError
 from teapluck.vocab.events import StopRequest
@@ -74,18 +74,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def parse_value(text: str) -> Any:
-    """A --set value: TOML syntax for one value (numbers, true/false,
-    quoted strings); a bare word is taken as a string."""
-    # imported when used: --help and bad options answer before cv2, numpy, mcap, rerun load
-    from teapluck.runtime.config import tomllib
-
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except Exception:
-        return text
-
-
 def make_config(args: argparse.Namespace):
     cfg = load_config(args.config)
     if args.plucks is not None:
@@ -96,13 +84,7 @@ def make_config(args: argparse.Namespace):
         cfg.finger.port = args.port
     if args.scene is not None:
         cfg.sim.scene = args.scene
-    pairs = []
-    for item in args.set:
-        key, eq, val = item.partition("=")
-        if not eq or "." not in key:
-            raise ConfigError(f"--set {item!r}: expected SECTION.KEY=VALUE")
-        pairs.append((key.strip(), parse_value(val.strip())))
-    cfg.set_many(pairs)
+    cfg.set_many(parse_sets(args.set))
     return cfg.check()
 
 

@@ -464,6 +464,27 @@ class Config:
         return to_toml(self, comments)
 
 
+def parse_value(text: str) -> Any:
+    """A --set value: TOML syntax for one value (numbers, true/false,
+    quoted strings); a bare word is taken as a string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except Exception:
+        return text
+
+
+def parse_sets(items: list[str]) -> list[tuple[str, Any]]:
+    """``--set SECTION.KEY=VALUE`` items as (dotted key, value) pairs, for
+    :meth:`Config.set_many`; a malformed item raises :class:`ConfigError`."""
+    pairs = []
+    for item in items:
+        key, eq, val = item.partition("=")
+        if not eq or "." not in key:
+            raise ConfigError(f"--set {item!r}: expected SECTION.KEY=VALUE")
+        pairs.append((key.strip(), parse_value(val.strip())))
+    return pairs
+
+
 def read_toml(path: str | Path, what: str = "configuration file") -> dict[str, Any]:
     """A TOML file as a dict, or a :class:`ConfigError` naming the file."""
     p = Path(path)

@@ -97,6 +97,7 @@ def params_from_args(args: argparse.Namespace) -> Any:
     """Defaults <- study file <- flags."""
     # imported when used: --help and bad options answer before the simulation loads
     from teapluck.study.distributions import check_stems, params_from_toml, parse_range
+    from teapluck.runtime.config import parse_sets
     from teapluck.study.trial import TrialParams
 
     params = params_from_toml(args.stems) if args.stems else TrialParams()
@@ -117,31 +118,13 @@ def params_from_args(args: argparse.Namespace) -> Any:
         v = getattr(args, flag)
         if v is not None:
             params = params.with_(**{key: v})
-    sets = []
-    for kv in args.set:
-        k, eq, v = kv.partition("=")
-        if not eq or "." not in k:
-            raise ConfigError(f"--set {kv!r}: expected SECTION.KEY=VALUE")
-        sets.append((k.strip(), _value(v.strip())))
+    sets = parse_sets(args.set)
     if sets:
         params = params.with_(overrides=params.overrides + tuple(sets))
     if params.noise_n < 0 or params.latency_ms < 0:
         raise ConfigError("--noise and --latency-ms must be >= 0")
     params.config()
     return params
-
-
-def _value(text: str) -> Any:
-    """A flag's value as TOML would read it (12 -> int, 1.5 -> float, true ->
-    bool); anything else is a string."""
-    if sys.version_info >= (3, 11):
-        import tomllib
-    else:  # pragma: no cover
-        import tomli as tomllib
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
 
 
 @pipe_safe
