@@ -37,12 +37,11 @@ def dask_scheduler() -> str:
     if not dask_available():
         pytest.skip("dask.distributed is not installed (pip install 'teapluck[cluster]'): "
                     "the --executor dask tests did not run")
-    import logging
-
     from dask.distributed import LocalCluster
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None, silence_logs=logging.ERROR) as cluster:
+    from teapluck.vocab.cluster import local_cluster_options
+
+    with LocalCluster(n_workers=2, **local_cluster_options()) as cluster:
         yield cluster.scheduler_address
 
 # Tests that take seconds each (real-time links and firmware, subprocesses, model fits, long

@@ -18,7 +18,7 @@ import logging
 import os
 import re
 from concurrent.futures import Executor
-from typing import Iterator
+from typing import Any, Iterator
 
 from teapluck.vocab.errors import TeapluckError
 
@@ -62,6 +62,15 @@ def cpu_count() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def local_cluster_options() -> dict[str, Any]:
+    """Keyword arguments of a LocalCluster on 127.0.0.1 without a dashboard.
+    Its scheduler still serves a small HTTP health page; it gets a free port
+    on 127.0.0.1, not the dashboard's 8787 (taken by a user's own dask)."""
+    return dict(threads_per_worker=1, processes=True, host=LOCAL_HOST, dashboard_address=None,
+                worker_dashboard_address=None, silence_logs=logging.ERROR,
+                scheduler_kwargs={"dashboard": False, "dashboard_address": f"{LOCAL_HOST}:0"})
+
+
 @contextlib.contextmanager
 def dask_executor(scheduler: str | None = None, workers: int | None = None) -> Iterator[Executor]:
     """An executor on the cluster at ``scheduler``, or on a LocalCluster of
@@ -74,9 +83,7 @@ def dask_executor(scheduler: str | None = None, workers: int | None = None) -> I
     check_options("dask", scheduler)
     with contextlib.ExitStack() as stack:
         if scheduler is None:
-            cluster = stack.enter_context(LocalCluster(
-                n_workers=workers or cpu_count(), threads_per_worker=1, processes=True, host=LOCAL_HOST,
-                dashboard_address=None, worker_dashboard_address=None, silence_logs=logging.ERROR))
+            cluster = stack.enter_context(LocalCluster(n_workers=workers or cpu_count(), **local_cluster_options()))
             client = stack.enter_context(Client(cluster))
         else:
             try:

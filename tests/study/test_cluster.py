@@ -40,3 +40,20 @@ def test_no_cluster_is_a_one_line_error(tmp_path, capsys):
     assert sim_main(["study", "--trials", "2", "--scheduler", "tcp://127.0.0.1:1",
                      "--out", str(tmp_path)]) == 2
     assert capsys.readouterr().err.strip() == "teapluck-sim: --scheduler goes with --executor dask"
+
+
+@pytest.mark.skipif(not dask_available(), reason="dask.distributed is not installed "
+                    "(pip install 'teapluck[cluster]'): the --executor dask study did not run")
+def test_the_local_cluster_keeps_off_the_dashboard_port(recwarn):
+    import socket
+
+    from teapluck.vocab.cluster import dask_executor
+    with socket.socket() as busy:
+        try:  # a user's own dask dashboard on 8787
+            busy.bind(("127.0.0.1", 8787))
+            busy.listen()
+        except OSError:
+            pass  # already taken by something else: the same situation
+        with dask_executor(workers=1) as ex:
+            assert ex.submit(pow, 2, 10).result() == 1024
+    assert not [w for w in recwarn if "8787" in str(w.message)]
