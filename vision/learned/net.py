@@ -53,6 +53,7 @@ class ShootNet(nn.Module):
         self.head = nn.Conv2d(16, 2, 1)
         self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1))
         self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1))
+        self.frozen: list[nn.Module] = []  # kept in eval mode by train() (see freeze)
 
     def freeze(self, n_blocks: int) -> None:
         """Keep the stem and the first ``n_blocks`` encoder blocks (none for 0)
@@ -65,7 +66,7 @@ class ShootNet(nn.Module):
 
     def train(self, mode: bool = True) -> "ShootNet":
         super().train(mode)
-        for m in getattr(self, "frozen", []):
+        for m in self.frozen:
             m.eval()
         return self
 
