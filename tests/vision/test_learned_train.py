@@ -90,3 +90,19 @@ def test_frozen_blocks_keep_their_weights_and_statistics() -> None:
     assert all(torch.equal(v, after[k]) for k, v in frozen.items())  # weights and BN running stats
     assert any(not torch.equal(v, after[k]) for k, v in live.items())
     assert not net.stem.training and net.blocks[2].training
+
+
+def test_each_architecture_gives_half_resolution_maps_and_the_cli_knows_them_all() -> None:
+    torch = pytest.importorskip("torch", reason="the [train] extra (torch) is not installed")
+    from teapluck.vision.learned.cli_train import ARCH_CHOICES
+    from teapluck.vision.learned.net import ARCHS, ShootNet
+    assert set(ARCH_CHOICES) == set(ARCHS)
+    sizes = {}
+    for arch in ARCHS:
+        net = ShootNet(pretrained=False, arch=arch).eval()
+        with torch.inference_mode():
+            assert tuple(net(torch.rand(1, 3, 64, 96)).shape) == (1, 2, 32, 48)
+        sizes[arch] = (len(net.blocks), sum(p.numel() for p in net.parameters()))
+    assert sizes["s16"][0] == 8 and sizes["s16-deep"][0] == 11  # blocks 0-7 against 0-10
+    with pytest.raises(ValueError, match="unknown architecture 'x'"):
+        ShootNet(pretrained=False, arch="x")

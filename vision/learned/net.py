@@ -1,5 +1,6 @@
 """The instance network (training side, needs torch): an ImageNet
-EfficientNet-Lite0 encoder with a small FPN/U-Net decoder and two heads at
+EfficientNet-Lite0 encoder cut at stride 16 (after block 7, or block 10 for
+``arch="s16-deep"``) with a small FPN/U-Net decoder and two heads at
 stride 2 of its input: shoot foreground (logit) and each shoot's distance to
 its own outline normalised to 1 at its centre (logit of that fraction).
 
@@ -16,6 +17,11 @@ import torch.nn.functional as F
 
 TAPS = (0, 2, 4, 7)  # block indices whose outputs feed the decoder: strides 2, 4, 8, 16
 TAP_CH = (16, 24, 40, 80)
+# Architectures by name: (last encoder block, its channels, decoder smoothing).
+# "s16": cut after block 7 (80 channels), full 3x3 smoothing convs.
+# "s16-deep": also blocks 8-10 (112 channels, still stride 16: more context and
+# capacity where it is cheap), depthwise-separable smoothing to pay for them.
+ARCHS = {"s16": (7, 80, "full"), "s16-deep": (10, 112, "dw")}
 MEAN = (0.485, 0.456, 0.406)
 STD = (0.229, 0.224, 0.225)
 
@@ -36,16 +42,26 @@ def _cbr(cin: int, cout: int, k: int = 3) -> nn.Sequential:
     return nn.Sequential(nn.Conv2d(cin, cout, k, padding=k // 2, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
 
 
+def _dw_cbr(ch: int) -> nn.Sequential:
+    """Depthwise 3x3 then pointwise, each with BN and ReLU (a 3x3 conv's reach at a ninth of its cost)."""
+    return nn.Sequential(nn.Conv2d(ch, ch, 3, padding=1, groups=ch, bias=False), nn.BatchNorm2d(ch),
+                         nn.ReLU(inplace=True), _cbr(ch, ch, 1))
+
+
 class ShootNet(nn.Module):
     """Encoder + decoder + heads; ``forward`` returns N x 2 x H/2 x W/2 logits."""
 
-    def __init__(self, pretrained: bool = True, width: int = 64) -> None:
+    def __init__(self, pretrained: bool = True, width: int = 64, arch: str = "s16") -> None:
         super().__init__()
+        if arch not in ARCHS:
+            raise ValueError(f"unknown architecture {arch!r} (known: {', '.join(ARCHS)})")
+        last, last_ch, smooth = ARCHS[arch]
+        self.taps = (*TAPS[:-1], last)
         enc = _encoder(pretrained)
         self.stem = nn.Sequential(enc._conv_stem, enc._bn0, nn.ReLU6())
-        self.blocks = nn.ModuleList(list(enc._blocks)[: TAPS[-1] + 1])
-        self.lat = nn.ModuleList([nn.Conv2d(c, width, 1) for c in TAP_CH[1:]])
-        self.smooth = nn.ModuleList([_cbr(width, width) for _ in TAP_CH[2:]])
+        self.blocks = nn.ModuleList(list(enc._blocks)[: last + 1])
+        self.lat = nn.ModuleList([nn.Conv2d(c, width, 1) for c in (*TAP_CH[1:-1], last_ch)])
+        self.smooth = nn.ModuleList([(_cbr(width, width) if smooth == "full" else _dw_cbr(width)) for _ in TAP_CH[2:]])
         self.reduce = nn.Conv2d(width, 16, 1)
         self.fine_lat = nn.Conv2d(TAP_CH[0], 16, 1)
         self.fine = nn.Sequential(nn.Conv2d(32, 32, 3, padding=1, groups=32, bias=False), nn.BatchNorm2d(32),
@@ -80,7 +96,7 @@ class ShootNet(nn.Module):
         n = len(self.blocks)
         for i, b in enumerate(self.blocks):
             x = b(x, drop_connect_rate=0.2 * i / n if self.training else None)
-            if i in TAPS:
+            if i in self.taps:
                 feats.append(x)
         y = self.lat[-1](feats[-1])
         for j in range(len(feats) - 2, 0, -1):  # strides 16, 8, 4

@@ -41,6 +41,7 @@ class TrainConfig:
     weight_decay: float = 1e-4
     encoder_lr_mult: float = 0.5  # the pretrained encoder moves at half the decoder's rate
     frozen_blocks: int = 2  # stem + this many encoder blocks keep their ImageNet weights (0: none)
+    arch: str = "s16"  # see net.ARCHS
     colour: str = "median"  # per-frame colour normalisation of the input ("" for none), see model.prepare
     warmup: int = 30
     threads: int = 2
@@ -133,7 +134,7 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
         val, val_name = load_tiles(train_items[:: max(1, len(train_items) // 8)][:8], keep_shoots=True), "train-tiles"
     secs["data"] += time.perf_counter() - t0
     post = PostParams()
-    model = ShootNet(pretrained=cfg.pretrained)
+    model = ShootNet(pretrained=cfg.pretrained, arch=cfg.arch)
     model.freeze(cfg.frozen_blocks)
     model.train()
     model.to(memory_format=torch.channels_last)  # faster on CPU than NCHW (benchmarks/train_speed.py)
@@ -210,7 +211,7 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
     meta = {"format": FORMAT, "version": VERSION, "scale": cfg.scale, "colour": cfg.colour, "fg": post.fg, "core": post.core,
             "min_px": post.min_px, "seed": cfg.seed, "steps": step, "batch": cfg.batch, "crop": cfg.crop,
             "encoder": "efficientnet-lite0 (ImageNet)" if cfg.pretrained else "efficientnet-lite0 (random init)",
-            "frozen_blocks": cfg.frozen_blocks, "trained_on": sorted({t.group for t in tiles}), "n_tiles": len(tiles)}
+            "frozen_blocks": cfg.frozen_blocks, "arch": cfg.arch, "trained_on": sorted({t.group for t in tiles}), "n_tiles": len(tiles)}
     out.parent.mkdir(parents=True, exist_ok=True)
     export_onnx(torch, model.to(memory_format=torch.contiguous_format), out, meta)
     secs["export"] += time.perf_counter() - t0
