@@ -106,3 +106,20 @@ def test_each_architecture_gives_half_resolution_maps_and_the_cli_knows_them_all
     assert sizes["s16"][0] == 8 and sizes["s16-deep"][0] == 11  # blocks 0-7 against 0-10
     with pytest.raises(ValueError, match="unknown architecture 'x'"):
         ShootNet(pretrained=False, arch="x")
+
+
+def test_a_gpu_that_is_not_there_is_refused_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    torch = pytest.importorskip("torch", reason="the [train] extra (torch) is not installed")
+    from teapluck.vision.learned.cli_train import missing_extra
+    from teapluck.vision.learned.train import resolve_device
+    if missing_extra() is not None:
+        pytest.skip(f"the [train] extra is not installed ({missing_extra()} missing)")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert resolve_device(torch, "auto") == torch.device("cpu")
+    with pytest.raises(ValueError, match="not a device"):
+        resolve_device(torch, "gpu")
+    rc = vision_main(["train", str(tmp_path), "--out", str(tmp_path / "m.onnx"), "--seed", "0", "--device", "cuda"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.strip().splitlines() == [err.strip()] and "--device cuda" in err and "no CUDA" in err
+    assert not (tmp_path / "m.onnx").exists()

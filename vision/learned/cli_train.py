@@ -1,7 +1,7 @@
 """``teapluck-vision train``: the learned shoot-instance model from a labelled set.
 
     teapluck-vision train DATASET --out model.onnx --seed S [--budget-min M] [--steps N]
-                          [--holdout-camera CAM ...] [--val-frac F] [--threads T] [--report FILE.json]
+                          [--holdout-camera CAM ...] [--val-frac F] [--threads T] [--arch A] [--device D] [--report FILE.json]
 
 Cameras named by ``--holdout-camera`` are left out of training and scored at
 the end through the exported ONNX file (the run-time path). ``--val-frac``
@@ -83,6 +83,9 @@ def add_parser(sub: Any, common: argparse.ArgumentParser) -> None:
                    help="leave this group out of training and score it at the end (repeatable)")
     t.add_argument("--val-frac", type=float, default=0.1, help="validation share of each training camera's tiles")
     t.add_argument("--threads", type=int, default=2, help="torch threads")
+    t.add_argument("--device", default="cpu", metavar="DEV",
+                   help="cpu (default), cuda, cuda:N, or auto (a GPU if torch sees one); a CPU run repeats "
+                        "bit for bit, a GPU run need not")
     t.add_argument("--max-tiles", type=int, default=0, help="train on the first N training tiles only (smoke tests)")
     t.add_argument("--crop", type=int, default=320, metavar="PX", help="training crop size, pixels (320)")
     t.add_argument("--batch", type=int, default=8, metavar="N", help="crops per step (8)")
@@ -92,7 +95,7 @@ def add_parser(sub: Any, common: argparse.ArgumentParser) -> None:
                    help="keep the stem and the first N encoder blocks at their ImageNet weights (2; 0: train all)")
     t.add_argument("--arch", choices=ARCH_CHOICES, default="s16",
                    help="network: s16 (encoder to block 7, the shipped one) or s16-deep (to block 10, more "
-                        "context at stride 16, lighter decoder; about 1.3x the run time)")
+                        "context at stride 16, lighter decoder; see docs/vision.md)")
     t.add_argument("--report", help="write the training history and held-out scores as JSON here")
     t.add_argument("--no-tune", action="store_true",
                    help="keep the default post-processing thresholds instead of choosing them on training tiles")
@@ -117,17 +120,19 @@ def cmd_train(a: argparse.Namespace) -> int:
     if gone is not None:
         print(f"{INSTALL} ({gone} is missing)", file=sys.stderr)
         return 2
+    import torch
     from tqdm import tqdm
 
     from teapluck.vision.evaluate import evaluate
     from teapluck.vision.learned.model import LearnedModel
-    from teapluck.vision.learned.train import PHASES, TrainConfig, train
+    from teapluck.vision.learned.train import PHASES, TrainConfig, resolve_device, train
     from teapluck.vision.stage import VisionStage
 
     if a.crop % 32 or a.crop < 64:
         raise ValueError(f"--crop {a.crop}: must be a multiple of 32, at least 64")
     if not 0 <= a.val_frac < 1:
         raise ValueError(f"--val-frac {a.val_frac}: must be in [0, 1)")
+    resolve_device(torch, a.device)  # before any work: a GPU that is not there is said at once
     ds = load_dataset(a.dataset, a.group_by)
     unknown = sorted(set(a.holdout_camera) - {i.group for i in ds.items})
     if unknown:
@@ -139,7 +144,7 @@ def cmd_train(a: argparse.Namespace) -> int:
     if not tr:
         raise ValueError(f"{a.dataset}: no training tiles left")
     out = Path(a.out)
-    cfg = TrainConfig(seed=a.seed, budget_s=a.budget_min * 60, steps=a.steps, threads=a.threads,
+    cfg = TrainConfig(seed=a.seed, budget_s=a.budget_min * 60, steps=a.steps, threads=a.threads, device=a.device,
                       crop=a.crop, batch=a.batch, tune_post=not a.no_tune,
                       colour="" if a.colour == "none" else a.colour, frozen_blocks=max(0, a.frozen_blocks), arch=a.arch)
     print(f"training on {len(tr)} tiles ({', '.join(sorted({i.group for i in tr}))}), validating on {len(va)}, "

@@ -45,6 +45,7 @@ class TrainConfig:
     colour: str = "median"  # per-frame colour normalisation of the input ("" for none), see model.prepare
     warmup: int = 30
     threads: int = 2
+    device: str = "cpu"  # "cpu", "cuda", "cuda:N" or "auto" (a GPU if torch sees one); see resolve_device
     pretrained: bool = True
     export_reserve_s: float = 25.0
     tune_post: bool = True  # pick the post-processing thresholds on training tiles after the export
@@ -67,10 +68,11 @@ def validate(model: Any, torch: Any, tiles: list[Tile], scale: float, post: Post
     from teapluck.vision.stage import VisionStage
 
     model.eval()
+    dev = next(model.parameters()).device
 
     def run(x: np.ndarray) -> np.ndarray:
         with torch.inference_mode():
-            return model(torch.from_numpy(x)).numpy()
+            return model(torch.from_numpy(x).to(dev)).cpu().numpy()
 
     stage = VisionStage(LearnedModel(run, scale, post=post, colour=colour))
     total = Counts()
@@ -89,6 +91,23 @@ def _loss(torch: Any, out: Any, fg: Any, dt: Any) -> Any:
     w = fg + 0.1
     dtloss = (F.binary_cross_entropy_with_logits(dtl, dt, reduction="none") * w).sum() / w.sum()
     return bce + dice + dtloss
+
+
+def resolve_device(torch: Any, name: str) -> Any:
+    """The torch device for ``name`` ("cpu", "cuda", "cuda:N", "auto"), or a
+    ValueError saying why it cannot be used here."""
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cpu":
+        return torch.device("cpu")
+    if name != "cuda" and not (name.startswith("cuda:") and name[5:].isdigit()):
+        raise ValueError(f"--device {name}: not a device (cpu, cuda, cuda:N or auto)")
+    if not torch.cuda.is_available():
+        raise ValueError(f"--device {name}: this torch ({torch.__version__}) sees no CUDA device")
+    index = int(name[5:]) if ":" in name else 0
+    if index >= torch.cuda.device_count():
+        raise ValueError(f"--device {name}: only {torch.cuda.device_count()} CUDA device(s) here")
+    return torch.device(name)
 
 
 def export_onnx(torch: Any, model: Any, path: Path, meta: dict[str, Any]) -> None:
@@ -123,6 +142,7 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
     n_tune = min(tuning.MAX_TILES, len(train_items)) if cfg.tune_post else 0
     reserve = cfg.export_reserve_s + n_tune * len(tuning.grid()) * cfg.tune_s_per_eval
     secs = dict.fromkeys(PHASES, 0.0)
+    dev = resolve_device(torch, cfg.device)
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
     rng = np.random.default_rng(cfg.seed)
@@ -137,7 +157,7 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
     model = ShootNet(pretrained=cfg.pretrained, arch=cfg.arch)
     model.freeze(cfg.frozen_blocks)
     model.train()
-    model.to(memory_format=torch.channels_last)  # faster on CPU than NCHW (benchmarks/train_speed.py)
+    model.to(dev, memory_format=torch.channels_last)  # faster on CPU than NCHW (benchmarks/train_speed.py)
     enc = {id(p) for p in model.encoder_params()}
     live = [p for p in model.parameters() if p.requires_grad]
     groups = [{"params": [p for p in live if id(p) in enc], "lr_mult": cfg.encoder_lr_mult},
@@ -159,8 +179,8 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
             t_loop = t0
         picks = rng.integers(0, len(tiles), cfg.batch)
         xs, fgs, dts = zip(*(sample(tiles[int(i)], rng, cfg.scale, cfg.crop, aug, cfg.colour) for i in picks))
-        x = torch.from_numpy(np.stack(xs)).contiguous(memory_format=torch.channels_last)
-        fg, dt = torch.from_numpy(np.stack(fgs)), torch.from_numpy(np.stack(dts))
+        x = torch.from_numpy(np.stack(xs)).to(dev).contiguous(memory_format=torch.channels_last)
+        fg, dt = torch.from_numpy(np.stack(fgs)).to(dev), torch.from_numpy(np.stack(dts)).to(dev)
         t1 = time.perf_counter()
         pred = model(x)
         loss = _loss(torch, pred, fg, dt)
@@ -213,7 +233,7 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
             "encoder": "efficientnet-lite0 (ImageNet)" if cfg.pretrained else "efficientnet-lite0 (random init)",
             "frozen_blocks": cfg.frozen_blocks, "arch": cfg.arch, "trained_on": sorted({t.group for t in tiles}), "n_tiles": len(tiles)}
     out.parent.mkdir(parents=True, exist_ok=True)
-    export_onnx(torch, model.to(memory_format=torch.contiguous_format), out, meta)
+    export_onnx(torch, model.to("cpu", memory_format=torch.contiguous_format), out, meta)
     secs["export"] += time.perf_counter() - t0
     if n_tune:
         t0 = time.perf_counter()
