@@ -231,7 +231,7 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
     meta = {"format": FORMAT, "version": VERSION, "scale": cfg.scale, "colour": cfg.colour, "fg": post.fg, "core": post.core,
             "min_px": post.min_px, "seed": cfg.seed, "steps": step, "batch": cfg.batch, "crop": cfg.crop,
             "encoder": "efficientnet-lite0 (ImageNet)" if cfg.pretrained else "efficientnet-lite0 (random init)",
-            "frozen_blocks": cfg.frozen_blocks, "arch": cfg.arch, "trained_on": sorted({t.group for t in tiles}), "n_tiles": len(tiles)}
+            "frozen_blocks": cfg.frozen_blocks, "arch": cfg.arch, "device": dev.type, "trained_on": sorted({t.group for t in tiles}), "n_tiles": len(tiles)}
     out.parent.mkdir(parents=True, exist_ok=True)
     export_onnx(torch, model.to("cpu", memory_format=torch.contiguous_format), out, meta)
     secs["export"] += time.perf_counter() - t0
