@@ -65,10 +65,46 @@ def test_a_training_sample_is_colour_normalised_like_the_run_time_input() -> Non
     lab[80:120, 90:110] = 1
     tile = Tile("t", "g", bgr, lab, [])
     for aug in (None, Augment(zoom=(1.0, 1.0))):  # the crop lies inside the tile: no padding
-        x, fg, _ = sample(tile, rng, 1.0, 128, aug, "median")
+        x, fg, _, _ = sample(tile, rng, 1.0, 128, aug, "median")
         assert np.allclose(np.median(x.reshape(3, -1), axis=1), 0.5, atol=0.02)  # 8-bit medians, times the gain
-    x, _, _ = sample(tile, np.random.default_rng(0), 1.0, 128, None)
+    x, _, _, _ = sample(tile, np.random.default_rng(0), 1.0, 128, None)
     assert x.max() <= 1.0 and abs(float(np.median(x[2])) - 0.5) > 0.1  # no normalisation asked: plain 0..1
+
+
+def test_instance_weights_make_each_shoot_count_alike() -> None:
+    import numpy as np
+
+    from teapluck.vision.learned.data import WEIGHT_CLIP, Augment, Tile, ref_area, sample
+    lab = np.zeros((256, 256), np.int16)
+    lab[20:36, 20:36] = 1  # 256 px
+    lab[100:164, 100:164] = 2  # 4,096 px
+    lab[200:202, 200:202] = 3  # 4 px: its weight is clipped
+    tile = Tile("t", "g", np.full((256, 256, 3), 128, np.uint8), lab, [])
+    assert list(tile.areas) == [256 * 256 - 256 - 4096 - 4, 256, 4096, 4]
+    assert ref_area([tile], 1.0) == 256 / 4  # the median shoot, at the targets' half resolution
+    rng = np.random.default_rng(1)
+    for aug in (None, Augment(zoom=(1.0, 1.0))):  # rotations and flips move the weights with the labels
+        _, fg, _, w = sample(tile, rng, 1.0, 256, aug, "", ref_px=64.0)
+        assert w[fg == 0].min() == w[fg == 0].max() == 1.0
+        vals = sorted({round(float(v), 4) for v in w[fg > 0]})
+        assert vals == [0.25, 1.0, WEIGHT_CLIP[1]]  # 4,096 px -> 64/1024; 256 px -> 1; 4 px -> 64/1 clipped
+        big = w[fg > 0] == 0.25
+        assert big.sum() == 32 * 32  # the large shoot's pixels at half resolution
+    _, _, _, ones = sample(tile, rng, 1.0, 256, None)
+    assert (ones == 1).all()
+
+
+def test_unit_weights_are_the_plain_pixel_loss() -> None:
+    torch = pytest.importorskip("torch", reason="the [train] extra (torch) is not installed")
+    from teapluck.vision.learned.train import _loss
+    g = torch.Generator().manual_seed(0)
+    out = torch.randn(2, 2, 16, 16, generator=g)
+    fg = (torch.rand(2, 16, 16, generator=g) > 0.6).float()
+    dt = torch.rand(2, 16, 16, generator=g) * fg
+    plain = _loss(torch, out, fg, dt)
+    assert torch.equal(plain, _loss(torch, out, fg, dt, torch.ones_like(fg)))
+    heavy = _loss(torch, out, fg, dt, 1 + 3 * fg)
+    assert float(heavy) != float(plain)
 
 
 def test_frozen_blocks_keep_their_weights_and_statistics() -> None:

@@ -1,7 +1,7 @@
 """``teapluck-vision train``: the learned shoot-instance model from a labelled set.
 
     teapluck-vision train DATASET --out model.onnx --seed S [--budget-min M] [--steps N]
-                          [--holdout-camera CAM ...] [--val-frac F] [--threads T] [--arch A] [--device D] [--report FILE.json]
+                          [--holdout-camera CAM ...] [--val-frac F] [--threads T] [--arch A] [--shoot-weight W] [--device D] [--report FILE.json]
 
 Cameras named by ``--holdout-camera`` are left out of training and scored at
 the end through the exported ONNX file (the run-time path). ``--val-frac``
@@ -96,6 +96,9 @@ def add_parser(sub: Any, common: argparse.ArgumentParser) -> None:
     t.add_argument("--arch", choices=ARCH_CHOICES, default="s16",
                    help="network: s16 (encoder to block 7, the shipped one) or s16-deep (to block 10, more "
                         "context at stride 16, lighter decoder; see docs/vision.md)")
+    t.add_argument("--shoot-weight", choices=("pixel", "instance"), default="pixel",
+                   help="loss weighting: every pixel alike (default), or every shoot alike (small shoots "
+                        "weighted up by the median shoot's area over theirs, clipped to 0.25-4)")
     t.add_argument("--report", help="write the training history and held-out scores as JSON here")
     t.add_argument("--no-tune", action="store_true",
                    help="keep the default post-processing thresholds instead of choosing them on training tiles")
@@ -146,7 +149,8 @@ def cmd_train(a: argparse.Namespace) -> int:
     out = Path(a.out)
     cfg = TrainConfig(seed=a.seed, budget_s=a.budget_min * 60, steps=a.steps, threads=a.threads, device=a.device,
                       crop=a.crop, batch=a.batch, tune_post=not a.no_tune,
-                      colour="" if a.colour == "none" else a.colour, frozen_blocks=max(0, a.frozen_blocks), arch=a.arch)
+                      colour="" if a.colour == "none" else a.colour, frozen_blocks=max(0, a.frozen_blocks), arch=a.arch,
+                      shoot_weight=a.shoot_weight)
     print(f"training on {len(tr)} tiles ({', '.join(sorted({i.group for i in tr}))}), validating on {len(va)}, "
           f"holding out {len(held)}; budget {a.budget_min:g} min, seed {a.seed}", file=sys.stderr)
     res = train(tr, out, cfg, va, bar=tqdm, echo=lambda s: print(s, file=sys.stderr))

@@ -8,7 +8,11 @@ gamma, saturation), because the cameras' colour casts differ, then, for a
 model with ``colour="median"``, the same per-channel median normalisation as
 the run time (:func:`~.model.prepare`). Its targets,
 at half the crop's resolution, are the foreground and each shoot's distance
-to its own outline divided by that shoot's largest (see :mod:`.net`).
+to its own outline divided by that shoot's largest (see :mod:`.net`), with
+a per-pixel loss weight: 1 everywhere, or (``ref_px`` > 0) each shoot's
+pixels weighted by ``ref_px`` over the shoot's whole area at the target
+resolution, so that a small shoot counts as much as a large one, as it does
+in the one-to-one scores.
 """
 from __future__ import annotations
 
@@ -28,6 +32,11 @@ class Tile:
     bgr: np.ndarray
     labels: np.ndarray  # int16 (int32 past 32,000 shoots) instance label image, 0 = background
     shoots: list[np.ndarray]  # the shoot masks, kept for scoring only (``keep_shoots``)
+    areas: np.ndarray | None = None  # pixels of each shoot in the tile, by label (areas[0] = background)
+
+    def __post_init__(self) -> None:
+        if self.areas is None:
+            self.areas = np.bincount(self.labels.ravel().astype(np.int64))
 
 
 def load_tiles(items: list[Item], keep_shoots: bool = False) -> list[Tile]:
@@ -40,6 +49,15 @@ def load_tiles(items: list[Item], keep_shoots: bool = False) -> list[Tile]:
             lab[s > 0] = k
         out.append(Tile(it.name, it.group, img, lab, shoots if keep_shoots else []))
     return out
+
+
+WEIGHT_CLIP = (0.25, 4.0)  # the instance weights' range, so a shoot cut by the crop edge cannot dominate
+
+
+def ref_area(tiles: list[Tile], scale: float) -> float:
+    """The median shoot's area at the targets' resolution (half the model's scale)."""
+    a = np.concatenate([t.areas[1:][t.areas[1:] > 0] for t in tiles] or [np.zeros(0)])
+    return float(np.median(a)) * (scale / 2) ** 2 if len(a) else 0.0
 
 
 def distance_targets(lab: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -80,9 +98,11 @@ def colour_jitter(rgb: np.ndarray, rng: np.random.Generator, a: Augment) -> np.n
 
 
 def sample(tile: Tile, rng: np.random.Generator, scale: float, crop: int, aug: Augment | None,
-           colour: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(3 x crop x crop float32 RGB, foreground, distance) with the targets
-    at crop/2. Without ``aug``: the crop at the model's scale, no jitter."""
+           colour: str = "", ref_px: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(3 x crop x crop float32 RGB, foreground, distance, loss weight) with
+    the targets at crop/2. Without ``aug``: the crop at the model's scale, no
+    jitter. ``ref_px`` > 0 weights each shoot by ``ref_px`` / its area at the
+    targets' resolution (clipped to WEIGHT_CLIP); 0 weights every pixel 1."""
     h, w = tile.labels.shape
     z = scale * (float(np.exp(rng.uniform(np.log(aug.zoom[0]), np.log(aug.zoom[1])))) if aug else 1.0)
     src = int(round(crop / z))
@@ -105,5 +125,12 @@ def sample(tile: Tile, rng: np.random.Generator, scale: float, crop: int, aug: A
         rgb, full = np.rot90(rgb, k), np.rot90(full, k)
         if rng.random() < 0.5:
             rgb, full = rgb[:, ::-1], full[:, ::-1]
-    fg, dt = distance_targets(np.ascontiguousarray(full))
-    return np.ascontiguousarray(rgb.transpose(2, 0, 1)), fg, dt
+    full = np.ascontiguousarray(full)
+    fg, dt = distance_targets(full)
+    if ref_px > 0:
+        lut = np.clip(ref_px / np.maximum(tile.areas * (z / 2) ** 2, 1e-6), *WEIGHT_CLIP).astype(np.float32)
+        lut[0] = 1.0
+        weight = lut[full]
+    else:
+        weight = np.ones(full.shape, np.float32)
+    return np.ascontiguousarray(rgb.transpose(2, 0, 1)), fg, dt, weight

@@ -22,7 +22,7 @@ from typing import Any, Callable
 import numpy as np
 
 from teapluck.vision.dataset import Item
-from teapluck.vision.learned.data import Augment, Tile, load_tiles, sample
+from teapluck.vision.learned.data import Augment, Tile, load_tiles, ref_area, sample
 from teapluck.vision.learned.model import FORMAT, META_KEY, VERSION, LearnedModel
 from teapluck.vision.learned.post import PostParams
 
@@ -43,6 +43,7 @@ class TrainConfig:
     frozen_blocks: int = 2  # stem + this many encoder blocks keep their ImageNet weights (0: none)
     arch: str = "s16"  # see net.ARCHS
     colour: str = "median"  # per-frame colour normalisation of the input ("" for none), see model.prepare
+    shoot_weight: str = "pixel"  # "pixel": every pixel counts 1; "instance": every shoot counts alike (data.sample)
     warmup: int = 30
     threads: int = 2
     device: str = "cpu"  # "cpu", "cuda", "cuda:N" or "auto" (a GPU if torch sees one); see resolve_device
@@ -82,13 +83,18 @@ def validate(model: Any, torch: Any, tiles: list[Tile], scale: float, post: Post
     return total.summary()
 
 
-def _loss(torch: Any, out: Any, fg: Any, dt: Any) -> Any:
+def _loss(torch: Any, out: Any, fg: Any, dt: Any, weight: Any = None) -> Any:
+    """BCE + Dice on the foreground and BCE on the distance fraction (weight
+    1 on shoots, 0.1 elsewhere), each pixel scaled by ``weight`` (1 on the
+    background; all ones, or None, is the plain pixel loss)."""
     F = torch.nn.functional
     fgl, dtl = out[:, 0], out[:, 1]
-    bce = F.binary_cross_entropy_with_logits(fgl, fg)
+    if weight is None:
+        weight = torch.ones_like(fg)
+    bce = (F.binary_cross_entropy_with_logits(fgl, fg, reduction="none") * weight).mean()
     p = torch.sigmoid(fgl)
-    dice = 1 - (2 * (p * fg).sum() + 1) / (p.sum() + fg.sum() + 1)
-    w = fg + 0.1
+    dice = 1 - (2 * (weight * p * fg).sum() + 1) / ((weight * p).sum() + (weight * fg).sum() + 1)
+    w = weight * fg + 0.1
     dtloss = (F.binary_cross_entropy_with_logits(dtl, dt, reduction="none") * w).sum() / w.sum()
     return bce + dice + dtloss
 
@@ -149,6 +155,9 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
     t0 = time.perf_counter()
     tiles = load_tiles(train_items)
     val = load_tiles(val_items, keep_shoots=True) if val_items else []
+    if cfg.shoot_weight not in ("pixel", "instance"):
+        raise ValueError(f"shoot_weight {cfg.shoot_weight!r}: not 'pixel' or 'instance'")
+    ref_px = ref_area(tiles, cfg.scale) if cfg.shoot_weight == "instance" else 0.0
     val_name = "val"
     if not val:  # no validation tiles: follow the fit on a few training tiles (no augmentation), said so
         val, val_name = load_tiles(train_items[:: max(1, len(train_items) // 8)][:8], keep_shoots=True), "train-tiles"
@@ -178,12 +187,13 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
         if step == 0:
             t_loop = t0
         picks = rng.integers(0, len(tiles), cfg.batch)
-        xs, fgs, dts = zip(*(sample(tiles[int(i)], rng, cfg.scale, cfg.crop, aug, cfg.colour) for i in picks))
+        xs, fgs, dts, ws = zip(*(sample(tiles[int(i)], rng, cfg.scale, cfg.crop, aug, cfg.colour, ref_px)
+                                 for i in picks))
         x = torch.from_numpy(np.stack(xs)).to(dev).contiguous(memory_format=torch.channels_last)
-        fg, dt = torch.from_numpy(np.stack(fgs)).to(dev), torch.from_numpy(np.stack(dts)).to(dev)
+        fg, dt, wt = (torch.from_numpy(np.stack(v)).to(dev) for v in (fgs, dts, ws))
         t1 = time.perf_counter()
         pred = model(x)
-        loss = _loss(torch, pred, fg, dt)
+        loss = _loss(torch, pred, fg, dt, wt)
         t2 = time.perf_counter()
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -231,7 +241,7 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
     meta = {"format": FORMAT, "version": VERSION, "scale": cfg.scale, "colour": cfg.colour, "fg": post.fg, "core": post.core,
             "min_px": post.min_px, "seed": cfg.seed, "steps": step, "batch": cfg.batch, "crop": cfg.crop,
             "encoder": "efficientnet-lite0 (ImageNet)" if cfg.pretrained else "efficientnet-lite0 (random init)",
-            "frozen_blocks": cfg.frozen_blocks, "arch": cfg.arch, "device": dev.type, "trained_on": sorted({t.group for t in tiles}), "n_tiles": len(tiles)}
+            "frozen_blocks": cfg.frozen_blocks, "arch": cfg.arch, "shoot_weight": cfg.shoot_weight, "device": dev.type, "trained_on": sorted({t.group for t in tiles}), "n_tiles": len(tiles)}
     out.parent.mkdir(parents=True, exist_ok=True)
     export_onnx(torch, model.to("cpu", memory_format=torch.contiguous_format), out, meta)
     secs["export"] += time.perf_counter() - t0
