@@ -96,9 +96,9 @@ def add_parser(sub: Any, common: argparse.ArgumentParser) -> None:
     t.add_argument("--arch", choices=ARCH_CHOICES, default="s16",
                    help="network: s16 (encoder to block 7, the shipped one) or s16-deep (to block 10, more "
                         "context at stride 16, lighter decoder; see docs/vision.md)")
-    t.add_argument("--shoot-weight", choices=("pixel", "instance"), default="pixel",
-                   help="loss weighting: every pixel alike (default), or every shoot alike (small shoots "
-                        "weighted up by the median shoot's area over theirs, clipped to 0.25-4)")
+    t.add_argument("--shoot-weight", choices=("instance", "pixel"), default="instance",
+                   help="loss weighting: every shoot alike (default: a shoot's pixels weighted by the median "
+                        "shoot's area over its own, clipped to 0.25-4), or every pixel alike")
     t.add_argument("--report", help="write the training history and held-out scores as JSON here")
     t.add_argument("--no-tune", action="store_true",
                    help="keep the default post-processing thresholds instead of choosing them on training tiles")

@@ -43,7 +43,7 @@ class TrainConfig:
     frozen_blocks: int = 2  # stem + this many encoder blocks keep their ImageNet weights (0: none)
     arch: str = "s16"  # see net.ARCHS
     colour: str = "median"  # per-frame colour normalisation of the input ("" for none), see model.prepare
-    shoot_weight: str = "pixel"  # "pixel": every pixel counts 1; "instance": every shoot counts alike (data.sample)
+    shoot_weight: str = "instance"  # every shoot counts alike (data.sample); "pixel": every pixel counts 1
     warmup: int = 30
     threads: int = 2
     device: str = "cpu"  # "cpu", "cuda", "cuda:N" or "auto" (a GPU if torch sees one); see resolve_device
