@@ -152,11 +152,11 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
     rng = np.random.default_rng(cfg.seed)
+    if cfg.shoot_weight not in ("pixel", "instance"):
+        raise ValueError(f"shoot_weight {cfg.shoot_weight!r}: not 'pixel' or 'instance'")
     t0 = time.perf_counter()
     tiles = load_tiles(train_items)
     val = load_tiles(val_items, keep_shoots=True) if val_items else []
-    if cfg.shoot_weight not in ("pixel", "instance"):
-        raise ValueError(f"shoot_weight {cfg.shoot_weight!r}: not 'pixel' or 'instance'")
     ref_px = ref_area(tiles, cfg.scale) if cfg.shoot_weight == "instance" else 0.0
     val_name = "val"
     if not val:  # no validation tiles: follow the fit on a few training tiles (no augmentation), said so
