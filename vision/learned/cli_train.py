@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from teapluck.vision.dataset import Item, load_dataset
+from teapluck.vision.learned.data import SHOOT_WEIGHTS, WEIGHT_CLIP
 from teapluck.vocab.exits import EXIT_OK, EXIT_USAGE
 from teapluck.vocab.terminal import exit_epilog
 
@@ -96,9 +97,10 @@ def add_parser(sub: Any, common: argparse.ArgumentParser) -> None:
     t.add_argument("--arch", choices=ARCH_CHOICES, default="s16",
                    help="network: s16 (encoder to block 7, the shipped one) or s16-deep (to block 10, more "
                         "context at stride 16, lighter decoder; see docs/vision.md)")
-    t.add_argument("--shoot-weight", choices=("instance", "pixel"), default="instance",
+    t.add_argument("--shoot-weight", choices=SHOOT_WEIGHTS, default=SHOOT_WEIGHTS[0],
                    help="loss weighting: every shoot alike (default: a shoot's pixels weighted by the median "
-                        "shoot's area over its own, clipped to 0.25-4), or every pixel alike")
+                        f"shoot's area over its own, clipped to {WEIGHT_CLIP[0]:g}-{WEIGHT_CLIP[1]:g}), "
+                        "or every pixel alike")
     t.add_argument("--report", help="write the training history and held-out scores as JSON here")
     t.add_argument("--no-tune", action="store_true",
                    help="keep the default post-processing thresholds instead of choosing them on training tiles")

@@ -51,7 +51,8 @@ def load_tiles(items: list[Item], keep_shoots: bool = False) -> list[Tile]:
     return out
 
 
-WEIGHT_CLIP = (0.25, 4.0)  # the instance weights' range, so a shoot cut by the crop edge cannot dominate
+SHOOT_WEIGHTS = ("instance", "pixel")  # the loss weightings of training; the first is the default
+WEIGHT_CLIP = (0.25, 4.0)  # the instance weights' range, so that a speck cannot dominate nor a large shoot vanish
 
 
 def ref_area(tiles: list[Tile], scale: float) -> float:

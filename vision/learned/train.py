@@ -22,7 +22,7 @@ from typing import Any, Callable
 import numpy as np
 
 from teapluck.vision.dataset import Item
-from teapluck.vision.learned.data import Augment, Tile, load_tiles, ref_area, sample
+from teapluck.vision.learned.data import SHOOT_WEIGHTS, Augment, Tile, load_tiles, ref_area, sample
 from teapluck.vision.learned.model import FORMAT, META_KEY, VERSION, LearnedModel
 from teapluck.vision.learned.post import PostParams
 
@@ -43,7 +43,7 @@ class TrainConfig:
     frozen_blocks: int = 2  # stem + this many encoder blocks keep their ImageNet weights (0: none)
     arch: str = "s16"  # see net.ARCHS
     colour: str = "median"  # per-frame colour normalisation of the input ("" for none), see model.prepare
-    shoot_weight: str = "instance"  # every shoot counts alike (data.sample); "pixel": every pixel counts 1
+    shoot_weight: str = SHOOT_WEIGHTS[0]  # "instance": every shoot counts alike (data.sample); "pixel": every pixel 1
     warmup: int = 30
     threads: int = 2
     device: str = "cpu"  # "cpu", "cuda", "cuda:N" or "auto" (a GPU if torch sees one); see resolve_device
@@ -152,8 +152,8 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
     rng = np.random.default_rng(cfg.seed)
-    if cfg.shoot_weight not in ("pixel", "instance"):
-        raise ValueError(f"shoot_weight {cfg.shoot_weight!r}: not 'pixel' or 'instance'")
+    if cfg.shoot_weight not in SHOOT_WEIGHTS:
+        raise ValueError(f"shoot_weight {cfg.shoot_weight!r}: not one of {', '.join(SHOOT_WEIGHTS)}")
     t0 = time.perf_counter()
     tiles = load_tiles(train_items)
     val = load_tiles(val_items, keep_shoots=True) if val_items else []
