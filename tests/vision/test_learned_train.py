@@ -139,7 +139,7 @@ def test_each_architecture_gives_half_resolution_maps_and_the_cli_knows_them_all
         with torch.inference_mode():
             assert tuple(net(torch.rand(1, 3, 64, 96)).shape) == (1, 2, 32, 48)
         sizes[arch] = (len(net.blocks), sum(p.numel() for p in net.parameters()))
-    assert sizes["s16"][0] == 8 and sizes["s16-deep"][0] == 11  # blocks 0-7 against 0-10
+    assert (sizes["s16"][0], sizes["s16-deep"][0], sizes["s32"][0]) == (8, 11, 16)  # blocks 0-7, 0-10, 0-15
     with pytest.raises(ValueError, match="unknown architecture 'x'"):
         ShootNet(pretrained=False, arch="x")
 

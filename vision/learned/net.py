@@ -1,6 +1,6 @@
 """The instance network (training side, needs torch): an ImageNet
-EfficientNet-Lite0 encoder cut at stride 16 (after block 7, or block 10 for
-``arch="s16-deep"``) with a small FPN/U-Net decoder and two heads at
+EfficientNet-Lite0 encoder, cut at stride 16 (after block 7, or block 10 for
+``arch="s16-deep"``) or whole (``arch="s32"``), with a small FPN/U-Net decoder and two heads at
 stride 2 of its input: shoot foreground (logit) and each shoot's distance to
 its own outline normalised to 1 at its centre (logit of that fraction).
 
@@ -15,13 +15,18 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-TAPS = (0, 2, 4, 7)  # block indices whose outputs feed the decoder: strides 2, 4, 8, 16
-TAP_CH = (16, 24, 40, 80)
-# Architectures by name: (last encoder block, its channels, decoder smoothing).
-# "s16": cut after block 7 (80 channels), full 3x3 smoothing convs.
+# Architectures by name: (the encoder blocks whose outputs feed the decoder,
+# one per stride from 2 up; their channels; the decoder's smoothing after each
+# top-down merge, from stride 4 up: "full" 3x3 conv or "dw" depthwise-separable).
+# "s16": strides 2-16, cut after block 7 (80 channels), full 3x3 smoothing.
 # "s16-deep": also blocks 8-10 (112 channels, still stride 16: more context and
 # capacity where it is cheap), depthwise-separable smoothing to pay for them.
-ARCHS = {"s16": (7, 80, "full"), "s16-deep": (10, 112, "dw")}
+# "s32": the whole encoder, to block 15 (320 channels at stride 32): the
+# context of a whole canopy patch, for telling a shoot from a young leaf. Only
+# the stride-4 smoothing, the decoder's costliest conv, is depthwise.
+ARCHS = {"s16": ((0, 2, 4, 7), (16, 24, 40, 80), ("full", "full")),
+         "s16-deep": ((0, 2, 4, 10), (16, 24, 40, 112), ("dw", "dw")),
+         "s32": ((0, 2, 4, 10, 15), (16, 24, 40, 112, 320), ("dw", "full", "full"))}
 MEAN = (0.485, 0.456, 0.406)
 STD = (0.229, 0.224, 0.225)
 
@@ -55,15 +60,14 @@ class ShootNet(nn.Module):
         super().__init__()
         if arch not in ARCHS:
             raise ValueError(f"unknown architecture {arch!r} (known: {', '.join(ARCHS)})")
-        last, last_ch, smooth = ARCHS[arch]
-        self.taps = (*TAPS[:-1], last)
+        self.taps, tap_ch, smooth = ARCHS[arch]
         enc = _encoder(pretrained)
         self.stem = nn.Sequential(enc._conv_stem, enc._bn0, nn.ReLU6())
-        self.blocks = nn.ModuleList(list(enc._blocks)[: last + 1])
-        self.lat = nn.ModuleList([nn.Conv2d(c, width, 1) for c in (*TAP_CH[1:-1], last_ch)])
-        self.smooth = nn.ModuleList([(_cbr(width, width) if smooth == "full" else _dw_cbr(width)) for _ in TAP_CH[2:]])
+        self.blocks = nn.ModuleList(list(enc._blocks)[: self.taps[-1] + 1])
+        self.lat = nn.ModuleList([nn.Conv2d(c, width, 1) for c in tap_ch[1:]])
+        self.smooth = nn.ModuleList([(_cbr(width, width) if kind == "full" else _dw_cbr(width)) for kind in smooth])
         self.reduce = nn.Conv2d(width, 16, 1)
-        self.fine_lat = nn.Conv2d(TAP_CH[0], 16, 1)
+        self.fine_lat = nn.Conv2d(tap_ch[0], 16, 1)
         self.fine = nn.Sequential(nn.Conv2d(32, 32, 3, padding=1, groups=32, bias=False), nn.BatchNorm2d(32),
                                   nn.ReLU(inplace=True), _cbr(32, 16, 1))
         self.head = nn.Conv2d(16, 2, 1)
@@ -99,7 +103,7 @@ class ShootNet(nn.Module):
             if i in self.taps:
                 feats.append(x)
         y = self.lat[-1](feats[-1])
-        for j in range(len(feats) - 2, 0, -1):  # strides 16, 8, 4
+        for j in range(len(feats) - 2, 0, -1):  # top-down to stride 4
             y = F.interpolate(y, size=feats[j].shape[-2:], mode="nearest") + self.lat[j - 1](feats[j])
             y = self.smooth[j - 1](y)
         y = F.interpolate(self.reduce(y), size=feats[0].shape[-2:], mode="bilinear", align_corners=False)
