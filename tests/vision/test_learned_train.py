@@ -159,3 +159,43 @@ def test_a_gpu_that_is_not_there_is_refused_in_one_line(tmp_path: Path, capsys: 
     err = capsys.readouterr().err
     assert rc == 2 and err.strip().splitlines() == [err.strip()] and "--device cuda" in err and "no CUDA" in err
     assert not (tmp_path / "m.onnx").exists()
+
+
+def test_a_budget_run_is_not_shortened_by_its_slow_first_steps(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """On a virtual clock the first ten steps cost 5 s and the rest 1 s: the
+    step count must come from the 1 s steps, and the run must still end
+    inside its budget (timed from the warm-up steps, it gave 30 steps)."""
+    pytest.importorskip("torch", reason="the [train] extra (torch) is not installed")
+    from types import SimpleNamespace
+
+    import cv2
+    import numpy as np
+
+    import teapluck.vision.learned.train as T
+    from teapluck.vision.dataset import Item
+
+    items = []
+    for k in range(2):
+        img = np.full((96, 96, 3), (40, 120 + 20 * k, 60), np.uint8)
+        cv2.imwrite(str(tmp_path / f"t{k}.png"), img)
+        (tmp_path / f"t{k}.txt").write_text("0 0.3 0.3 0.6 0.3 0.6 0.6 0.3 0.6\n")
+        items.append(Item(f"t{k}", tmp_path / f"t{k}.png", tmp_path / f"t{k}.txt", group="g"))
+    now = [0.0]
+    calls = [0]
+    real_sample = T.sample
+
+    def sample(*a, **k):  # each step draws `batch` samples: charge the step's virtual cost there
+        calls[0] += 1
+        now[0] += (5.0 if calls[0] <= 10 * 2 else 1.0) / 2
+        return real_sample(*a, **k)
+
+    monkeypatch.setattr(T, "sample", sample)
+    monkeypatch.setattr(T, "time", SimpleNamespace(perf_counter=lambda: now[0]))
+    cfg = T.TrainConfig(seed=0, budget_s=200.0, crop=64, batch=2, threads=1, pretrained=False, tune_post=False)
+    said: list[str] = []
+    r = T.train(items, tmp_path / "m.onnx", cfg, echo=said.append)
+    # 200 s - 25 s export reserve - 50 s of slow steps - 20 s of timed ones leave 105 s of 1 s steps
+    # (plus validation of the two tiles, estimated at 1 s per one-step epoch): 30 + 51 steps
+    assert r.steps == r.meta["steps"] == 30 + int(105 / (1.04 + 1.0))
+    assert not any("budget reached" in s for s in said)  # the count, not the guard, ended it
+    assert now[0] <= cfg.budget_s

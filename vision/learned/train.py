@@ -2,8 +2,8 @@
 
 Needs the ``[train]`` extra (torch, the EfficientNet-Lite0 ImageNet weights,
 onnx, tqdm). The run is a deterministic function of the seed and the number
-of steps: with a budget, the step count is fixed after the first timed steps
-(so that the cosine learning-rate schedule ends inside the budget) and
+of steps: with a budget, the step count is fixed once a few steps have been
+timed (so that the cosine learning-rate schedule ends inside the budget) and
 recorded in the model's metadata; ``steps=`` repeats a run exactly.
 
 Validation (per epoch) runs the model on whole validation tiles through the
@@ -27,6 +27,12 @@ from teapluck.vision.learned.model import FORMAT, META_KEY, VERSION, LearnedMode
 from teapluck.vision.learned.post import PostParams
 
 PHASES = ("data", "forward", "backward", "validation", "export", "tuning")
+# Budget mode: the first steps pay one-time costs (allocations, kernel set-up)
+# and run slower than the rest, so they are not timed; the steps after them
+# are, and the step count is fixed at the end of those. Until then the cosine
+# schedule has not started, so a run given that count repeats exactly.
+WARM_STEPS, TIMED_STEPS = 10, 20
+FIX_AT = WARM_STEPS + TIMED_STEPS
 
 
 @dataclass
@@ -50,7 +56,7 @@ class TrainConfig:
     pretrained: bool = True
     export_reserve_s: float = 25.0
     tune_post: bool = True  # pick the post-processing thresholds on training tiles after the export
-    tune_s_per_eval: float = 0.12  # budget estimate of one (tile, candidate) evaluation of the search
+    tune_s_per_eval: float = 0.08  # budget estimate of one (tile, candidate) evaluation of the search (measured 0.05-0.06)
 
 
 @dataclass
@@ -81,6 +87,14 @@ def validate(model: Any, torch: Any, tiles: list[Tile], scale: float, post: Post
         total.add(score_image(stage.analyse(t.bgr), t.shoots))
     model.train()
     return total.summary()
+
+
+def budget_steps(step_s: list[float], left_s: float, extra_s_per_step: float) -> int:
+    """The step count of a budget run, fixed at step ``FIX_AT``: the steps
+    done so far plus as many more as ``left_s`` seconds hold at the timed
+    steps' mean time (plus 4 %) and ``extra_s_per_step`` (validation)."""
+    per_step = sum(step_s) / max(1, len(step_s))
+    return max(FIX_AT + 1, int(left_s / (per_step * 1.04 + extra_s_per_step)) + FIX_AT)
 
 
 def _loss(torch: Any, out: Any, fg: Any, dt: Any, weight: Any = None) -> Any:
@@ -178,14 +192,13 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
     history: list[dict[str, Any]] = []
     pbar = bar(total=cfg.steps or None, unit="step", dynamic_ncols=True) if bar else None
     step, epoch, loss_sum, loss_n = 0, 0, 0.0, 0
+    timed: list[float] = []  # seconds of the steps WARM_STEPS..FIX_AT-1 (data, forward, backward)
     while step < total:
-        frac = max(0, step - 10) / max(1, total - 10) if total < 10 ** 9 else 0.0
+        frac = max(0, step - FIX_AT) / max(1, total - FIX_AT) if total < 10 ** 9 else 0.0
         lr = cfg.lr * min(1.0, (step + 1) / cfg.warmup) * (0.05 + 0.475 * (1 + math.cos(math.pi * frac)))
         for g in opt.param_groups:
             g["lr"] = lr * g["lr_mult"]
         t0 = time.perf_counter()
-        if step == 0:
-            t_loop = t0
         picks = rng.integers(0, len(tiles), cfg.batch)
         xs, fgs, dts, ws = zip(*(sample(tiles[int(i)], rng, cfg.scale, cfg.crop, aug, cfg.colour, ref_px)
                                  for i in picks))
@@ -202,14 +215,15 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
         secs["data"] += t1 - t0
         secs["forward"] += t2 - t1
         secs["backward"] += t3 - t2
+        if WARM_STEPS <= step < FIX_AT:
+            timed.append(t3 - t0)
         step += 1
         loss_sum += float(loss.detach())
         loss_n += 1
-        if not cfg.steps and step == 10:  # fix the step count so the schedule ends inside the budget
-            per_step = (time.perf_counter() - t_loop) / 10
+        if not cfg.steps and step == FIX_AT:  # fix the step count so the schedule ends inside the budget
             left = cfg.budget_s - (time.perf_counter() - t_start) - reserve
             val_cost = 0.25 * len(val) + 0.5
-            total = max(11, int(left / (per_step * 1.04 + val_cost / per_epoch)) + 10)
+            total = budget_steps(timed, left, val_cost / per_epoch)
             if pbar is not None:
                 pbar.total = total
                 pbar.refresh()
