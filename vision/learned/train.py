@@ -56,7 +56,7 @@ class TrainConfig:
     pretrained: bool = True
     export_reserve_s: float = 25.0
     tune_post: bool = True  # pick the post-processing thresholds on training tiles after the export
-    tune_s_per_eval: float = 0.08  # budget estimate of one (tile, candidate) evaluation of the search (measured 0.05-0.06)
+    tune_s_per_eval: float = 0.08  # budget estimate of one (tile, candidate) evaluation of the search
 
 
 @dataclass
