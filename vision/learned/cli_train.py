@@ -1,7 +1,7 @@
 """``teapluck-vision train``: the learned shoot-instance model from a labelled set.
 
     teapluck-vision train DATASET --out model.onnx --seed S [--budget-min M] [--steps N]
-                          [--holdout-camera CAM ...] [--val-frac F] [--threads T] [--arch A] [--shoot-weight W] [--device D] [--report FILE.json]
+                          [--holdout-camera CAM ...] [--val-frac F] [--threads T] [--arch A] [--shoot-weight W] [--seed-map M] [--device D] [--report FILE.json]
 
 Cameras named by ``--holdout-camera`` are left out of training and scored at
 the end through the exported ONNX file (the run-time path). ``--val-frac``
@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from teapluck.vision.dataset import Item, load_dataset
-from teapluck.vision.learned.data import SHOOT_WEIGHTS, WEIGHT_CLIP
+from teapluck.vision.learned.data import SEED_MAPS, SHOOT_WEIGHTS, WEIGHT_CLIP
 from teapluck.vocab.exits import EXIT_OK, EXIT_USAGE
 from teapluck.vocab.terminal import exit_epilog
 
@@ -102,6 +102,10 @@ def add_parser(sub: Any, common: argparse.ArgumentParser) -> None:
                    help="loss weighting: every shoot alike (default: a shoot's pixels weighted by the median "
                         f"shoot's area over its own, clipped to {WEIGHT_CLIP[0]:g}-{WEIGHT_CLIP[1]:g}), "
                         "or every pixel alike")
+    t.add_argument("--seed-map", choices=tuple(SEED_MAPS), default="outline",
+                   help="what the second map learns, whose cores seed the instances: each shoot's distance to "
+                        "its outline (default), or its geodesic closeness to the shoot's centre, one core per "
+                        "shoot; see docs/vision.md")
     t.add_argument("--report", help="write the training history and held-out scores as JSON here")
     t.add_argument("--no-tune", action="store_true",
                    help="keep the default post-processing thresholds instead of choosing them on training tiles")
@@ -153,7 +157,7 @@ def cmd_train(a: argparse.Namespace) -> int:
     cfg = TrainConfig(seed=a.seed, budget_s=a.budget_min * 60, steps=a.steps, threads=a.threads, device=a.device,
                       crop=a.crop, batch=a.batch, tune_post=not a.no_tune,
                       colour="" if a.colour == "none" else a.colour, frozen_blocks=max(0, a.frozen_blocks), arch=a.arch,
-                      shoot_weight=a.shoot_weight)
+                      shoot_weight=a.shoot_weight, seed_map=a.seed_map)
     print(f"training on {len(tr)} tiles ({', '.join(sorted({i.group for i in tr}))}), validating on {len(va)}, "
           f"holding out {len(held)}; budget {a.budget_min:g} min, seed {a.seed}", file=sys.stderr)
     res = train(tr, out, cfg, va, bar=tqdm, echo=lambda s: print(s, file=sys.stderr))

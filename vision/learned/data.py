@@ -7,8 +7,10 @@ turn and a colour jitter (per-channel gain = white balance, brightness,
 gamma, saturation), because the cameras' colour casts differ, then, for a
 model with ``colour="median"``, the same per-channel median normalisation as
 the run time (:func:`~.model.prepare`). Its targets,
-at half the crop's resolution, are the foreground and each shoot's distance
-to its own outline divided by that shoot's largest (see :mod:`.net`), with
+at half the crop's resolution, are the foreground and a seed map (see
+:mod:`.post`): each shoot's distance to its own outline divided by that
+shoot's largest (``"outline"``), or its geodesic closeness to the shoot's
+centre (``"centre"``), with
 a per-pixel loss weight: 1 everywhere, or (``ref_px`` > 0) each shoot's
 pixels weighted by ``ref_px`` over the shoot's whole area at the target
 resolution, so that a small shoot counts as much as a large one, as it does
@@ -79,6 +81,56 @@ def distance_targets(lab: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return fg, dt
 
 
+_STEPS = [(dy, dx, float(np.hypot(dy, dx))) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]
+
+
+def centre_targets(lab: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(foreground 0/1 float32, per-shoot geodesic closeness to the shoot's
+    centre float32) of a label image: 1 at the centre (the shoot's pixel
+    nearest its centroid among those at least half its largest outline
+    distance inside), falling linearly with the 8-connected path length
+    inside the shoot to 0 at its farthest pixel; pieces of a shoot that no
+    path reaches get 0. Every threshold leaves one connected core per shoot
+    (a geodesic ball), where the outline distance gives a multi-lobed shoot
+    a core per lobe."""
+    lab = np.ascontiguousarray(lab)
+    h, w = lab.shape
+    fg = (lab > 0).astype(np.float32)
+    g = np.full((h + 2, w + 2), np.inf, np.float32)
+    ids = np.unique(lab)
+    for k in ids[ids > 0]:
+        m = (lab == k).astype(np.uint8)
+        x, y, bw, bh = cv2.boundingRect(m)
+        inside = m[y:y + bh, x:x + bw]
+        d = cv2.distanceTransform(np.pad(inside, 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
+        yy, xx = np.nonzero(inside)
+        cy, cx = yy.mean(), xx.mean()
+        ys, xs = np.nonzero(d >= 0.5 * d.max())
+        j = int(np.argmin((ys - cy) ** 2 + (xs - cx) ** 2))
+        g[y + ys[j] + 1, x + xs[j] + 1] = 0.0
+    padded = np.zeros((h + 2, w + 2), lab.dtype)
+    padded[1:-1, 1:-1] = lab
+    # the cost of a step into each pixel from each neighbour: its length within one shoot, inf across shoots
+    cost = [np.where((padded[1 + dy:h + 1 + dy, 1 + dx:w + 1 + dx] == lab) & (lab > 0), np.float32(c), np.inf
+                     ).astype(np.float32) for dy, dx, c in _STEPS]
+    inner = g[1:-1, 1:-1]
+    for _ in range(2 * (h + w)):
+        before = inner.copy()
+        for (dy, dx, _c), cst in zip(_STEPS, cost):
+            np.minimum(inner, g[1 + dy:h + 1 + dy, 1 + dx:w + 1 + dx] + cst, out=inner)
+        if np.array_equal(before, inner):
+            break
+    reached = np.isfinite(inner)
+    far = np.zeros(int(lab.max()) + 1, np.float32)
+    np.maximum.at(far, lab[reached].astype(np.int64), inner[reached])
+    close = np.zeros((h, w), np.float32)
+    close[reached] = 1.0 - inner[reached] / np.maximum(far[lab[reached].astype(np.int64)], 1.0)
+    return fg, close
+
+
+SEED_MAPS = {"outline": distance_targets, "centre": centre_targets}  # the second map's target, by name
+
+
 @dataclass(frozen=True)
 class Augment:
     zoom: tuple[float, float] = (0.55, 1.8)  # around the model's scale, log-uniform
@@ -99,11 +151,13 @@ def colour_jitter(rgb: np.ndarray, rng: np.random.Generator, a: Augment) -> np.n
 
 
 def sample(tile: Tile, rng: np.random.Generator, scale: float, crop: int, aug: Augment | None,
-           colour: str = "", ref_px: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(3 x crop x crop float32 RGB, foreground, distance, loss weight) with
+           colour: str = "", ref_px: float = 0.0, seed_map: str = "outline"
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(3 x crop x crop float32 RGB, foreground, seed map, loss weight) with
     the targets at crop/2. Without ``aug``: the crop at the model's scale, no
     jitter. ``ref_px`` > 0 weights each shoot by ``ref_px`` / its area at the
-    targets' resolution (clipped to WEIGHT_CLIP); 0 weights every pixel 1."""
+    targets' resolution (clipped to WEIGHT_CLIP); 0 weights every pixel 1.
+    ``seed_map`` names the second target (:data:`SEED_MAPS`)."""
     h, w = tile.labels.shape
     z = scale * (float(np.exp(rng.uniform(np.log(aug.zoom[0]), np.log(aug.zoom[1])))) if aug else 1.0)
     src = int(round(crop / z))
@@ -127,7 +181,7 @@ def sample(tile: Tile, rng: np.random.Generator, scale: float, crop: int, aug: A
         if rng.random() < 0.5:
             rgb, full = rgb[:, ::-1], full[:, ::-1]
     full = np.ascontiguousarray(full)
-    fg, dt = distance_targets(full)
+    fg, dt = SEED_MAPS[seed_map](full)
     if ref_px > 0:
         lut = np.clip(ref_px / np.maximum(tile.areas * (z / 2) ** 2, 1e-6), *WEIGHT_CLIP).astype(np.float32)
         lut[0] = 1.0

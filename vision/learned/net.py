@@ -2,8 +2,9 @@
 EfficientNet-Lite0 encoder, cut at stride 16 (after block 7, or block 10 for
 ``arch="s16-deep"``) or whole (``arch="s32"``), with a small FPN/U-Net
 decoder and two heads at stride 2 of its input: shoot foreground (logit) and
-each shoot's distance to its own outline normalised to 1 at its centre
-(logit of that fraction).
+a seed map (logit), 1 at each shoot's centre: the shoot's distance to its own
+outline over its largest, or its geodesic closeness to its centre, by what it
+was trained on (``data.SEED_MAPS``; the model file's ``seed_map``).
 
 Post-processing turns the two maps into instances (see :mod:`.post`). The
 input is RGB float in 0..1, N x 3 x H x W with H and W multiples of 32; the

@@ -1,12 +1,16 @@
 """Network maps -> shoot instances, picking points and targets (numpy/OpenCV).
 
 The network gives, at half its input resolution, a foreground logit and the
-logit of each shoot's distance to its own outline as a fraction of that
-shoot's largest (1 at the shoot's centre line, 0 at its outline). The maps
-are brought to the input resolution (bilinear), and
+logit of a seed map, high inside each shoot and low where shoots meet:
+either each shoot's distance to its own outline as a fraction of that
+shoot's largest (``seed_map = "outline"``: 1 on the centre line, 0 at the
+outline, so a shoot of several lobes, a bud and two leaves, has a peak in
+each), or its geodesic closeness to the shoot's centre (``"centre"``: 1 at
+the centre, 0 at the shoot's far ends, one peak per shoot). Both go through
+the same steps. The maps are brought to the input resolution (bilinear), and
 
-* the **cores** (foreground with distance fraction >= ``core``) are the seeds:
-  two touching shoots meet at a low distance, so their cores stay apart;
+* the **cores** (foreground with seed value >= ``core``) are the seeds:
+  two touching shoots meet at a low value, so their cores stay apart;
 * every foreground pixel joins the nearest core of its own foreground
   component (``cv2.distanceTransformWithLabels``); a foreground component with
   no core becomes one instance of its own;
@@ -34,7 +38,7 @@ from teapluck.vocab.targets import Target
 @dataclass(frozen=True)
 class PostParams:
     fg: float = 0.6  # foreground probability threshold
-    core: float = 0.6  # distance-fraction threshold of the seeds
+    core: float = 0.6  # seed-map threshold of the seeds
     min_px: int = 40  # smallest instance, in input-resolution pixels
 
 

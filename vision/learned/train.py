@@ -22,7 +22,7 @@ from typing import Any, Callable
 import numpy as np
 
 from teapluck.vision.dataset import Item
-from teapluck.vision.learned.data import SHOOT_WEIGHTS, Augment, Tile, load_tiles, ref_area, sample
+from teapluck.vision.learned.data import SEED_MAPS, SHOOT_WEIGHTS, Augment, Tile, load_tiles, ref_area, sample
 from teapluck.vision.learned.model import FORMAT, META_KEY, VERSION, LearnedModel
 from teapluck.vision.learned.post import PostParams
 
@@ -50,6 +50,7 @@ class TrainConfig:
     arch: str = "s16"  # see net.ARCHS
     colour: str = "median"  # per-frame colour normalisation of the input ("" for none), see model.prepare
     shoot_weight: str = SHOOT_WEIGHTS[0]  # "instance": every shoot counts alike (data.sample); "pixel": every pixel 1
+    seed_map: str = "outline"  # the second map's target, a key of data.SEED_MAPS
     warmup: int = 30
     threads: int = 2
     device: str = "cpu"  # "cpu", "cuda", "cuda:N" or "auto" (a GPU if torch sees one); see resolve_device
@@ -98,7 +99,7 @@ def budget_steps(step_s: list[float], left_s: float, extra_s_per_step: float) ->
 
 
 def _loss(torch: Any, out: Any, fg: Any, dt: Any, weight: Any = None) -> Any:
-    """BCE + Dice on the foreground and BCE on the distance fraction (weight
+    """BCE + Dice on the foreground and BCE on the seed map (weight
     1 on shoots, 0.1 elsewhere), each pixel scaled by ``weight`` (1 on the
     background; all ones, or None, is the plain pixel loss)."""
     F = torch.nn.functional
@@ -168,6 +169,8 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
     rng = np.random.default_rng(cfg.seed)
     if cfg.shoot_weight not in SHOOT_WEIGHTS:
         raise ValueError(f"shoot_weight {cfg.shoot_weight!r}: not one of {', '.join(SHOOT_WEIGHTS)}")
+    if cfg.seed_map not in SEED_MAPS:
+        raise ValueError(f"seed_map {cfg.seed_map!r}: not one of {', '.join(SEED_MAPS)}")
     t0 = time.perf_counter()
     tiles = load_tiles(train_items)
     val = load_tiles(val_items, keep_shoots=True) if val_items else []
@@ -200,7 +203,8 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
             g["lr"] = lr * g["lr_mult"]
         t0 = time.perf_counter()
         picks = rng.integers(0, len(tiles), cfg.batch)
-        xs, fgs, dts, ws = zip(*(sample(tiles[int(i)], rng, cfg.scale, cfg.crop, aug, cfg.colour, ref_px)
+        xs, fgs, dts, ws = zip(*(sample(tiles[int(i)], rng, cfg.scale, cfg.crop, aug, cfg.colour, ref_px,
+                                        cfg.seed_map)
                                  for i in picks))
         x = torch.from_numpy(np.stack(xs)).to(dev).contiguous(memory_format=torch.channels_last)
         fg, dt, wt = (torch.from_numpy(np.stack(v)).to(dev) for v in (fgs, dts, ws))
@@ -255,7 +259,9 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
     meta = {"format": FORMAT, "version": VERSION, "scale": cfg.scale, "colour": cfg.colour, "fg": post.fg, "core": post.core,
             "min_px": post.min_px, "seed": cfg.seed, "steps": step, "batch": cfg.batch, "crop": cfg.crop,
             "encoder": "efficientnet-lite0 (ImageNet)" if cfg.pretrained else "efficientnet-lite0 (random init)",
-            "frozen_blocks": cfg.frozen_blocks, "arch": cfg.arch, "shoot_weight": cfg.shoot_weight, "device": dev.type, "trained_on": sorted({t.group for t in tiles}), "n_tiles": len(tiles)}
+            "frozen_blocks": cfg.frozen_blocks, "arch": cfg.arch, "shoot_weight": cfg.shoot_weight,
+            "seed_map": cfg.seed_map, "device": dev.type, "trained_on": sorted({t.group for t in tiles}),
+            "n_tiles": len(tiles)}
     out.parent.mkdir(parents=True, exist_ok=True)
     export_onnx(torch, model.to("cpu", memory_format=torch.contiguous_format), out, meta)
     secs["export"] += time.perf_counter() - t0

@@ -1,6 +1,6 @@
 """Choosing the post-processing thresholds of a trained network on labelled tiles.
 
-The network's maps do not say where "shoot" ends or which distance makes a
+The network's maps do not say where "shoot" ends or which seed value makes a
 seed; :class:`~.post.PostParams` (foreground and core thresholds, smallest
 instance) do. After training they are picked on the training tiles by a grid
 search through the run-time path (the network runs once per tile; every
