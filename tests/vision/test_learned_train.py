@@ -43,7 +43,7 @@ def test_training_smoke_run_exports_a_working_model(tea_shoot: Path, tmp_path: P
     r = json.loads(rep.read_text())
     assert r["meta"]["steps"] == 3 and r["meta"]["seed"] == 3 and len(r["history"]) >= 1
     assert set(r["seconds"]) == {"data", "forward", "backward", "validation", "export", "tuning"}
-    assert r["meta"]["post_tuned_on_tiles"] == 2
+    assert r["meta"]["post_tuned_on_tiles"] == 2 and r["meta"]["seed_map"] == "centre"  # the default
     m = LearnedModel.from_file(out)
     img = read_image(load_dataset(tea_shoot).items[0].image_path)
     an = VisionStage(m).analyse(img)

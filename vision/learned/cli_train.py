@@ -102,10 +102,10 @@ def add_parser(sub: Any, common: argparse.ArgumentParser) -> None:
                    help="loss weighting: every shoot alike (default: a shoot's pixels weighted by the median "
                         f"shoot's area over its own, clipped to {WEIGHT_CLIP[0]:g}-{WEIGHT_CLIP[1]:g}), "
                         "or every pixel alike")
-    t.add_argument("--seed-map", choices=tuple(SEED_MAPS), default="outline",
-                   help="what the second map learns, whose cores seed the instances: each shoot's distance to "
-                        "its outline (default), or its geodesic closeness to the shoot's centre, one core per "
-                        "shoot; see docs/vision.md")
+    t.add_argument("--seed-map", choices=tuple(SEED_MAPS), default="centre",
+                   help="what the second map learns, whose cores seed the instances: each shoot's geodesic "
+                        "closeness to its centre, one core per shoot (default), or its distance to its outline, "
+                        "a core per lobe (the models before it); see docs/vision.md")
     t.add_argument("--report", help="write the training history and held-out scores as JSON here")
     t.add_argument("--no-tune", action="store_true",
                    help="keep the default post-processing thresholds instead of choosing them on training tiles")

@@ -50,7 +50,7 @@ class TrainConfig:
     arch: str = "s16"  # see net.ARCHS
     colour: str = "median"  # per-frame colour normalisation of the input ("" for none), see model.prepare
     shoot_weight: str = SHOOT_WEIGHTS[0]  # "instance": every shoot counts alike (data.sample); "pixel": every pixel 1
-    seed_map: str = "outline"  # the second map's target, a key of data.SEED_MAPS
+    seed_map: str = "centre"  # the second map's target, a key of data.SEED_MAPS
     warmup: int = 30
     threads: int = 2
     device: str = "cpu"  # "cpu", "cuda", "cuda:N" or "auto" (a GPU if torch sees one); see resolve_device
