@@ -226,7 +226,8 @@ class RecoveryConfig(Section):
     sensor_stuck: str = _policy("halt", True)
     motor_stall: str = _policy("halt", True)
     device: str = _policy("halt", True)
-    verify_radius_px: float = key(12.0, "a target this close to a plucked one means still there", "px", gt=0)
+    verify_radius_px: float = key(12.0, "a target this close to a plucked, retried or given-up one is the same "
+                                  "shoot; a larger target's own box sets a wider radius", "px", gt=0)
     forget_after: int = key(10, "attempts after which a target given up on may be tried again", "attempts",
                             1, 1_000_000)
 

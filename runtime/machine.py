@@ -149,9 +149,9 @@ class Plucker:
         self._attempt: Attempt | None = None
         self._verify: Attempt | None = None  # a pluck waiting for the camera's look
         self._retry: tuple[Target, int] | None = None
-        # targets given up on: (picking point, attempt number); forgotten after
-        # recovery.forget_after attempts (the canopy moves; a new bush comes)
-        self._excluded: deque[tuple[tuple[float, float], int]] = deque(maxlen=64)
+        # targets given up on: (picking point, attempt number, radius); forgotten
+        # after recovery.forget_after attempts (the canopy moves; a new bush comes)
+        self._excluded: deque[tuple[tuple[float, float], int, float]] = deque(maxlen=64)
         self._detect_since = 0
         self._why = ""
         self._end_trigger = ""
@@ -357,22 +357,32 @@ class Plucker:
                                 retry=self._retry[1] if self._retry else 0)
         self._fire("target_found", f"{len(ev.targets)} targets in frame {ev.frame_index}")
 
+    def _same_place(self, t: Target) -> float:
+        """How near a detection's picking point must be to ``t``'s to be taken
+        for the same shoot, px: the verify radius, or half ``t``'s box
+        diagonal when that is more (a small target's outline, and with it its
+        picking point, moves from frame to frame by more than the radius)."""
+        return max(self.cfg.recovery.verify_radius_px, 0.5 * math.hypot(t.box[2], t.box[3]))
+
     def _choose(self, targets: tuple[Target, ...]) -> Target | None:
-        r = self.cfg.recovery.verify_radius_px
         if self._retry is not None:
-            near = [t for t in targets if _dist(t.picking_point, self._retry[0].picking_point) <= r]
+            old = self._retry[0]
+            near = [t for t in targets if _dist(t.picking_point, old.picking_point) <= self._same_place(old)]
             if near:
-                return min(near, key=lambda t: _dist(t.picking_point, self._retry[0].picking_point))
-            self._retry = None  # it is gone: carry on with the others
+                return min(near, key=lambda t: _dist(t.picking_point, old.picking_point))
+            # not seen where it was: give it up like one that used its retries, so
+            # that a detection flickering between two outlines is not retried afresh
+            self._retry = None
+            self._exclude(old)
         horizon = self.n_attempts - self.cfg.recovery.forget_after
         while self._excluded and self._excluded[0][1] < horizon:
             self._excluded.popleft()
         free = tuple(t for t in targets
-                     if all(_dist(t.picking_point, p) > r for p, _ in self._excluded))
+                     if all(_dist(t.picking_point, p) > r for p, _, r in self._excluded))
         return choose_target(free) if free else None
 
     def _exclude(self, t: Target) -> None:
-        self._excluded.append((t.picking_point, self.n_attempts))
+        self._excluded.append((t.picking_point, self.n_attempts, self._same_place(t)))
 
     def _verify_pluck(self, ev: Detections) -> None:
         """The camera's view after a separation: is the shoot gone?"""

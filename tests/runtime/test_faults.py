@@ -10,6 +10,7 @@ from simhelpers import small_config
 from teapluck.replays.check import check_log
 from teapluck.replays.logs import LogReader
 from teapluck.runtime.run import run_sim
+from teapluck.vocab.targets import Target
 
 # fault injected -> (fault state, why contains, run halts?, outcome of the attempt)
 CASES = {
@@ -112,3 +113,32 @@ def test_stop_request_from_every_state(state):
     cmds = [d["name"] for k, d in rec.outputs if k == "command" and d["seq"] == core.seq]
     if state not in ("idle",) and not state.startswith("fault"):
         assert "estop" in cmds, state
+
+
+def _target(box: tuple[int, int, int, int], pick: tuple[float, float], conf: float) -> Target:
+    return Target(box=box, area=box[2] * box[3], centroid=(box[0] + box[2] / 2, box[1] + box[3] / 2),
+                  picking_point=pick, confidence=conf)
+
+
+def test_a_target_flickering_between_two_outlines_is_retried_then_given_up() -> None:
+    """A small detection whose outline flips between two shapes from frame to
+    frame (its picking point 21 px apart, more than the 12 px verify radius)
+    is the same target for a retry, and once it is not seen where it was it
+    is given up like one that used its retries, not retried afresh: in the
+    simulated rig on real tiles the finger once closed on nothing thirteen
+    times in a row on such a pair."""
+    from teapluck.runtime.recorder import MemoryRecorder
+    from teapluck.runtime.run import build_sim
+
+    _, machine, _, _ = build_sim(small_config(), MemoryRecorder())
+    a = _target((1232, 593, 30, 39), (1242.0, 632.0), 0.81)
+    b = _target((1232, 593, 39, 45), (1261.0, 642.0), 0.80)  # the same shoot in the next frame
+    other = _target((100, 100, 40, 40), (120.0, 140.0), 0.9)
+    machine._retry = (a, 1)  # a closed on nothing once and is being retried
+    assert machine._choose((b, other)) is b
+    weak = _target((300, 300, 40, 40), (320.0, 340.0), 0.5)
+    machine._retry = (a, 1)
+    assert machine._choose((weak,)) is weak  # a is not in this frame: given up
+    assert machine._choose((a, weak)) is weak and machine._choose((b, weak)) is weak
+    machine.n_attempts += machine.cfg.recovery.forget_after + 1  # long after: tried again
+    assert machine._choose((a, weak)) is a
