@@ -4,6 +4,7 @@ command line uses to prompt the operator."""
 from __future__ import annotations
 
 import io
+import re
 
 import pytest
 
@@ -72,7 +73,10 @@ def test_cli_calibrates_device_and_config(tmp_path):
     assert cfg.calibration.counts_per_newton == pytest.approx(gain)
     assert abs(gain - 200.0) < 0.5
     text = out.getvalue()
-    assert "gain 2" in text and "residual RMS" in text and "written to" in text
+    # the printed gain is the measured one (about 200: 199.99 as often as 200.01)
+    said = re.search(r"gain ([0-9.]+) counts/N", text)
+    assert said and float(said.group(1)) == pytest.approx(gain, abs=1e-3), text
+    assert "residual RMS" in text and "written to" in text
 
 
 def test_nonlinear_sensor_is_rejected(tmp_path):
