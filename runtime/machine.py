@@ -367,7 +367,8 @@ class Plucker:
     def _choose(self, targets: tuple[Target, ...]) -> Target | None:
         if self._retry is not None:
             old = self._retry[0]
-            near = [t for t in targets if _dist(t.picking_point, old.picking_point) <= self._same_place(old)]
+            r = self._same_place(old)
+            near = [t for t in targets if _dist(t.picking_point, old.picking_point) <= r]
             if near:
                 return min(near, key=lambda t: _dist(t.picking_point, old.picking_point))
             # not seen where it was: give it up like one that used its retries, so

@@ -124,9 +124,8 @@ def test_a_target_flickering_between_two_outlines_is_retried_then_given_up() -> 
     """A small detection whose outline flips between two shapes from frame to
     frame (its picking point 21 px apart, more than the 12 px verify radius)
     is the same target for a retry, and once it is not seen where it was it
-    is given up like one that used its retries, not retried afresh: in the
-    simulated rig on real tiles the finger once closed on nothing thirteen
-    times in a row on such a pair."""
+    is given up like one that used its retries, not retried afresh (else the
+    finger closes on nothing at the pair's two spots in turn, for ever)."""
     from teapluck.runtime.recorder import MemoryRecorder
     from teapluck.runtime.run import build_sim
 

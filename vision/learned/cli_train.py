@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from teapluck.vision.dataset import Item, load_dataset
-from teapluck.vision.learned.data import SEED_MAPS, SHOOT_WEIGHTS, WEIGHT_CLIP
+from teapluck.vision.learned.data import DEFAULT_SEED_MAP, SEED_MAPS, SHOOT_WEIGHTS, WEIGHT_CLIP
 from teapluck.vocab.exits import EXIT_OK, EXIT_USAGE
 from teapluck.vocab.terminal import exit_epilog
 
@@ -102,7 +102,7 @@ def add_parser(sub: Any, common: argparse.ArgumentParser) -> None:
                    help="loss weighting: every shoot alike (default: a shoot's pixels weighted by the median "
                         f"shoot's area over its own, clipped to {WEIGHT_CLIP[0]:g}-{WEIGHT_CLIP[1]:g}), "
                         "or every pixel alike")
-    t.add_argument("--seed-map", choices=tuple(SEED_MAPS), default="centre",
+    t.add_argument("--seed-map", choices=tuple(SEED_MAPS), default=DEFAULT_SEED_MAP,
                    help="what the second map learns, whose cores seed the instances: each shoot's geodesic "
                         "closeness to its centre, one core per shoot (default), or its distance to its outline, "
                         "a core per lobe (the models before it); see docs/vision.md")

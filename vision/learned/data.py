@@ -129,6 +129,7 @@ def centre_targets(lab: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 SEED_MAPS = {"centre": centre_targets, "outline": distance_targets}  # the second map's target, by name
+DEFAULT_SEED_MAP = "centre"
 
 
 @dataclass(frozen=True)
@@ -151,7 +152,7 @@ def colour_jitter(rgb: np.ndarray, rng: np.random.Generator, a: Augment) -> np.n
 
 
 def sample(tile: Tile, rng: np.random.Generator, scale: float, crop: int, aug: Augment | None,
-           colour: str = "", ref_px: float = 0.0, seed_map: str = "centre"
+           colour: str = "", ref_px: float = 0.0, seed_map: str = DEFAULT_SEED_MAP
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(3 x crop x crop float32 RGB, foreground, seed map, loss weight) with
     the targets at crop/2. Without ``aug``: the crop at the model's scale, no

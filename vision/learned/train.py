@@ -22,7 +22,8 @@ from typing import Any, Callable
 import numpy as np
 
 from teapluck.vision.dataset import Item
-from teapluck.vision.learned.data import SEED_MAPS, SHOOT_WEIGHTS, Augment, Tile, load_tiles, ref_area, sample
+from teapluck.vision.learned.data import (DEFAULT_SEED_MAP, SEED_MAPS, SHOOT_WEIGHTS, Augment, Tile, load_tiles,
+                                          ref_area, sample)
 from teapluck.vision.learned.model import FORMAT, META_KEY, VERSION, LearnedModel
 from teapluck.vision.learned.post import PostParams
 
@@ -50,7 +51,7 @@ class TrainConfig:
     arch: str = "s16"  # see net.ARCHS
     colour: str = "median"  # per-frame colour normalisation of the input ("" for none), see model.prepare
     shoot_weight: str = SHOOT_WEIGHTS[0]  # "instance": every shoot counts alike (data.sample); "pixel": every pixel 1
-    seed_map: str = "centre"  # the second map's target, a key of data.SEED_MAPS
+    seed_map: str = DEFAULT_SEED_MAP  # the second map's target, a key of data.SEED_MAPS
     warmup: int = 30
     threads: int = 2
     device: str = "cpu"  # "cpu", "cuda", "cuda:N" or "auto" (a GPU if torch sees one); see resolve_device
