@@ -37,9 +37,9 @@ def logit(p: np.ndarray) -> np.ndarray:
     return np.log(p / (1 - p)).astype(np.float32)
 
 
-def perfect_maps(bgr: np.ndarray, labels: np.ndarray, seed_map: str) -> np.ndarray:
+def perfect_maps(bgr: np.ndarray, labels: np.ndarray, seed_map: str, scale: float = SCALE) -> np.ndarray:
     """1 x 2 x H/2 x W/2 logits of the padded network input, as a perfect network would give them."""
-    x, (sw, sh) = prepare(bgr, SCALE)
+    x, (sw, sh) = prepare(bgr, scale)
     lab = cv2.resize(labels, (sw // 2, sh // 2), interpolation=cv2.INTER_NEAREST)
     fg, seed = SEED_MAPS[seed_map](lab)
     maps = np.full((1, 2, x.shape[2] // 2, x.shape[3] // 2), -10, np.float32)

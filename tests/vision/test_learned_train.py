@@ -26,6 +26,30 @@ def test_budget_over_the_maximum_is_refused(tmp_path: Path) -> None:
     assert e.value.code == 2
 
 
+@pytest.mark.parametrize("zoom", ["2,3", "0.5", "a,b", "0.05,1.5"])
+def test_a_zoom_range_that_is_not_lo_1_hi_is_refused_in_one_line(tmp_path: Path, zoom: str,
+                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as e:
+        vision_main(["train", str(tmp_path), "--out", str(tmp_path / "m.onnx"), "--seed", "0", "--zoom", zoom])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert e.value.code == 2 and "--zoom" in err and repr(zoom) in err
+    assert not (tmp_path / "m.onnx").exists()
+
+
+def test_the_zoom_range_sets_the_size_of_the_training_shoots() -> None:
+    import numpy as np
+
+    from teapluck.vision.learned.data import Augment, Tile, parse_zoom, sample
+    assert parse_zoom("0.4,2.5") == (0.4, 2.5)
+    lab = np.zeros((400, 400), np.int16)
+    lab[180:220, 180:220] = 1  # one 40 x 40 shoot in the middle
+    tile = Tile("t", "g", np.full((400, 400, 3), 128, np.uint8), lab, [])
+    for z in (0.5, 2.0):
+        areas = [sample(tile, np.random.default_rng(k), 1.0, 384, Augment(zoom=(z, z)))[1].sum() for k in range(8)]
+        whole = (40 * z / 2) ** 2  # the targets are at half the crop's resolution; a crop may cut the shoot
+        assert max(areas) == pytest.approx(whole, rel=0.1) and all(a <= 1.1 * whole for a in areas)
+
+
 @pytest.mark.slow
 def test_training_smoke_run_exports_a_working_model(tea_shoot: Path, tmp_path: Path) -> None:
     from teapluck.vision.learned.cli_train import missing_extra
@@ -38,12 +62,13 @@ def test_training_smoke_run_exports_a_working_model(tea_shoot: Path, tmp_path: P
 
     out, rep = tmp_path / "m.onnx", tmp_path / "r.json"
     args = ["train", str(tea_shoot), "--out", str(out), "--seed", "3", "--steps", "3", "--max-tiles", "2",
-            "--batch", "2", "--crop", "128", "--threads", "1", "--report", str(rep)]
+            "--batch", "2", "--crop", "128", "--threads", "1", "--zoom", "0.5,2", "--report", str(rep)]
     assert vision_main(args) == 0
     r = json.loads(rep.read_text())
     assert r["meta"]["steps"] == 3 and r["meta"]["seed"] == 3 and len(r["history"]) >= 1
     assert set(r["seconds"]) == {"data", "forward", "backward", "validation", "export", "tuning"}
     assert r["meta"]["post_tuned_on_tiles"] == 2 and r["meta"]["seed_map"] == "centre"  # the default
+    assert r["meta"]["zoom"] == [0.5, 2.0]
     m = LearnedModel.from_file(out)
     img = read_image(load_dataset(tea_shoot).items[0].image_path)
     an = VisionStage(m).analyse(img)

@@ -1,7 +1,7 @@
 """``teapluck-vision train``: the learned shoot-instance model from a labelled set.
 
     teapluck-vision train DATASET --out model.onnx --seed S [--budget-min M] [--steps N]
-                          [--holdout-camera CAM ...] [--val-frac F] [--threads T] [--arch A] [--shoot-weight W] [--seed-map M] [--device D] [--report FILE.json]
+                          [--holdout-camera CAM ...] [--val-frac F] [--threads T] [--arch A] [--shoot-weight W] [--seed-map M] [--zoom LO,HI] [--device D] [--report FILE.json]
 
 Cameras named by ``--holdout-camera`` are left out of training and scored at
 the end through the exported ONNX file (the run-time path). ``--val-frac``
@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from teapluck.vision.dataset import Item, load_dataset
-from teapluck.vision.learned.data import DEFAULT_SEED_MAP, SEED_MAPS, SHOOT_WEIGHTS, WEIGHT_CLIP
+from teapluck.vision.learned.data import DEFAULT_SEED_MAP, DEFAULT_ZOOM, SEED_MAPS, SHOOT_WEIGHTS, WEIGHT_CLIP, parse_zoom
 from teapluck.vocab.exits import EXIT_OK, EXIT_USAGE
 from teapluck.vocab.terminal import exit_epilog
 
@@ -46,6 +46,13 @@ def _budget(text: str) -> float:
     if not 0 < v <= MAX_BUDGET_MIN:
         raise argparse.ArgumentTypeError(f"{text!r}: the budget must be in (0, {MAX_BUDGET_MIN:g}] minutes")
     return v
+
+
+def _zoom(text: str) -> tuple[float, float]:
+    try:
+        return parse_zoom(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e).removeprefix("--zoom ")) from None
 
 
 def split(items: list[Item], holdout: list[str], val_frac: float, seed: int
@@ -106,6 +113,10 @@ def add_parser(sub: Any, common: argparse.ArgumentParser) -> None:
                    help="what the second map learns, whose cores seed the instances: each shoot's geodesic "
                         "closeness to its centre, one core per shoot (default), or its distance to its outline, "
                         "a core per lobe (the models before it); see docs/vision.md")
+    t.add_argument("--zoom", type=_zoom, default=",".join(f"{z:g}" for z in DEFAULT_ZOOM), metavar="LO,HI",
+                   help="the training crops' zoom range around the model's 1/3 scale, log-uniform "
+                        "(default %(default)s); a wider range makes the model less sensitive to the camera's "
+                        "distance; see docs/vision.md")
     t.add_argument("--report", help="write the training history and held-out scores as JSON here")
     t.add_argument("--no-tune", action="store_true",
                    help="keep the default post-processing thresholds instead of choosing them on training tiles")
@@ -157,7 +168,7 @@ def cmd_train(a: argparse.Namespace) -> int:
     cfg = TrainConfig(seed=a.seed, budget_s=a.budget_min * 60, steps=a.steps, threads=a.threads, device=a.device,
                       crop=a.crop, batch=a.batch, tune_post=not a.no_tune,
                       colour="" if a.colour == "none" else a.colour, frozen_blocks=max(0, a.frozen_blocks), arch=a.arch,
-                      shoot_weight=a.shoot_weight, seed_map=a.seed_map)
+                      shoot_weight=a.shoot_weight, seed_map=a.seed_map, zoom=a.zoom)
     print(f"training on {len(tr)} tiles ({', '.join(sorted({i.group for i in tr}))}), validating on {len(va)}, "
           f"holding out {len(held)}; budget {a.budget_min:g} min, seed {a.seed}", file=sys.stderr)
     res = train(tr, out, cfg, va, bar=tqdm, echo=lambda s: print(s, file=sys.stderr))

@@ -132,9 +132,23 @@ SEED_MAPS = {"centre": centre_targets, "outline": distance_targets}  # the secon
 DEFAULT_SEED_MAP = "centre"
 
 
+DEFAULT_ZOOM = (0.55, 1.8)  # the crops' zoom range around the model's scale (log-uniform)
+
+
+def parse_zoom(text: str) -> tuple[float, float]:
+    """``"LO,HI"`` -> (lo, hi), with 0.1 <= lo <= 1 <= hi <= 10; ValueError naming the text otherwise."""
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"--zoom {text!r}: two numbers LO,HI, e.g. 0.55,1.8") from None
+    if not 0.1 <= lo <= 1 <= hi <= 10:
+        raise ValueError(f"--zoom {text!r}: needs 0.1 <= LO <= 1 <= HI <= 10")
+    return lo, hi
+
+
 @dataclass(frozen=True)
 class Augment:
-    zoom: tuple[float, float] = (0.55, 1.8)  # around the model's scale, log-uniform
+    zoom: tuple[float, float] = DEFAULT_ZOOM  # around the model's scale, log-uniform
     gain: float = 0.2  # per-channel gain 1 +- gain
     bright: float = 0.3
     gamma: tuple[float, float] = (0.7, 1.4)

@@ -22,8 +22,8 @@ from typing import Any, Callable
 import numpy as np
 
 from teapluck.vision.dataset import Item
-from teapluck.vision.learned.data import (DEFAULT_SEED_MAP, SEED_MAPS, SHOOT_WEIGHTS, Augment, Tile, load_tiles,
-                                          ref_area, sample)
+from teapluck.vision.learned.data import (DEFAULT_SEED_MAP, DEFAULT_ZOOM, SEED_MAPS, SHOOT_WEIGHTS, Augment, Tile,
+                                          load_tiles, ref_area, sample)
 from teapluck.vision.learned.model import FORMAT, META_KEY, VERSION, LearnedModel
 from teapluck.vision.learned.post import PostParams
 
@@ -52,6 +52,7 @@ class TrainConfig:
     colour: str = "median"  # per-frame colour normalisation of the input ("" for none), see model.prepare
     shoot_weight: str = SHOOT_WEIGHTS[0]  # "instance": every shoot counts alike (data.sample); "pixel": every pixel 1
     seed_map: str = DEFAULT_SEED_MAP  # the second map's target, a key of data.SEED_MAPS
+    zoom: tuple[float, float] = DEFAULT_ZOOM  # the crops' zoom range around ``scale`` (log-uniform)
     warmup: int = 30
     threads: int = 2
     device: str = "cpu"  # "cpu", "cuda", "cuda:N" or "auto" (a GPU if torch sees one); see resolve_device
@@ -190,7 +191,7 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
     groups = [{"params": [p for p in live if id(p) in enc], "lr_mult": cfg.encoder_lr_mult},
               {"params": [p for p in live if id(p) not in enc], "lr_mult": 1.0}]
     opt = torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay)
-    aug = Augment()
+    aug = Augment(zoom=tuple(cfg.zoom))
     per_epoch = max(1, math.ceil(len(tiles) / cfg.batch))
     total = cfg.steps or 10 ** 9
     history: list[dict[str, Any]] = []
@@ -261,7 +262,7 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
             "min_px": post.min_px, "seed": cfg.seed, "steps": step, "batch": cfg.batch, "crop": cfg.crop,
             "encoder": "efficientnet-lite0 (ImageNet)" if cfg.pretrained else "efficientnet-lite0 (random init)",
             "frozen_blocks": cfg.frozen_blocks, "arch": cfg.arch, "shoot_weight": cfg.shoot_weight,
-            "seed_map": cfg.seed_map, "device": dev.type, "trained_on": sorted({t.group for t in tiles}),
+            "seed_map": cfg.seed_map, "zoom": list(cfg.zoom), "device": dev.type, "trained_on": sorted({t.group for t in tiles}),
             "n_tiles": len(tiles)}
     out.parent.mkdir(parents=True, exist_ok=True)
     export_onnx(torch, model.to("cpu", memory_format=torch.contiguous_format), out, meta)
