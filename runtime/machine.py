@@ -379,7 +379,7 @@ class Plucker:
         while self._excluded and self._excluded[0][1] < horizon:
             self._excluded.popleft()
         free = tuple(t for t in targets
-                     if all(_dist(t.picking_point, p) > r for p, _, r in self._excluded))
+                     if all(_dist(t.picking_point, p) > radius for p, _, radius in self._excluded))
         return choose_target(free) if free else None
 
     def _exclude(self, t: Target) -> None:

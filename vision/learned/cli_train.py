@@ -52,7 +52,7 @@ def _zoom(text: str) -> tuple[float, float]:
     try:
         return parse_zoom(text)
     except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e).removeprefix("--zoom ")) from None
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def split(items: list[Item], holdout: list[str], val_frac: float, seed: int

@@ -140,9 +140,9 @@ def parse_zoom(text: str) -> tuple[float, float]:
     try:
         lo, hi = (float(v) for v in text.split(","))
     except ValueError:
-        raise ValueError(f"--zoom {text!r}: two numbers LO,HI, e.g. 0.55,1.8") from None
+        raise ValueError(f"{text!r}: two numbers LO,HI, e.g. 0.55,1.8") from None
     if not 0.1 <= lo <= 1 <= hi <= 10:
-        raise ValueError(f"--zoom {text!r}: needs 0.1 <= LO <= 1 <= HI <= 10")
+        raise ValueError(f"{text!r}: needs 0.1 <= LO <= 1 <= HI <= 10")
     return lo, hi
 
 
