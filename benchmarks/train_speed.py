@@ -1,7 +1,9 @@
 """Training-step time of the shoot-instance network on one CPU thread:
 the training recipe (channels-last tensors, the stem and first two encoder
-blocks frozen) against the plain one (NCHW, everything trained), the same
-batch, interleaved in the same run. Needs the ``[train]`` extra.
+blocks frozen) against the plain one (NCHW, everything trained), and the
+recipe with its forward pass under bf16 autocast (``--precision bf16``,
+where the CPU has bf16 arithmetic), the same batch, interleaved in the
+same run. Needs the ``[train]`` extra.
 
     python benchmarks/train_speed.py [--steps 8] [--rounds 3]
 """
@@ -26,7 +28,7 @@ def make(torch, fast: bool):
     return net, opt
 
 
-def step_times(torch, net, opt, fast: bool, steps: int, batch: int, crop: int) -> list[float]:
+def step_times(torch, net, opt, fast: bool, steps: int, batch: int, crop: int, bf16: bool = False) -> list[float]:
     from teapluck.vision.learned.train import _loss
     g = torch.Generator().manual_seed(1)
     x = torch.rand(batch, 3, crop, crop, generator=g)
@@ -37,7 +39,9 @@ def step_times(torch, net, opt, fast: bool, steps: int, batch: int, crop: int) -
     out = []
     for _ in range(steps):
         t0 = time.perf_counter()
-        loss = _loss(torch, net(x), fg, dt)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            pred = net(x)
+        loss = _loss(torch, pred.float(), fg, dt)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -58,13 +62,18 @@ def main() -> int:
         print("needs the [train] extra: pip install 'teapluck[train]'", file=sys.stderr)
         return 2
     torch.set_num_threads(1)
-    recipes = {"plain (NCHW, all trained)": False, "training recipe (channels-last, 2 blocks frozen)": True}
-    nets = {name: make(torch, fast) for name, fast in recipes.items()}
+    recipes = {"plain (NCHW, all trained)": (False, False),
+               "training recipe (channels-last, 2 blocks frozen)": (True, False)}
+    if torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported():
+        recipes["training recipe, --precision bf16"] = (True, True)
+    else:
+        print("this CPU has no bf16 arithmetic (AVX-512 BF16 or AMX): bf16 not measured")
+    nets = {name: make(torch, fast) for name, (fast, _) in recipes.items()}
     times: dict[str, list[float]] = {name: [] for name in recipes}
     for _ in range(a.rounds):
-        for name, fast in recipes.items():
+        for name, (fast, bf16) in recipes.items():
             net, opt = nets[name]
-            times[name] += step_times(torch, net, opt, fast, a.steps + 2, a.batch, a.crop)[2:]
+            times[name] += step_times(torch, net, opt, fast, a.steps + 2, a.batch, a.crop, bf16)[2:]
     base = statistics.median(times[next(iter(recipes))])
     print(f"one training step, batch {a.batch} x {a.crop} px, torch {torch.__version__}, one thread, "
           f"median of {a.rounds} x {a.steps}:")

@@ -68,7 +68,7 @@ def test_training_smoke_run_exports_a_working_model(tea_shoot: Path, tmp_path: P
     assert r["meta"]["steps"] == 3 and r["meta"]["seed"] == 3 and len(r["history"]) >= 1
     assert set(r["seconds"]) == {"data", "forward", "backward", "validation", "export", "tuning"}
     assert r["meta"]["post_tuned_on_tiles"] == 2 and r["meta"]["seed_map"] == "centre"  # the default
-    assert r["meta"]["zoom"] == [0.5, 2.0]
+    assert r["meta"]["zoom"] == [0.5, 2.0] and r["meta"]["precision"] == "fp32"
     m = LearnedModel.from_file(out)
     img = read_image(load_dataset(tea_shoot).items[0].image_path)
     an = VisionStage(m).analyse(img)
@@ -184,6 +184,43 @@ def test_a_gpu_that_is_not_there_is_refused_in_one_line(tmp_path: Path, capsys: 
     err = capsys.readouterr().err
     assert rc == 2 and err.strip().splitlines() == [err.strip()] and "--device cuda" in err and "no CUDA" in err
     assert not (tmp_path / "m.onnx").exists()
+
+
+def test_bf16_on_a_cpu_without_bf16_arithmetic_is_refused_in_one_line(tmp_path: Path,
+                                                                      capsys: pytest.CaptureFixture[str],
+                                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    torch = pytest.importorskip("torch", reason="the [train] extra (torch) is not installed")
+    from teapluck.vision.learned.cli_train import missing_extra
+    if missing_extra() is not None:
+        pytest.skip(f"the [train] extra is not installed ({missing_extra()} missing)")
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False)
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False)
+    rc = vision_main(["train", str(tmp_path), "--out", str(tmp_path / "m.onnx"), "--seed", "0", "--precision", "bf16"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.strip().splitlines() == [err.strip()] and "--precision bf16" in err and "fp32" in err
+    assert not (tmp_path / "m.onnx").exists()
+
+
+@pytest.mark.slow
+def test_a_bf16_run_repeats_and_exports_an_fp32_model(tea_shoot: Path, tmp_path: Path) -> None:
+    torch = pytest.importorskip("torch", reason="the [train] extra (torch) is not installed")
+    from teapluck.vision.learned.cli_train import missing_extra
+    if missing_extra() is not None:
+        pytest.skip(f"the [train] extra is not installed ({missing_extra()} missing)")
+    if not (torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()):
+        pytest.skip("this CPU has no bf16 arithmetic (AVX-512 BF16 or AMX)")
+    import onnx
+
+    from teapluck.vision.learned.model import LearnedModel
+    outs = [tmp_path / "a.onnx", tmp_path / "b.onnx"]
+    for out in outs:
+        assert vision_main(["train", str(tea_shoot), "--out", str(out), "--seed", "3", "--steps", "3",
+                            "--max-tiles", "2", "--batch", "2", "--crop", "128", "--threads", "1", "--no-tune",
+                            "--precision", "bf16"]) == 0
+    assert outs[0].read_bytes() == outs[1].read_bytes()
+    assert LearnedModel.from_file(outs[0]).meta_["precision"] == "bf16"
+    inits = onnx.load(str(outs[0])).graph.initializer
+    assert inits and {t.data_type for t in inits if t.dims} == {onnx.TensorProto.FLOAT}
 
 
 def test_a_budget_run_is_not_shortened_by_its_slow_first_steps(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

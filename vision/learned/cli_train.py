@@ -1,7 +1,7 @@
 """``teapluck-vision train``: the learned shoot-instance model from a labelled set.
 
     teapluck-vision train DATASET --out model.onnx --seed S [--budget-min M] [--steps N]
-                          [--holdout-camera CAM ...] [--val-frac F] [--threads T] [--arch A] [--shoot-weight W] [--seed-map M] [--zoom LO,HI] [--device D] [--report FILE.json]
+                          [--holdout-camera CAM ...] [--val-frac F] [--threads T] [--arch A] [--shoot-weight W] [--seed-map M] [--zoom LO,HI] [--device D] [--precision P] [--report FILE.json]
 
 Cameras named by ``--holdout-camera`` are left out of training and scored at
 the end through the exported ONNX file (the run-time path). ``--val-frac``
@@ -21,6 +21,7 @@ import numpy as np
 
 from teapluck.vision.dataset import Item, load_dataset
 from teapluck.vision.learned.data import DEFAULT_SEED_MAP, DEFAULT_ZOOM, SEED_MAPS, SHOOT_WEIGHTS, WEIGHT_CLIP, parse_zoom
+from teapluck.vision.learned.train import PRECISIONS
 from teapluck.vocab.exits import EXIT_OK, EXIT_USAGE
 from teapluck.vocab.terminal import exit_epilog
 
@@ -94,6 +95,9 @@ def add_parser(sub: Any, common: argparse.ArgumentParser) -> None:
     t.add_argument("--device", default="cpu", metavar="DEV",
                    help="cpu (default), cuda, cuda:N, or auto (a GPU if torch sees one); a CPU run repeats "
                         "bit for bit, a GPU run need not")
+    t.add_argument("--precision", choices=PRECISIONS, default=PRECISIONS[0],
+                   help="fp32 (default), or bf16: the forward pass under bfloat16 autocast, faster where the "
+                        "hardware has bf16 arithmetic (refused where it has not); the file is fp32 either way")
     t.add_argument("--max-tiles", type=int, default=0, help="train on the first N training tiles only (smoke tests)")
     t.add_argument("--crop", type=int, default=320, metavar="PX", help="training crop size, pixels (320)")
     t.add_argument("--batch", type=int, default=8, metavar="N", help="crops per step (8)")
@@ -146,14 +150,14 @@ def cmd_train(a: argparse.Namespace) -> int:
 
     from teapluck.vision.evaluate import evaluate
     from teapluck.vision.learned.model import LearnedModel
-    from teapluck.vision.learned.train import PHASES, TrainConfig, resolve_device, train
+    from teapluck.vision.learned.train import PHASES, TrainConfig, resolve_device, resolve_precision, train
     from teapluck.vision.stage import VisionStage
 
     if a.crop % 32 or a.crop < 64:
         raise ValueError(f"--crop {a.crop}: must be a multiple of 32, at least 64")
     if not 0 <= a.val_frac < 1:
         raise ValueError(f"--val-frac {a.val_frac}: must be in [0, 1)")
-    resolve_device(torch, a.device)  # before any work: a GPU that is not there is said at once
+    resolve_precision(torch, a.precision, resolve_device(torch, a.device))  # before any work: said at once
     ds = load_dataset(a.dataset, a.group_by)
     unknown = sorted(set(a.holdout_camera) - {i.group for i in ds.items})
     if unknown:
@@ -166,6 +170,7 @@ def cmd_train(a: argparse.Namespace) -> int:
         raise ValueError(f"{a.dataset}: no training tiles left")
     out = Path(a.out)
     cfg = TrainConfig(seed=a.seed, budget_s=a.budget_min * 60, steps=a.steps, threads=a.threads, device=a.device,
+                      precision=a.precision,
                       crop=a.crop, batch=a.batch, tune_post=not a.no_tune,
                       colour="" if a.colour == "none" else a.colour, frozen_blocks=max(0, a.frozen_blocks), arch=a.arch,
                       shoot_weight=a.shoot_weight, seed_map=a.seed_map, zoom=a.zoom)

@@ -27,6 +27,7 @@ from teapluck.vision.learned.data import (DEFAULT_SEED_MAP, DEFAULT_ZOOM, SEED_M
 from teapluck.vision.learned.model import FORMAT, META_KEY, VERSION, LearnedModel
 from teapluck.vision.learned.post import PostParams
 
+PRECISIONS = ("fp32", "bf16")
 PHASES = ("data", "forward", "backward", "validation", "export", "tuning")
 # Budget mode: the first steps pay one-time costs (allocations, kernel set-up)
 # and run slower than the rest, so they are not timed; the steps after them
@@ -56,6 +57,7 @@ class TrainConfig:
     warmup: int = 30
     threads: int = 2
     device: str = "cpu"  # "cpu", "cuda", "cuda:N" or "auto" (a GPU if torch sees one); see resolve_device
+    precision: str = "fp32"  # "bf16": the forward pass under bfloat16 autocast (see resolve_precision)
     pretrained: bool = True
     export_reserve_s: float = 25.0
     tune_post: bool = True  # pick the post-processing thresholds on training tiles after the export
@@ -133,6 +135,25 @@ def resolve_device(torch: Any, name: str) -> Any:
     return torch.device(name)
 
 
+def resolve_precision(torch: Any, name: str, dev: Any) -> None:
+    """Refuse (ValueError saying why) a precision this device cannot run
+    faster than fp32. bf16 autocast keeps fp32 master weights and exports
+    fp32, so the model file is the same kind either way; it pays only where
+    the hardware has bf16 arithmetic (AVX-512 BF16 or AMX on a CPU)."""
+    if name not in PRECISIONS:
+        raise ValueError(f"--precision {name}: not one of {', '.join(PRECISIONS)}")
+    if name != "bf16":
+        return
+    if dev.type == "cuda":
+        if not torch.cuda.is_bf16_supported():
+            raise ValueError(f"--precision bf16: {torch.cuda.get_device_name(dev)} has no bf16 arithmetic; use fp32")
+        return
+    cpu = torch.cpu
+    if not (cpu._is_avx512_bf16_supported() or cpu._is_amx_tile_supported()):
+        raise ValueError("--precision bf16: this CPU has no bf16 instructions (AVX-512 BF16 or AMX), so bf16 "
+                         "would run slower than fp32; use fp32")
+
+
 def export_onnx(torch: Any, model: Any, path: Path, meta: dict[str, Any]) -> None:
     """ONNX (opset 17, H and W dynamic) with the teapluck metadata property."""
     import onnx
@@ -166,6 +187,7 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
     reserve = cfg.export_reserve_s + n_tune * len(tuning.grid()) * cfg.tune_s_per_eval
     secs = dict.fromkeys(PHASES, 0.0)
     dev = resolve_device(torch, cfg.device)
+    resolve_precision(torch, cfg.precision, dev)
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
     rng = np.random.default_rng(cfg.seed)
@@ -211,8 +233,9 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
         x = torch.from_numpy(np.stack(xs)).to(dev).contiguous(memory_format=torch.channels_last)
         fg, dt, wt = (torch.from_numpy(np.stack(v)).to(dev) for v in (fgs, dts, ws))
         t1 = time.perf_counter()
-        pred = model(x)
-        loss = _loss(torch, pred, fg, dt, wt)
+        with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=cfg.precision == "bf16"):
+            pred = model(x)
+        loss = _loss(torch, pred.float(), fg, dt, wt)
         t2 = time.perf_counter()
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -262,7 +285,8 @@ def train(train_items: list[Item], out: Path, cfg: TrainConfig, val_items: list[
             "min_px": post.min_px, "seed": cfg.seed, "steps": step, "batch": cfg.batch, "crop": cfg.crop,
             "encoder": "efficientnet-lite0 (ImageNet)" if cfg.pretrained else "efficientnet-lite0 (random init)",
             "frozen_blocks": cfg.frozen_blocks, "arch": cfg.arch, "shoot_weight": cfg.shoot_weight,
-            "seed_map": cfg.seed_map, "zoom": list(cfg.zoom), "device": dev.type, "trained_on": sorted({t.group for t in tiles}),
+            "seed_map": cfg.seed_map, "zoom": list(cfg.zoom), "device": dev.type,
+            "precision": cfg.precision, "trained_on": sorted({t.group for t in tiles}),
             "n_tiles": len(tiles)}
     out.parent.mkdir(parents=True, exist_ok=True)
     export_onnx(torch, model.to("cpu", memory_format=torch.contiguous_format), out, meta)
