@@ -9,7 +9,7 @@ which runs ended before their attempts (for example no target left in view:
 the simulated world moves to the next tile only when few shoots are left).
 
     python benchmarks/sim_tiles.py [--models default,linear] [--seeds 1-6] [--plucks 20]
-                                   [--dataset ../shared/data/tea_shoot]
+                                   [--dataset ../shared/data/tea_shoot] [--set KEY=VALUE ...]
 
 Each run is a subprocess writing its log to a temporary folder; the
 figures come from the log's run summary, so the script reads what a user's
@@ -51,13 +51,16 @@ def read_run(log: Path) -> tuple[list[dict], dict]:
     return attempts, summary
 
 
-def run_one(model: str, seed: int, plucks: int, dataset: str, where: Path) -> tuple[list[dict], dict]:
+def run_one(model: str, seed: int, plucks: int, dataset: str, where: Path, settings: tuple[str, ...] = ()
+            ) -> tuple[list[dict], dict]:
     log = where / f"{model.replace('/', '_')}-{seed}.mcap"
     cmd = [sys.executable, "-m", "teapluck.runtime.cli", "--sim", "--scene", dataset, "--plucks", str(plucks),
            "--seed", str(seed), "--log", str(log), "--overwrite", "--quiet", "--set", f"vision.model={model}"]
     if model not in ("default", "linear", "auto"):
         cmd[-1] = "vision.model=file"
         cmd += ["--set", f"vision.model_file={model}"]
+    for kv in settings:
+        cmd += ["--set", kv]
     p = subprocess.run(cmd, capture_output=True, text=True)
     if p.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)}: exit {p.returncode}: {p.stderr.strip()[-400:]}")
@@ -71,6 +74,8 @@ def main() -> None:
     ap.add_argument("--plucks", type=int, default=20, help="attempts per run")
     ap.add_argument("--dataset", default=str(ROOT.parent / "shared" / "data" / "tea_shoot"))
     ap.add_argument("--keep", help="keep the logs in this folder (default: a temporary one)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a configuration setting for every run (repeatable), as teapluck-run --set")
     a = ap.parse_args()
     if not Path(a.dataset).is_dir():
         raise SystemExit(f"{a.dataset}: no such dataset folder")
@@ -84,7 +89,7 @@ def main() -> None:
             closed_empty = agree = verified = 0
             early: Counter = Counter()
             for seed in _seeds(a.seeds):
-                attempts, summary = run_one(model, seed, a.plucks, a.dataset, Path(tmp))
+                attempts, summary = run_one(model, seed, a.plucks, a.dataset, Path(tmp), tuple(a.set))
                 counts.update(t["outcome"] for t in attempts)
                 if not str(summary.get("exit_reason", "")).startswith("completed"):
                     early[summary.get("exit_reason", "?")] += 1

@@ -31,7 +31,7 @@ from typing import Any, Iterator
 from teapluck.replays.compare import Comparer, Divergence
 from teapluck.replays.logs import LogMessage, LogReader, open_log
 from teapluck.replays.replay_source import LogSource, ReplayFinger, ReplayPositioner
-from teapluck.runtime.config import Config
+from teapluck.runtime.config import Config, as_logged_before
 from teapluck.runtime.core import Core
 from teapluck.runtime.machine import Plucker
 from teapluck.runtime.recorder import McapRecorder
@@ -85,6 +85,8 @@ def load_config(meta: dict[str, Any], path: Path, overrides: dict[str, Any] | No
             notes += [f"configuration key {sec}.{k} unknown to this version: ignored"
                       for k in vals if k not in known[sec]]
         raw = kept
+    if isinstance(raw, dict):  # keys newer than the log: the values it ran with
+        raw = as_logged_before(raw)
     try:
         cfg = Config.from_dict(raw, f"{path} metadata")
         if overrides:

@@ -230,6 +230,8 @@ class RecoveryConfig(Section):
                                   "shoot; a larger target's own box sets a wider radius", "px", gt=0)
     forget_after: int = key(10, "attempts after which a target given up on may be tried again", "attempts",
                             1, 1_000_000)
+    forget_backoff: float = key(2.0, "each earlier give-up at the same place multiplies forget_after by this "
+                                "(1: every give-up lasts forget_after)", "", 1, 100)
 
     def check(self) -> None:
         super().check()
@@ -463,6 +465,22 @@ class Config:
         from teapluck.runtime.config_toml import to_toml
 
         return to_toml(self, comments)
+
+
+LOGGED_BEFORE: dict[tuple[str, str], Any] = {("recovery", "forget_backoff"): 1.0}
+"""Keys added since logs were first written, with the value that reproduces a
+log recorded before them: a logged configuration without one ran as if it
+had that value (not today's default), so that its replay stays exact."""
+
+
+def as_logged_before(raw: dict[str, Any]) -> dict[str, Any]:
+    """A logged configuration with the keys it predates filled in as
+    :data:`LOGGED_BEFORE` says (a copy; the log's own keys are kept)."""
+    out = {sec: dict(vals) if isinstance(vals, dict) else vals for sec, vals in raw.items()}
+    for (sec, k), v in LOGGED_BEFORE.items():
+        if isinstance(out.get(sec), dict) and k not in out[sec]:
+            out[sec][k] = v
+    return out
 
 
 def parse_value(text: str) -> Any:

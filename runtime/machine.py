@@ -149,9 +149,11 @@ class Plucker:
         self._attempt: Attempt | None = None
         self._verify: Attempt | None = None  # a pluck waiting for the camera's look
         self._retry: tuple[Target, int] | None = None
-        # targets given up on: (picking point, attempt number, radius); forgotten
-        # after recovery.forget_after attempts (the canopy moves; a new bush comes)
-        self._excluded: deque[tuple[tuple[float, float], int, float]] = deque(maxlen=64)
+        # targets given up on: (picking point, attempt number, radius, attempts it
+        # lasts); forgotten after recovery.forget_after attempts (the canopy moves;
+        # a new bush comes), times forget_backoff for each earlier give-up there
+        self._excluded: deque[tuple[tuple[float, float], int, float, float]] = deque(maxlen=64)
+        self._given_up: deque[tuple[tuple[float, float], float]] = deque(maxlen=256)  # every give-up, kept
         self._detect_since = 0
         self._why = ""
         self._end_trigger = ""
@@ -375,15 +377,22 @@ class Plucker:
             # that a detection flickering between two outlines is not retried afresh
             self._retry = None
             self._exclude(old)
-        horizon = self.n_attempts - self.cfg.recovery.forget_after
-        while self._excluded and self._excluded[0][1] < horizon:
-            self._excluded.popleft()
+        n = self.n_attempts
+        if any(n - at > lasts for _, at, _, lasts in self._excluded):
+            self._excluded = deque((e for e in self._excluded if n - e[1] <= e[3]), maxlen=self._excluded.maxlen)
         free = tuple(t for t in targets
-                     if all(_dist(t.picking_point, p) > radius for p, _, radius in self._excluded))
+                     if all(_dist(t.picking_point, p) > radius for p, _, radius, _ in self._excluded))
         return choose_target(free) if free else None
 
     def _exclude(self, t: Target) -> None:
-        self._excluded.append((t.picking_point, self.n_attempts, self._same_place(t)))
+        """Give ``t`` up: for forget_after attempts, times forget_backoff for
+        each earlier give-up at its place, so that a false target (a leaf the
+        camera keeps taking for a shoot) comes back ever more rarely."""
+        rc = self.cfg.recovery
+        before = sum(1 for p, radius in self._given_up if _dist(t.picking_point, p) <= radius)
+        radius = self._same_place(t)
+        self._given_up.append((t.picking_point, radius))
+        self._excluded.append((t.picking_point, self.n_attempts, radius, rc.forget_after * rc.forget_backoff ** min(before, 64)))
 
     def _verify_pluck(self, ev: Detections) -> None:
         """The camera's view after a separation: is the shoot gone?"""

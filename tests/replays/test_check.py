@@ -120,3 +120,19 @@ def test_check_dir_summary_and_status(tmp_path, capsys, logs):
     empty = tmp_path / "empty"
     empty.mkdir()
     assert replay_main(["--check", str(empty)]) == 2
+
+
+def test_a_log_recorded_before_a_key_existed_replays_with_the_value_it_ran_with(tmp_path) -> None:
+    """The golden logs predate recovery.forget_backoff: their machine ran as if
+    it were 1 (every give-up lasted forget_after), so a replay rebuilds them
+    with 1, not today's default 2; a log that records the key keeps its own."""
+    from teapluck.replays.check import load_config, open_log
+    from teapluck.runtime.config import Config
+
+    golden = Path(__file__).resolve().parents[1] / "golden" / "sim_basic.mcap"
+    meta = open_log(golden).metadata
+    assert "forget_backoff" not in meta["config"]["recovery"]
+    cfg, notes = load_config(meta, golden)
+    assert cfg.recovery.forget_backoff == 1.0 and notes == [] and Config().recovery.forget_backoff == 2.0
+    assert load_config({"config": Config().to_dict()}, tmp_path / "new.mcap")[0].recovery.forget_backoff == 2.0
+    assert check_log(golden).passed

@@ -141,3 +141,31 @@ def test_a_target_flickering_between_two_outlines_is_retried_then_given_up() -> 
     assert machine._choose((a, weak)) is weak and machine._choose((b, weak)) is weak
     machine.n_attempts += machine.cfg.recovery.forget_after + 1  # long after: tried again
     assert machine._choose((a, weak)) is a
+
+
+def test_a_target_given_up_again_at_the_same_place_stays_given_up_longer() -> None:
+    """A false target (a leaf the camera keeps taking for a shoot) given up,
+    forgotten and given up again stays given up forget_after times
+    forget_backoff the second time, and times its square the third; another
+    place's first give-up lasts forget_after. forget_backoff = 1 is the
+    plain forget_after every time."""
+    from teapluck.runtime.recorder import MemoryRecorder
+    from teapluck.runtime.run import build_sim
+
+    leaf = _target((300, 300, 20, 20), (310.0, 320.0), 0.9)
+    moved = _target((302, 301, 20, 20), (312.0, 321.0), 0.9)  # the same leaf in a later frame
+    other = _target((600, 300, 20, 20), (610.0, 320.0), 0.5)
+    for backoff, spans in ((2.0, (10, 20, 40)), (1.0, (10, 10, 10))):
+        cfg = small_config()
+        cfg.recovery.forget_after, cfg.recovery.forget_backoff = 10, backoff
+        _, machine, _, _ = build_sim(cfg, MemoryRecorder())
+        for span, seen in zip(spans, (leaf, moved, leaf)):
+            machine._exclude(seen)
+            start = machine.n_attempts
+            machine.n_attempts = start + span
+            assert machine._choose((leaf, other)) is other, (backoff, span)  # still given up
+            machine.n_attempts = start + span + 1
+            assert machine._choose((leaf, other)) is leaf, (backoff, span)  # forgotten
+        machine._exclude(other)  # a first give-up elsewhere: forget_after
+        machine.n_attempts += 11
+        assert machine._choose((other,)) is other
