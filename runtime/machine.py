@@ -392,7 +392,8 @@ class Plucker:
         before = sum(1 for p, radius in self._given_up if _dist(t.picking_point, p) <= radius)
         radius = self._same_place(t)
         self._given_up.append((t.picking_point, radius))
-        self._excluded.append((t.picking_point, self.n_attempts, radius, rc.forget_after * rc.forget_backoff ** min(before, 64)))
+        lasts = rc.forget_after * rc.forget_backoff ** min(before, 64)
+        self._excluded.append((t.picking_point, self.n_attempts, radius, lasts))
 
     def _verify_pluck(self, ev: Detections) -> None:
         """The camera's view after a separation: is the shoot gone?"""
