@@ -64,7 +64,8 @@ def main() -> int:
     torch.set_num_threads(1)
     recipes = {"plain (NCHW, all trained)": (False, False),
                "training recipe (channels-last, 2 blocks frozen)": (True, False)}
-    if torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported():
+    from teapluck.vision.learned.train import cpu_has_bf16
+    if cpu_has_bf16(torch):
         recipes["training recipe, --precision bf16"] = (True, True)
     else:
         print("this CPU has no bf16 arithmetic (AVX-512 BF16 or AMX): bf16 not measured")

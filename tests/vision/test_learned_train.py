@@ -207,11 +207,12 @@ def test_a_bf16_run_repeats_and_exports_an_fp32_model(tea_shoot: Path, tmp_path:
     from teapluck.vision.learned.cli_train import missing_extra
     if missing_extra() is not None:
         pytest.skip(f"the [train] extra is not installed ({missing_extra()} missing)")
-    if not (torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()):
-        pytest.skip("this CPU has no bf16 arithmetic (AVX-512 BF16 or AMX)")
     import onnx
 
     from teapluck.vision.learned.model import LearnedModel
+    from teapluck.vision.learned.train import cpu_has_bf16
+    if not cpu_has_bf16(torch):
+        pytest.skip("this CPU has no bf16 arithmetic (AVX-512 BF16 or AMX)")
     outs = [tmp_path / "a.onnx", tmp_path / "b.onnx"]
     for out in outs:
         assert vision_main(["train", str(tea_shoot), "--out", str(out), "--seed", "3", "--steps", "3",

@@ -135,6 +135,11 @@ def resolve_device(torch: Any, name: str) -> Any:
     return torch.device(name)
 
 
+def cpu_has_bf16(torch: Any) -> bool:
+    """Whether this CPU has bf16 arithmetic (AVX-512 BF16 or AMX)."""
+    return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
+
+
 def resolve_precision(torch: Any, name: str, dev: Any) -> None:
     """Refuse (ValueError saying why) a precision this device cannot run
     faster than fp32. bf16 autocast keeps fp32 master weights and exports
@@ -148,8 +153,7 @@ def resolve_precision(torch: Any, name: str, dev: Any) -> None:
         if not torch.cuda.is_bf16_supported():
             raise ValueError(f"--precision bf16: {torch.cuda.get_device_name(dev)} has no bf16 arithmetic; use fp32")
         return
-    cpu = torch.cpu
-    if not (cpu._is_avx512_bf16_supported() or cpu._is_amx_tile_supported()):
+    if not cpu_has_bf16(torch):
         raise ValueError("--precision bf16: this CPU has no bf16 instructions (AVX-512 BF16 or AMX), so bf16 "
                          "would run slower than fp32; use fp32")
 
